@@ -1,0 +1,120 @@
+"""The ``pneuid`` command line. Each command parses its options, calls one library function,
+prints its report and writes its files; errors in the user's input end as one line on stderr and
+exit status 1."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+
+from pneuid import __version__
+from pneuid.errors import PneuidError
+
+
+def reports_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Turn a :class:`PneuidError` into ``Error: <file>: <field>: <problem>`` and exit 1."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except PneuidError as exc:
+            raise click.ClickException(str(exc)) from None
+
+    return wrapper
+
+
+class Progress:
+    """A tqdm bar on stderr, silent when stderr is not a terminal unless forced."""
+
+    def __init__(self, desc: str, total: int, enabled: bool | None = None) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc=desc, unit="", leave=False, file=sys.stderr,
+                        disable=(not sys.stderr.isatty()) if enabled is None else not enabled)
+
+    def __call__(self, done: int, total: int) -> None:
+        self.bar.total = total
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="pneuid")
+def main() -> None:
+    """pneuid: identify, tune and validate a pneumatic scan stage with time-delay compensation.
+
+    The pipeline: logged runs → fit-valve (valve polynomial NL, delay, NL⁻¹) → tune (pressure
+    loops with the modified Smith predictor, position loop) → simulate (nonlinear plant).
+    """
+
+
+@main.command("simulate")
+@click.option("--plant", "plant_path", type=click.Path(dir_okay=False), default=None,
+              help="Plant configuration TOML (default: the built-in plant of DESIGN §4).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder for timeseries.csv, scan_metrics.json and scan.png.")
+@click.option("--cycles", type=click.IntRange(1, 100), default=1, show_default=True, help="Back-and-forth scans.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
+@click.option("--no-compile", is_flag=True, help="Use CasADi's virtual machine instead of compiled C.")
+@reports_errors
+def simulate_command(plant_path: str | None, out_dir: str | None, cycles: int, seed: int, no_compile: bool) -> None:
+    """Run the scan on the nonlinear simulator and print the tracking metrics."""
+    from pneuid.config import load_plant
+    from pneuid.io import write_json
+    from pneuid.sim.controllers import SimpleCascade
+    from pneuid.sim.metrics import format_metrics, scan_metrics
+    from pneuid.sim.simulator import simulate
+    from pneuid.trajectory import scan_trajectory
+
+    plant = load_plant(plant_path)
+    traj = scan_trajectory(cycles=cycles, ts=plant.timing.ts_s)
+    controller = SimpleCascade()
+    bar = Progress("simulate", traj.timepts.size)
+    try:
+        result = simulate(controller, traj.to_frame(), plant, seed=seed, compiled=not no_compile, progress=bar)
+    finally:
+        bar.close()
+    metrics = scan_metrics(result, traj.constant_velocity_mask)
+    metrics["controller"] = "simple"
+    click.echo(f"scan: {traj.duration:.2f} s, {traj.timepts.size} samples, controller: simple PI + lead cascade")
+    click.echo(format_metrics(metrics))
+    if out_dir:
+        from pneuid.report.plots import plot_scan
+
+        out = Path(out_dir)
+        result.save(out / "timeseries.csv")
+        write_json(out / "scan_metrics.json", metrics)
+        plot_scan(result.frame, out / "scan.png", "scan, simple cascade")
+        click.echo(f"wrote {out / 'timeseries.csv'}, {out / 'scan_metrics.json'}, {out / 'scan.png'}")
+
+
+@main.group("datasets")
+def datasets_group() -> None:
+    """The bundled logged runs."""
+
+
+@datasets_group.command("generate")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Target folder (default: the repository's datasets/).")
+@click.option("--seed", type=int, default=2026, show_default=True)
+@reports_errors
+def datasets_generate_command(out_dir: str | None, seed: int) -> None:
+    """Regenerate the bundled logs from the simulation plant (seeded, deterministic)."""
+    from pneuid.sim.bench import default_dataset_dir, generate_datasets
+
+    target = Path(out_dir) if out_dir else default_dataset_dir()
+    for path, n in generate_datasets(target, seed=seed):
+        click.echo(f"wrote {path} ({n} samples)")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,137 @@
+"""The bundled logs: seeded valve-bench, step and free-piston runs from the simulation plant.
+
+``generate_datasets`` writes, with the file contract of DESIGN §3:
+
+- ``bench_01``: blocked piston at mid-stroke, 5 kHz, ≈4 s. Each valve in turn at command
+  levels across its range (fill and vent cycles), then slow ramps of one valve against the other
+  held half open, then a PRBS on both valves around the pressure where they balance, near P_set.
+  Chamber 2 gets the same kinds of excitation in another order and with another PRBS.
+- ``bench_02``: blocked piston, 5 kHz, ≈3 s of random multi-level steps of all four valves (held
+  40–160 ms): a held-out run for validation.
+- ``step_01``: blocked piston, 5 kHz, 0.3 s: the chamber-1 supply valve stepped from 0 to 6 V at
+  P_set (Fig. 4: the ≈10 ms delay from command to pressure).
+- ``free_01``: free piston, 1 kHz: one back-and-forth scan under the simple cascade; x_m logged.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from pneuid.config import PlantConfig
+from pneuid.sim.simulator import simulate, simulate_commands
+
+BENCH_TS = 2.0e-4
+"""Sample time of the bench logs (5 kHz) [s]; the plant keeps its 10 kHz integration step."""
+
+
+def default_dataset_dir() -> Path:
+    """The repository's ``datasets/`` folder (beside the package)."""
+    return Path(__file__).resolve().parents[2] / "datasets"
+
+
+def bench_plant(plant: PlantConfig | None = None) -> PlantConfig:
+    """The plant logged at 5 kHz with 2 RK4 sub-steps per sample (10 kHz integration)."""
+    return (plant or PlantConfig()).with_changes(timing={"ts_s": BENCH_TS, "substeps": 2})
+
+
+def _segments(segs: list[tuple[float, float, float]], ts: float) -> np.ndarray:
+    """(u_in, u_out, duration) segments → (N, 2) commands at sample time ts."""
+    parts = [np.tile([ui, uo], (int(round(d / ts)), 1)) for ui, uo, d in segs]
+    return np.vstack(parts)
+
+
+def _ramp(n: int, lo: float, hi: float) -> np.ndarray:
+    return np.linspace(lo, hi, n)
+
+
+def chamber_excitation(rng: np.random.Generator, ts: float, order: int) -> np.ndarray:
+    """Commands (N, 2) = (u_in, u_out) exciting one chamber's two valves across their range."""
+    levels = [2.0, 2.5, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0]
+    if order:
+        levels = levels[::-1]
+    steps = _segments([seg for lv in levels for seg in ((lv, 0.0, 0.12), (0.0, lv, 0.12))], ts)
+    n = int(round(0.5 / ts))
+    ramp_in = np.c_[_ramp(n, 0.0, 10.0), np.full(n, 5.0)]
+    ramp_out = np.c_[np.full(n, 5.0), _ramp(n, 0.0, 10.0)]
+    ramps = np.vstack([ramp_in, ramp_out] if order == 0 else [ramp_out, ramp_in])
+    # PRBS: each valve switches between two levels, held 5–25 ms.
+    n_prbs = int(round(1.0 / ts))
+    prbs = np.empty((n_prbs, 2))
+    for j in range(2):
+        k = 0
+        while k < n_prbs:
+            hold = int(rng.integers(int(0.005 / ts), int(0.025 / ts)))
+            prbs[k:k + hold, j] = 4.0 + 1.5 * rng.choice([-1.0, 1.0])
+            k += hold
+    return np.vstack([steps, ramps, prbs])
+
+
+def bench_01_commands(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    c1 = chamber_excitation(rng, BENCH_TS, 0)
+    c2 = chamber_excitation(rng, BENCH_TS, 1)
+    n = max(len(c1), len(c2))
+    pad = lambda c: np.vstack([c, np.zeros((n - len(c), 2))])  # noqa: E731
+    c1, c2 = pad(c1), pad(c2)
+    return np.c_[c1, c2]
+
+
+def bench_02_commands(seed: int, duration_s: float = 3.0) -> np.ndarray:
+    rng = np.random.default_rng(seed + 1)
+    n = int(round(duration_s / BENCH_TS))
+    u = np.zeros((n, 4))
+    for j in range(4):
+        k = 0
+        while k < n:
+            hold = int(rng.integers(int(0.04 / BENCH_TS), int(0.16 / BENCH_TS)))
+            # A valve is closed half the time, else at a random level above cracking.
+            u[k:k + hold, j] = 0.0 if rng.random() < 0.5 else rng.uniform(1.8, 10.0)
+            k += hold
+    return u
+
+
+def step_01_commands() -> np.ndarray:
+    n = int(round(0.3 / BENCH_TS))
+    u = np.zeros((n, 4))
+    u[int(round(0.05 / BENCH_TS)):, 0] = 6.0
+    return u
+
+
+def _round_frame(run):  # noqa: ANN001, ANN202
+    # Round to the sensors' real resolution so the files stay small: 0.1 Pa, 0.1 mV, 0.1 µm.
+    df = run.data
+    for c in ("p1_Pa", "p2_Pa"):
+        df[c] = df[c].round(1)
+    for c in ("u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"):
+        df[c] = df[c].round(4)
+    if "x_m" in df:
+        df["x_m"] = df["x_m"].round(7)
+    df["time_s"] = np.arange(len(df)) * round(float(df["time_s"].iloc[1] - df["time_s"].iloc[0]), 12)
+    return run
+
+
+def generate_datasets(target: str | Path, seed: int = 2026, plant: PlantConfig | None = None) -> list[tuple[Path, int]]:
+    """Simulate and write the bundled runs into ``target``; returns (csv path, samples) per run."""
+    from pneuid.data import save_run
+    from pneuid.sim.controllers import SimpleCascade
+    from pneuid.trajectory import scan_trajectory
+
+    target = Path(target)
+    base = plant or PlantConfig()
+    bp = bench_plant(base)
+    written = []
+    runs = {
+        "bench_01": simulate_commands(bench_01_commands(seed), bp, blocked=True, p0_Pa=(base.p_ambient,) * 2, seed=seed),
+        "bench_02": simulate_commands(bench_02_commands(seed), bp, blocked=True, p0_Pa=(base.p_set,) * 2, seed=seed + 2),
+        "step_01": simulate_commands(step_01_commands(), bp, blocked=True, p0_Pa=(base.p_set,) * 2, seed=seed + 3),
+    }
+    traj = scan_trajectory(ts=base.timing.ts_s)
+    runs["free_01"] = simulate(SimpleCascade(), traj.to_frame(), base, seed=seed + 4, x0_m=float(traj.position[0]))
+    for name, res in runs.items():
+        run = _round_frame(res.to_run())
+        path = target / f"{name}.csv"
+        save_run(run, path)
+        written.append((path, len(run.data)))
+    return written

@@ -1,0 +1,81 @@
+"""What the simulator needs from a controller.
+
+A controller is a discrete-time system at the sample rate T_s. Each sample it reads the
+measurements y = (p1_m [Pa], p2_m [Pa], x_m [m]) and its exogenous inputs ``ext`` (references,
+excitation), and returns the four valve commands u = (u1_in, u1_out, u2_in, u2_out) [V] and a
+vector of logged signals. It is given to the simulator as one CasADi Function, so the whole closed
+loop is a single symbolic graph that ``mapaccum`` runs over all samples.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import casadi as ca
+import numpy as np
+
+from pneuid.config import PlantConfig
+
+MEASUREMENT_NAMES = ("p1_Pa", "p2_Pa", "x_m")
+
+
+class Controller(ABC):
+    """Base class of everything the simulator can close the loop with.
+
+    Subclasses set :attr:`ext_names` (the per-sample inputs they read, in order) and
+    :attr:`log_names` (the signals they log), and implement :meth:`step_function`,
+    :meth:`initial_state` and :meth:`parameters`.
+    """
+
+    ext_names: tuple[str, ...] = ()
+    log_names: tuple[str, ...] = ()
+
+    @property
+    def n_ext(self) -> int:
+        return len(self.ext_names)
+
+    @abstractmethod
+    def n_state(self, ts: float) -> int:
+        """Length of the controller's state vector at sample time ``ts``."""
+
+    @abstractmethod
+    def step_function(self, plant: PlantConfig) -> ca.Function:
+        """``step(xc, y[3], ext[n_ext], theta) -> (xc_next, u[4], log[n_log])``.
+
+        ``theta`` carries the numeric parameters (gains), so one compiled simulator serves every
+        controller of the same structure.
+        """
+
+    @abstractmethod
+    def parameters(self, plant: PlantConfig) -> np.ndarray:
+        """Numeric value of ``theta`` for :meth:`step_function`."""
+
+    @abstractmethod
+    def initial_state(self, plant: PlantConfig, y0: np.ndarray) -> np.ndarray:
+        """Controller state at the first sample, given the first measurement ``y0``."""
+
+    def structure_key(self, plant: PlantConfig) -> str:
+        """A string that changes whenever the compiled structure changes (names the Function)."""
+        return f"{type(self).__name__}_{self.n_state(plant.timing.ts_s)}"
+
+
+class CommandSequence(Controller):
+    """Open loop: the valve commands are the exogenous inputs (valve-bench runs)."""
+
+    ext_names = ("u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V")
+
+    def n_state(self, ts: float) -> int:
+        return 0
+
+    def step_function(self, plant: PlantConfig) -> ca.Function:
+        xc = ca.SX.sym("xc", 0)
+        y = ca.SX.sym("y", 3)
+        ext = ca.SX.sym("ext", 4)
+        theta = ca.SX.sym("theta", 0)
+        return ca.Function("open_loop", [xc, y, ext, theta], [xc, ext, ca.SX(0, 1)])
+
+    def parameters(self, plant: PlantConfig) -> np.ndarray:
+        return np.zeros(0)
+
+    def initial_state(self, plant: PlantConfig, y0: np.ndarray) -> np.ndarray:
+        return np.zeros(0)

@@ -1,0 +1,287 @@
+"""Fixed-step closed-loop simulation of the nonlinear plant.
+
+Per controller sample T_s the simulator (i) measures (sensor lag, bias, noise, encoder
+quantisation), (ii) runs the controller's discrete step, (iii) clips the commands to 0–10 V and
+pushes them into the valve-delay ring buffer, and (iv) integrates the plant with ``substeps`` RK4
+steps, applying each valve's command as it was τ_d earlier (resolved to one sub-step). All four
+stages are one CasADi Function, run over the samples with ``mapaccum`` and, when a C compiler is
+present, compiled to native code (:mod:`pneuid.sim.compile`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import pandas as pd
+
+from pneuid.config import VALVE_NAMES, PlantConfig
+from pneuid.models.plant import N_STATE, STATE_NAMES, Plant, build_plant
+from pneuid.sim.compile import compile_function
+from pneuid.sim.interface import MEASUREMENT_NAMES, CommandSequence, Controller
+
+U_MAX_V = 10.0
+"""Command range of the valves: 0 … U_MAX_V [V]."""
+
+CHUNK = 2000
+"""Samples per compiled ``mapaccum`` call; a longer run calls it repeatedly (and shows progress)."""
+
+COMMAND_COLUMNS = tuple(f"{n}_V" for n in VALVE_NAMES)
+TRUE_COLUMNS = ("true_p1_Pa", "true_p2_Pa", "true_xp_m", "true_vp_m_s", "true_xt_m", "true_vt_m_s")
+
+
+def delay_split(plant: PlantConfig) -> tuple[int, int]:
+    """Valve delay τ_d as (whole samples N, sub-steps frac): τ_d ≈ (N + frac/substeps)·T_s."""
+    n_sub = plant.timing.substeps
+    d = int(round(plant.timing.valve_delay_s / (plant.timing.ts_s / n_sub)))
+    return d // n_sub, d % n_sub
+
+
+def measure(plant: PlantConfig, xs: Any, noise: Any) -> Any:
+    """Sensor model: lagged pressure + bias + noise, quantised encoder on the table position."""
+    s = plant.sensors
+    q = s.encoder_resolution_m
+    p1 = xs[10] + s.pressure_bias_Pa[0] + noise[0]
+    p2 = xs[11] + s.pressure_bias_Pa[1] + noise[1]
+    x = q * ca.floor((xs[4] + noise[2]) / q + 0.5) if q > 0 else xs[4] + noise[2]
+    return ca.vertcat(p1, p2, x)
+
+
+def build_step(plant_model: Plant, controller: Controller) -> ca.Function:
+    """The closed loop over one sample as a CasADi Function.
+
+    ``step(z, ext, noise, theta) -> (z_next, out)`` with z = [plant state, delay buffer,
+    controller state] and out = [y (3), u (4), plant state at the sample (12), log].
+    """
+    cfg = plant_model.cfg
+    ts, n_sub = cfg.timing.ts_s, cfg.timing.substeps
+    n_full, frac = delay_split(cfg)
+    n_buf = n_full + 1
+    nxc = controller.n_state(ts)
+    ctrl = controller.step_function(cfg)
+    n_theta = ctrl.size1_in(3)
+
+    z = ca.MX.sym("z", N_STATE + 4 * n_buf + nxc)
+    ext = ca.MX.sym("ext", controller.n_ext)
+    noise = ca.MX.sym("noise", 3)
+    theta = ca.MX.sym("theta", n_theta)
+    xs = z[:N_STATE]
+    buf = ca.reshape(z[N_STATE:N_STATE + 4 * n_buf], 4, n_buf)
+    xc = z[N_STATE + 4 * n_buf:]
+
+    y = measure(cfg, xs, noise)
+    xc_next, u, log = ctrl(xc, y, ext, theta)
+    u = ca.fmin(ca.fmax(u, 0.0), U_MAX_V)
+    hist = ca.horzcat(buf, u)  # columns u[k-n_buf] … u[k]
+    newer, older = hist[:, -1 - n_full], hist[:, -2 - n_full]
+    x = xs
+    for j in range(n_sub):
+        x = plant_model.substep(x, newer if j >= frac else older)
+    z_next = ca.vertcat(x, ca.vec(hist[:, 1:]), xc_next)
+    out = ca.vertcat(y, u, xs, log)
+    return ca.Function("closed_loop_step", [z, ext, noise, theta], [z_next, out])
+
+
+_RUNS: dict[tuple[Plant, str, bool], tuple[ca.Function, bool]] = {}
+
+
+def _chunk_function(plant_model: Plant, controller_key: str, controller: Controller, compiled: bool) -> tuple[ca.Function, bool]:
+    # Keyed by the controller's structure, not the instance: its gains travel in theta.
+    key = (plant_model, controller_key, compiled)
+    if key not in _RUNS:
+        _RUNS[key] = _build_chunk_function(plant_model, controller_key, controller, compiled)
+    return _RUNS[key]
+
+
+def _build_chunk_function(plant_model: Plant, controller_key: str, controller: Controller, compiled: bool) -> tuple[ca.Function, bool]:
+    step = build_step(plant_model, controller)
+    acc = step.mapaccum("closed_loop_run", CHUNK)
+    # theta is the same at every sample: take it once and repeat it inside.
+    z = ca.MX.sym("z", step.size1_in(0))
+    ext = ca.MX.sym("ext", step.size1_in(1), CHUNK)
+    noise = ca.MX.sym("noise", 3, CHUNK)
+    theta = ca.MX.sym("theta", step.size1_in(3))
+    zs, outs = acc(z, ext, noise, ca.repmat(theta, 1, CHUNK))
+    name = f"pneuid_{controller_key}"
+    run = ca.Function(name, [z, ext, noise, theta], [zs[:, -1], outs])
+    return compile_function(run, compiled)
+
+
+@dataclass
+class SimResult:
+    """Time series of one simulated run (at the controller rate).
+
+    Attributes
+    ----------
+    frame : pandas.DataFrame
+        ``time_s``; the exogenous inputs; measured ``p1_Pa``, ``p2_Pa``, ``x_m``; the commands
+        ``u1_in_V`` … ``u2_out_V``; the true plant signals ``true_*``; the controller's logs.
+    plant : PlantConfig
+    blocked : bool
+    native : bool
+        Whether the compiled (native) simulator ran.
+    meta : dict
+    """
+
+    frame: pd.DataFrame
+    plant: PlantConfig
+    blocked: bool
+    native: bool
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def timepts(self) -> np.ndarray:
+        return self.frame["time_s"].to_numpy()
+
+    def to_frame(self) -> pd.DataFrame:
+        return self.frame.copy()
+
+    def to_run(self, decimate: int = 1) -> Any:
+        """The measured signals as a logged :class:`pneuid.data.Run` (the file contract of DESIGN §3)."""
+        from pneuid.data import Run, RunMeta
+
+        cols = ["time_s", *COMMAND_COLUMNS, "p1_Pa", "p2_Pa"] + ([] if self.blocked else ["x_m"])
+        df = self.frame[cols].iloc[::decimate].reset_index(drop=True)
+        g, c = self.plant.geometry, self.plant.conditions
+        meta = RunMeta(p_supply_Pa=self.plant.p_supply, p_ambient_Pa=self.plant.p_ambient,
+                       temperature_K=c.temperature_K, area_m2=g.area_m2, stroke_m=g.stroke_m,
+                       dead_volume_m3=g.dead_volume_m3,
+                       x_blocked_m=float(self.meta.get("x0_m", 0.0)) if self.blocked else None)
+        return Run(path=None, data=df, meta=meta)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the whole frame as CSV, atomically."""
+        from pneuid.io import atomic_open
+
+        with atomic_open(path) as fh:
+            self.frame.to_csv(fh, index=False, float_format="%.10g")
+        return Path(path)
+
+
+def simulate(
+    controller: Controller,
+    ext: np.ndarray | pd.DataFrame,
+    plant: PlantConfig | None = None,
+    *,
+    blocked: bool = False,
+    x0_m: float = 0.0,
+    p0_Pa: tuple[float, float] | None = None,
+    u0_V: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+    seed: int = 0,
+    noise: bool = True,
+    compiled: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> SimResult:
+    """Simulate the plant in closed loop with ``controller`` for ``len(ext)`` samples.
+
+    Parameters
+    ----------
+    controller : Controller
+        The discrete controller (or :class:`CommandSequence` for open-loop commands).
+    ext : array_like, shape (N, n_ext) or DataFrame with ``controller.ext_names`` columns
+        Exogenous inputs per sample k (time k·T_s).
+    plant : PlantConfig, optional
+        The simulation plant (defaults of DESIGN §4).
+    blocked : bool
+        Piston held at ``x0_m`` (valve-bench run).
+    x0_m : float
+        Initial piston and table position x(0) [m].
+    p0_Pa : (float, float), optional
+        Initial chamber pressures [Pa abs]; default P_set in both.
+    u0_V : 4 floats
+        Commands assumed before t = 0 (fill the delay buffer) [V].
+    seed : int
+        Seed of the sensor noise.
+    noise : bool
+        Sensor noise on (bias, lag and quantisation stay).
+    compiled : bool
+        Use the natively compiled simulator when a C compiler is present.
+    progress : callable(done, total), optional
+        Called after each chunk of samples.
+
+    Returns
+    -------
+    SimResult
+    """
+    cfg = plant or PlantConfig()
+    if isinstance(ext, pd.DataFrame):
+        missing = [c for c in controller.ext_names if c not in ext.columns]
+        if missing:
+            raise ValueError(f"exogenous inputs lack columns {missing}")
+        ext_frame = ext[list(controller.ext_names)]
+        ext_arr = ext_frame.to_numpy(dtype=float)
+    else:
+        ext_arr = np.asarray(ext, dtype=float).reshape(len(ext), -1) if len(ext) else np.zeros((0, controller.n_ext))
+    n = ext_arr.shape[0]
+    if n < 1 or ext_arr.shape[1] != controller.n_ext:
+        raise ValueError(f"ext must have shape (N >= 1, {controller.n_ext}), got {ext_arr.shape}")
+    if not np.all(np.isfinite(ext_arr)):
+        raise ValueError("ext contains NaN or infinite values")
+
+    model = build_plant(cfg, blocked)
+    ts = cfg.timing.ts_s
+    n_full, _ = delay_split(cfg)
+    p0 = p0_Pa if p0_Pa is not None else (cfg.p_set, cfg.p_set)
+    xs0 = model.initial_state(p0[0], p0[1], x0_m, u0_V)
+    buf0 = np.tile(np.asarray(u0_V, dtype=float), n_full + 1)
+    theta = controller.parameters(cfg)
+
+    rng = np.random.default_rng(seed)
+    s = cfg.sensors
+    nz = np.zeros((3, n))
+    if noise:
+        nz[0] = rng.normal(0.0, s.pressure_noise_Pa, n)
+        nz[1] = rng.normal(0.0, s.pressure_noise_Pa, n)
+        if s.encoder_noise_m > 0:
+            nz[2] = rng.normal(0.0, s.encoder_noise_m, n)
+    y0 = np.array([xs0[10] + s.pressure_bias_Pa[0] + nz[0, 0], xs0[11] + s.pressure_bias_Pa[1] + nz[1, 0], x0_m])
+    xc0 = np.asarray(controller.initial_state(cfg, y0), dtype=float).ravel()
+    z = np.concatenate([xs0, buf0, xc0])
+
+    run, native = _chunk_function(model, controller.structure_key(cfg), controller, compiled)
+    outs = []
+    for start in range(0, n, CHUNK):
+        stop = min(start + CHUNK, n)
+        e = np.zeros((controller.n_ext, CHUNK))
+        w = np.zeros((3, CHUNK))
+        e[:, : stop - start] = ext_arr[start:stop].T
+        w[:, : stop - start] = nz[:, start:stop]
+        if stop - start < CHUNK:  # pad with the last input; the padded samples are discarded
+            e[:, stop - start:] = e[:, [stop - start - 1]]
+        z_end, out = run(z, e, w, theta)
+        out = np.asarray(out)
+        if stop - start < CHUNK:
+            out = out[:, : stop - start]
+        else:
+            z = np.asarray(z_end).ravel()
+        outs.append(out)
+        if progress is not None:
+            progress(stop, n)
+    out = np.hstack(outs).T
+    if not np.all(np.isfinite(out)):
+        raise FloatingPointError("the simulation diverged (NaN or infinite values); check the plant and controller")
+
+    cols: dict[str, Any] = {"time_s": np.arange(n) * ts}
+    for i, name in enumerate(controller.ext_names):
+        if name not in COMMAND_COLUMNS:
+            cols[name] = ext_arr[:, i]
+    for i, name in enumerate(MEASUREMENT_NAMES):
+        cols[name] = out[:, i]
+    for i, name in enumerate(COMMAND_COLUMNS):
+        cols[name] = out[:, 3 + i]
+    idx = {nm: 7 + i for i, nm in enumerate(STATE_NAMES)}
+    for col, st in zip(TRUE_COLUMNS, ("P1", "P2", "xp", "vp", "xt", "vt")):
+        cols[col] = out[:, idx[st]]
+    for i, name in enumerate(controller.log_names):
+        cols[name] = out[:, 7 + N_STATE + i]
+    meta = {"seed": seed, "x0_m": x0_m, "p0_Pa": list(p0), "controller": type(controller).__name__}
+    return SimResult(pd.DataFrame(cols), cfg, blocked, native, meta)
+
+
+def simulate_commands(commands: np.ndarray, plant: PlantConfig | None = None, **kw: Any) -> SimResult:
+    """Open-loop run: ``commands`` is (N, 4) valve commands [V] in the order u1_in, u1_out, u2_in, u2_out."""
+    return simulate(CommandSequence(), commands, plant, **kw)
