@@ -71,29 +71,25 @@ def simulate_command(plant_path: str | None, out_dir: str | None, cycles: int, s
     from pneuid.config import load_plant
     from pneuid.io import write_json
     from pneuid.sim.controllers import SimpleCascade
-    from pneuid.sim.metrics import format_metrics, scan_metrics
-    from pneuid.sim.simulator import simulate
-    from pneuid.trajectory import scan_trajectory
+    from pneuid.sim.scan import run_scan
 
     plant = load_plant(plant_path)
-    traj = scan_trajectory(cycles=cycles, ts=plant.timing.ts_s)
     controller = SimpleCascade()
-    bar = Progress("simulate", traj.timepts.size)
+    bar = Progress("simulate", 1)
     try:
-        result = simulate(controller, traj.to_frame(), plant, seed=seed, compiled=not no_compile, progress=bar)
+        scan = run_scan(controller, plant, cycles=cycles, seed=seed, compiled=not no_compile, progress=bar)
     finally:
         bar.close()
-    metrics = scan_metrics(result, traj.constant_velocity_mask)
-    metrics["controller"] = "simple"
+    traj, metrics = scan.trajectory, dict(scan.metrics, controller="simple")
     click.echo(f"scan: {traj.duration:.2f} s, {traj.timepts.size} samples, controller: simple PI + lead cascade")
-    click.echo(format_metrics(metrics))
+    click.echo(scan.report())
     if out_dir:
         from pneuid.report.plots import plot_scan
 
         out = Path(out_dir)
-        result.save(out / "timeseries.csv")
+        scan.sim.save(out / "timeseries.csv")
         write_json(out / "scan_metrics.json", metrics)
-        plot_scan(result.frame, out / "scan.png", "scan, simple cascade")
+        plot_scan(scan.sim.frame, out / "scan.png", "scan, simple cascade")
         click.echo(f"wrote {out / 'timeseries.csv'}, {out / 'scan_metrics.json'}, {out / 'scan.png'}")
 
 

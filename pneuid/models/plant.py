@@ -50,14 +50,10 @@ def iso_flow(c: Any, b: Any, p_up: Any, p_down: Any, temperature: float, laminar
     """
     r = p_down / p_up
     rl = laminar_ratio
-
-    def phi_sub(rr: Any) -> Any:
-        z = (rr - b) / (1.0 - b)
-        return ops.sqrt(ops.fmax(1.0 - z * z, 0.0))
-
-    phi_l = phi_sub(rl)
-    phi_l = ops.where(rl <= b, 1.0, phi_l) if ops.name != "python" else (1.0 if rl <= b else phi_l)
-    phi = ops.where(r <= b, 1.0, ops.where(r <= rl, phi_sub(r), phi_l * (1.0 - r) / (1.0 - rl)))
+    # Branch-free: z is clipped to [0, z(rl)], and the factor (1 − r)/(1 − rl) only bites above rl,
+    # so one square root serves the choked, subsonic and laminar parts (b < rl always).
+    z = ops.fmax((ops.fmin(r, rl) - b) / (1.0 - b), 0.0)
+    phi = ops.sqrt(1.0 - z * z) * ops.fmin(1.0, (1.0 - r) / (1.0 - rl))
     return c * RHO_ANR * p_up * (T_ANR / temperature) ** 0.5 * phi
 
 

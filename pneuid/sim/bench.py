@@ -15,11 +15,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
-from pneuid.config import PlantConfig
+from pneuid.config import VALVE_NAMES, PlantConfig
+from pneuid.io import write_text
 from pneuid.sim.simulator import simulate, simulate_commands
 
 BENCH_TS = 2.0e-4
@@ -131,7 +133,59 @@ def generate_datasets(target: str | Path, seed: int = 2026, plant: PlantConfig |
     runs["free_01"] = simulate(SimpleCascade(), traj.to_frame(), base, seed=seed + 4, x0_m=float(traj.position[0]))
     for name, res in runs.items():
         run = _round_frame(res.to_run())
+        run = dataclasses.replace(run, meta=dataclasses.replace(run.meta, notes={
+            "generated_by": "pneuid datasets generate", "seed": seed, "run": name,
+            "plant": "pneuid default simulation plant (datasets/README.md lists its parameters)"}))
         path = target / f"{name}.csv"
-        save_run(run, path)
+        save_run(run, None, path)
         written.append((path, len(run.data)))
+    base.save(target / "true_plant.toml")
+    write_text(target / "README.md", datasets_readme(base, seed, written))
     return written
+
+
+def datasets_readme(cfg: PlantConfig, seed: int, written: list[tuple[Path, int]]) -> str:
+    """The text of ``datasets/README.md``: how each run was made and the true plant parameters."""
+    doc = (__doc__ or "").split("\n\n", 1)[1].strip()
+    lines = [
+        "# Bundled logged runs",
+        "",
+        "Made by `pneuid datasets generate` (seed %d) from pneuid's simulation plant; regenerate them with the" % seed,
+        "same command, the result is identical. Each run is a CSV with a TOML sidecar (the contract of",
+        "DESIGN §3: SI units, absolute pressures, uniform sampling). The plant that made them is",
+        "`true_plant.toml` (load it with `pneuid.config.load_plant`): later tests check recovered parameters",
+        "against it.",
+        "",
+        doc,
+        "",
+        "| file | samples | size |",
+        "|---|---|---|",
+    ]
+    for path, n in written:
+        lines.append(f"| `{path.name}` | {n} | {path.stat().st_size / 1e6:.2f} MB |")
+    g, c, t, s = cfg.geometry, cfg.conditions, cfg.timing, cfg.sensors
+    lines += [
+        "",
+        "## True plant parameters",
+        "",
+        f"- supply P_s = {cfg.p_supply:.0f} Pa abs, ambient {cfg.p_ambient:.0f} Pa, P_set = {cfg.p_set:.0f} Pa abs "
+        f"(the paper's values read as {c.paper_pressures_are}), T = {c.temperature_K} K, polytropic index n = {c.polytropic_n}",
+        f"- piston area A = {g.area_m2:.4e} m² (bore {g.bore_m * 1e3:.0f} mm, through rod {g.rod_m * 1e3:.0f} mm), "
+        f"stroke {g.stroke_m * 1e3:.0f} mm, dead volume V0 = {g.dead_volume_m3:.1e} m³, M = {g.mass_kg} kg",
+        f"- valve pure delay τ_d = {t.valve_delay_s * 1e3:.1f} ms; delay + mean lag = {cfg.total_delay_s * 1e3:.2f} ms",
+        f"- pressure sensors: noise {s.pressure_noise_Pa:.0f} Pa rms, bias {s.pressure_bias_Pa[0]:+.0f} / "
+        f"{s.pressure_bias_Pa[1]:+.0f} Pa, lag {s.pressure_lag_s * 1e3:.1f} ms; encoder {s.encoder_resolution_m * 1e6:.1f} µm",
+        "",
+        "| valve | C_max [m³/(s·Pa)] | u_crack [V] | u_sat [V] | progressivity κ | b = b0 − b1·s | lag [ms] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, v in zip(VALVE_NAMES, cfg.valves):
+        lines.append(f"| {name} | {v.c_max_m3_s_Pa:.3e} | {v.u_crack_V:.2f} | {v.u_sat_V:.2f} | {v.progressivity:.2f} | "
+                     f"{v.b0:.2f} − {v.b1:.2f}·s | {v.lag_s * 1e3:.2f} |")
+    lines += [
+        "",
+        "Flow law (ISO 6358): ṁ = C_max·s·ρ0·P_up·√(T0/T)·Φ(P_down/P_up; b), opening s = (1 − κ)λ + κλ² with",
+        "λ = clip((u − u_crack)/(u_sat − u_crack), 0, 1). `pneuid.models.plant.true_valve_flow` evaluates it.",
+        "",
+    ]
+    return "\n".join(lines)

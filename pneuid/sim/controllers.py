@@ -44,12 +44,12 @@ class SimpleCascade(Controller):
         Add M·a_ref to the force command.
     """
 
-    kp_x: float = 800.0
-    ki_x: float = 1500.0
-    lead_hz: float = 2.0
+    kp_x: float = 3000.0
+    ki_x: float = 6000.0
+    lead_hz: float = 4.0
     lead_ratio: float = 8.0
-    kp_p: float = 5.0e-5
-    ki_p: float = 3.0e-4
+    kp_p: float = 1.2e-4
+    ki_p: float = 1.0e-3
     u_bias_V: float = 1.5
     feedforward: bool = True
 

@@ -27,8 +27,8 @@ from pneuid.sim.interface import MEASUREMENT_NAMES, CommandSequence, Controller
 U_MAX_V = 10.0
 """Command range of the valves: 0 … U_MAX_V [V]."""
 
-CHUNK = 2000
-"""Samples per compiled ``mapaccum`` call; a longer run calls it repeatedly (and shows progress)."""
+CHUNK = 250
+"""Samples per compiled ``mapaccum`` call (a run calls it repeatedly and shows progress; small chunks stay in cache and waste little padding)."""
 
 COMMAND_COLUMNS = tuple(f"{n}_V" for n in VALVE_NAMES)
 TRUE_COLUMNS = ("true_p1_Pa", "true_p2_Pa", "true_xp_m", "true_vp_m_s", "true_xt_m", "true_vt_m_s")

@@ -1,12 +1,51 @@
-"""Tracking metrics of a simulated scan (Table III of the paper)."""
+"""The scan experiment of Fig. 14 / Table III: run it on the simulator and measure the tracking errors."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from pneuid.sim.simulator import SimResult
+from pneuid.config import PlantConfig
+from pneuid.sim.interface import Controller
+from pneuid.sim.simulator import SimResult, simulate
+from pneuid.trajectory import Trajectory, scan_trajectory
+
+
+@dataclass
+class ScanResult:
+    """A simulated scan: the run, its trajectory and the Table III metrics."""
+
+    sim: SimResult
+    trajectory: Trajectory
+    metrics: dict[str, Any]
+
+    def report(self) -> str:
+        return format_metrics(self.metrics)
+
+
+def run_scan(controller: Controller, plant: PlantConfig | None = None, *, trajectory: Trajectory | None = None,
+             cycles: int = 1, seed: int = 0, compiled: bool = True,
+             progress: Callable[[int, int], None] | None = None) -> ScanResult:
+    """Simulate the scan of DESIGN §7 (or ``trajectory``) with ``controller`` from rest at its start.
+
+    Parameters
+    ----------
+    controller : Controller
+        Reads the trajectory columns ``x_ref_m, v_ref_m_s, a_ref_m_s2, j_ref_m_s3``.
+    plant : PlantConfig, optional
+    trajectory : Trajectory, optional
+        Default: :func:`pneuid.trajectory.scan_trajectory` at the plant's sample time.
+    cycles, seed, compiled, progress
+        As in :func:`pneuid.sim.simulator.simulate`.
+    """
+    cfg = plant or PlantConfig()
+    traj = trajectory or scan_trajectory(cycles=cycles, ts=cfg.timing.ts_s)
+    sim = simulate(controller, traj.to_frame(), cfg, x0_m=float(traj.position[0]), seed=seed,
+                   compiled=compiled, progress=progress)
+    return ScanResult(sim, traj, scan_metrics(sim, traj.constant_velocity_mask))
 
 
 def scan_metrics(result: SimResult, constant_velocity: np.ndarray | None = None) -> dict[str, Any]:

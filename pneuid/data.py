@@ -1,0 +1,737 @@
+"""Logged runs: the CSV + TOML sidecar contract (DESIGN §3), its loader, validator and writer.
+
+A run is ``<stem>.csv`` (header row, SI columns, uniform sampling) plus ``<stem>.toml`` (test conditions
+and geometry). :func:`load_run` reads and checks both and rejects any broken file with one
+:class:`~pneuid.errors.InputError` line naming the file, the row/column/key and the problem;
+:func:`save_run` writes both files atomically so that ``load_run(save_run(run, meta, path))`` gives the
+same numbers bit for bit.
+
+All quantities are SI; pressures are absolute Pa.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pneuid.errors import InputError
+from pneuid.io import atomic_open, read_toml
+
+__all__ = [
+    "COMMAND_COLUMNS",
+    "CSV_COLUMNS",
+    "OPTIONAL_COLUMNS",
+    "PRESSURE_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "Run",
+    "RunMeta",
+    "load_run",
+    "run_paths",
+    "save_run",
+    "validate_frame",
+]
+
+#: Valve command columns, V: supply- and exhaust-side valve of chamber 1 and 2.
+COMMAND_COLUMNS: tuple[str, ...] = ("u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V")
+#: Chamber pressure columns, absolute Pa.
+PRESSURE_COLUMNS: tuple[str, ...] = ("p1_Pa", "p2_Pa")
+#: Columns every run must have, in the order they are stored.
+REQUIRED_COLUMNS: tuple[str, ...] = ("time_s", *COMMAND_COLUMNS, *PRESSURE_COLUMNS)
+#: Optional columns (a run without ``x_m`` is a blocked-piston run).
+OPTIONAL_COLUMNS: tuple[str, ...] = ("x_m",)
+#: Every column the contract allows, in storage order.
+CSV_COLUMNS: tuple[str, ...] = (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS)
+
+# Plausibility limits (see DESIGN §3).
+COMMAND_RANGE_V: tuple[float, float] = (-1.0, 12.0)
+"""Commands outside this range (V) are rejected as a unit or channel mix-up."""
+GAUGE_FRACTION = 0.5
+"""A pressure below this fraction of ambient is taken for gauge pressure."""
+SUPPLY_FACTOR = 1.5
+"""A pressure above this multiple of the supply pressure is implausible."""
+BAR_LIMIT_PA = 50.0
+"""A pressure column whose values all stay below this (Pa) is taken for bar (or MPa)."""
+STROKE_MARGIN = 0.01
+"""Relative margin on ±stroke/2 for the measured position."""
+TIME_STEP_RTOL = 1e-6
+"""Relative tolerance on the uniform time step."""
+
+_TABLES: dict[str, tuple[str, ...]] = {
+    "conditions": ("p_supply_Pa", "p_ambient_Pa", "temperature_K"),
+    "geometry": ("area_m2", "stroke_m", "dead_volume_m3"),
+}
+_OPTIONAL_KEYS: dict[str, tuple[str, ...]] = {"conditions": (), "geometry": ("x_blocked_m",)}
+
+
+# --------------------------------------------------------------------------------------------------
+# metadata
+# --------------------------------------------------------------------------------------------------
+def _meta_problems(values: Mapping[str, float | None]) -> list[tuple[str, str]]:
+    """Physical consistency of sidecar values: a list of ``(field, problem)``, empty when all is well."""
+    out: list[tuple[str, str]] = []
+    where = {k: f"[{t}].{k}" for t, keys in _TABLES.items() for k in keys}
+    where["x_blocked_m"] = "[geometry].x_blocked_m"
+    for key in ("p_supply_Pa", "p_ambient_Pa", "temperature_K", "area_m2", "stroke_m", "dead_volume_m3"):
+        v = values[key]
+        assert v is not None
+        if not v > 0:
+            out.append((where[key], f"must be > 0, got {v:g}"))
+    if out:
+        return out
+    pa, ps = values["p_ambient_Pa"], values["p_supply_Pa"]
+    assert pa is not None and ps is not None
+    if pa < BAR_LIMIT_PA:
+        out.append((where["p_ambient_Pa"], f"{pa:g} looks like bar; the contract wants absolute Pa"))
+    elif pa < 1000.0:
+        out.append((where["p_ambient_Pa"], f"{pa:g} looks like kPa; the contract wants absolute Pa"))
+    temp = values["temperature_K"]
+    assert temp is not None
+    if temp < 150.0:
+        out.append((where["temperature_K"], f"{temp:g} K looks like degrees Celsius; the contract wants kelvin"))
+    if not out and ps <= pa:
+        out.append(
+            (
+                where["p_supply_Pa"],
+                f"p_supply_Pa ({ps:g} Pa) must exceed p_ambient_Pa ({pa:g} Pa): contradictory sidecar "
+                "(gauge supply pressure or wrong unit?)",
+            )
+        )
+    xb, stroke = values.get("x_blocked_m"), values["stroke_m"]
+    assert stroke is not None
+    if xb is not None and abs(xb) > stroke / 2:
+        out.append((where["x_blocked_m"], f"{xb:g} m lies outside the stroke ±{stroke / 2:g} m"))
+    return out
+
+
+def _as_float(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"must be a number, got {type(value).__name__} {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class RunMeta:
+    """Conditions and geometry of one logged run (the TOML sidecar).
+
+    Parameters
+    ----------
+    p_supply_Pa : float
+        Supply pressure, absolute Pa.
+    p_ambient_Pa : float
+        Ambient (exhaust) pressure, absolute Pa.
+    temperature_K : float
+        Supply air temperature, K.
+    area_m2 : float
+        Piston area A, m².
+    stroke_m : float
+        Full stroke L, m; the position x runs over [-L/2, L/2].
+    dead_volume_m3 : float
+        Dead volume V0 of each chamber at its end of stroke, m³.
+    x_blocked_m : float or None
+        Position of a blocked piston, m; ``None`` for a free-piston run (one with an ``x_m`` column).
+    notes : dict
+        Free-form extra information, written to and read from an optional ``[notes]`` table. It must
+        hold only values TOML can store. (The dict makes instances unhashable.)
+
+    Raises
+    ------
+    ValueError
+        If a value is not a finite number, geometry is not positive, the supply pressure does not exceed
+        ambient, a pressure looks like bar/kPa, the temperature looks like °C, or ``|x_blocked_m|``
+        exceeds half the stroke.
+    """
+
+    p_supply_Pa: float
+    p_ambient_Pa: float
+    temperature_K: float
+    area_m2: float
+    stroke_m: float
+    dead_volume_m3: float
+    x_blocked_m: float | None = None
+    notes: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        values: dict[str, float | None] = {}
+        for f in dataclasses.fields(self):
+            if f.name == "notes":
+                continue
+            raw = getattr(self, f.name)
+            if raw is None and f.name == "x_blocked_m":
+                values[f.name] = None
+                continue
+            try:
+                v = _as_float(raw)
+            except TypeError as exc:
+                raise ValueError(f"{f.name}: {exc}") from None
+            if not math.isfinite(v):
+                raise ValueError(f"{f.name}: must be finite, got {v!r}")
+            values[f.name] = v
+            object.__setattr__(self, f.name, v)
+        problems = _meta_problems(values)
+        if problems:
+            where, what = problems[0]
+            raise ValueError(f"{where}: {what}")
+        if not isinstance(self.notes, Mapping):
+            raise ValueError(f"notes: must be a dict, got {type(self.notes).__name__}")
+        object.__setattr__(self, "notes", dict(self.notes))
+
+    # -- geometry helpers ------------------------------------------------------------------------
+    def volumes(self, x: float | np.ndarray) -> tuple[Any, Any]:
+        """Chamber volumes at piston position ``x``.
+
+        Parameters
+        ----------
+        x : float or array_like
+            Piston position, m (0 at mid stroke).
+
+        Returns
+        -------
+        V1, V2 : float or ndarray
+            ``V1 = V0 + A (L/2 + x)`` and ``V2 = V0 + A (L/2 − x)``, m³.
+        """
+        x = np.asarray(x, dtype=float) if not np.isscalar(x) else float(x)
+        half = self.stroke_m / 2
+        return (
+            self.dead_volume_m3 + self.area_m2 * (half + x),
+            self.dead_volume_m3 + self.area_m2 * (half - x),
+        )
+
+    def volume_rates(self, v: float | np.ndarray) -> tuple[Any, Any]:
+        """Rates of change of the chamber volumes at piston velocity ``v``.
+
+        Parameters
+        ----------
+        v : float or array_like
+            Piston velocity, m/s.
+
+        Returns
+        -------
+        dV1, dV2 : float or ndarray
+            ``dV1 = A v`` and ``dV2 = −A v``, m³/s.
+        """
+        v = np.asarray(v, dtype=float) if not np.isscalar(v) else float(v)
+        return self.area_m2 * v, -self.area_m2 * v
+
+    # -- (de)serialisation -----------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """The sidecar as nested tables (``conditions``, ``geometry``, and ``notes`` when not empty)."""
+        geometry: dict[str, Any] = {k: getattr(self, k) for k in _TABLES["geometry"]}
+        if self.x_blocked_m is not None:
+            geometry["x_blocked_m"] = self.x_blocked_m
+        out: dict[str, Any] = {
+            "conditions": {k: getattr(self, k) for k in _TABLES["conditions"]},
+            "geometry": geometry,
+        }
+        if self.notes:
+            out["notes"] = dict(self.notes)
+        return out
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, Any], source: str | Path = "<sidecar>") -> RunMeta:
+        """Check a parsed sidecar and build a :class:`RunMeta`.
+
+        Parameters
+        ----------
+        raw : mapping
+            Parsed TOML: tables ``conditions`` and ``geometry``, optional table ``notes``.
+        source : str or Path
+            File named in error messages.
+
+        Raises
+        ------
+        InputError
+            Missing, unknown or mistyped table or key, or physically inconsistent values; the field is
+            given as ``[table].key``.
+        """
+        for name, value in raw.items():
+            if name not in (*_TABLES, "notes"):
+                what = "unknown table" if isinstance(value, Mapping) else "unknown top-level key"
+                raise InputError(source, f"[{name}]" if isinstance(value, Mapping) else name,
+                                 f"{what} (expected [conditions], [geometry] and optionally [notes])")
+        values: dict[str, float | None] = {}
+        for table, keys in _TABLES.items():
+            if table not in raw:
+                raise InputError(source, f"[{table}]", f"missing table (needs keys {', '.join(keys)})")
+            tab = raw[table]
+            if not isinstance(tab, Mapping):
+                raise InputError(source, f"[{table}]", f"must be a table, got {type(tab).__name__}")
+            allowed = (*keys, *_OPTIONAL_KEYS[table])
+            unknown = [k for k in tab if k not in allowed]
+            for key in keys:
+                if key not in tab:
+                    hint = f" (found unknown key {', '.join(map(repr, unknown))}: misspelt?)" if unknown else ""
+                    raise InputError(source, f"[{table}].{key}", f"missing key{hint}")
+            if unknown:
+                raise InputError(source, f"[{table}].{unknown[0]}",
+                                 f"unknown key (allowed: {', '.join(allowed)}; put extra information in [notes])")
+            for key in allowed:
+                if key not in tab:
+                    values[key] = None
+                    continue
+                try:
+                    v = _as_float(tab[key])
+                except TypeError as exc:
+                    raise InputError(source, f"[{table}].{key}", str(exc)) from None
+                if not math.isfinite(v):
+                    raise InputError(source, f"[{table}].{key}", f"must be finite, got {v!r}")
+                values[key] = v
+        problems = _meta_problems(values)
+        if problems:
+            raise InputError(source, *problems[0])
+        notes = raw.get("notes", {})
+        if not isinstance(notes, Mapping):
+            raise InputError(source, "[notes]", f"must be a table, got {type(notes).__name__}")
+        return cls(notes=dict(notes), **values)  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------------------------------
+# runs
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class Run:
+    """One logged run: samples plus conditions.
+
+    Parameters
+    ----------
+    path : Path or None
+        The CSV file it was read from (``None`` for a run built in memory).
+    data : pandas.DataFrame
+        Exactly the contract columns (``time_s``, ``u1_in_V``, ``u1_out_V``, ``u2_in_V``, ``u2_out_V``,
+        ``p1_Pa``, ``p2_Pa`` and optionally ``x_m``), float64, in that order. SI units, absolute Pa.
+    meta : RunMeta
+        Conditions and geometry. For a blocked run whose ``meta.x_blocked_m`` is ``None`` the piston is
+        taken to be at x = 0 (DESIGN §3) and ``meta`` is replaced by a copy with ``x_blocked_m = 0.0``.
+
+    Notes
+    -----
+    Construction checks only the column set and the blocked/free consistency; use
+    :func:`validate_frame` (which :func:`load_run` and :func:`save_run` apply) for the full contract.
+    """
+
+    path: Path | None
+    data: pd.DataFrame
+    meta: RunMeta
+
+    def __post_init__(self) -> None:
+        if self.path is not None:
+            self.path = Path(self.path)
+        cols = list(self.data.columns)
+        missing = [c for c in REQUIRED_COLUMNS if c not in cols]
+        unknown = [c for c in cols if c not in CSV_COLUMNS]
+        if missing or unknown or len(set(cols)) != len(cols):
+            raise ValueError(f"Run.data columns must be {', '.join(REQUIRED_COLUMNS)} [+ x_m]; "
+                             f"missing {missing}, unknown {unknown}")
+        order = [c for c in CSV_COLUMNS if c in cols]
+        if cols != order:
+            self.data = self.data[order]
+        if "x_m" in cols and self.meta.x_blocked_m is not None:
+            raise ValueError("a run with an x_m column is a free-piston run: meta.x_blocked_m must be None")
+        if "x_m" not in cols and self.meta.x_blocked_m is None:
+            self.meta = dataclasses.replace(self.meta, x_blocked_m=0.0)
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """Sample times, s."""
+        return self.data["time_s"].to_numpy()
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples."""
+        return len(self.data)
+
+    @property
+    def dt(self) -> float:
+        """The uniform sampling step, s (span divided by the number of steps)."""
+        t = self.time_s
+        return float((t[-1] - t[0]) / (len(t) - 1))
+
+    @property
+    def blocked(self) -> bool:
+        """True for a blocked-piston run (no ``x_m`` column)."""
+        return "x_m" not in self.data.columns
+
+    def position(self) -> np.ndarray:
+        """Piston position at every sample, m: ``x_m``, or the constant ``meta.x_blocked_m``."""
+        if self.blocked:
+            return np.full(self.n_samples, float(self.meta.x_blocked_m or 0.0))
+        return self.data["x_m"].to_numpy(dtype=float, copy=True)
+
+    def to_frame(self) -> pd.DataFrame:
+        """A copy of the samples with the contract columns (what :func:`save_run` writes)."""
+        return self.data.copy()
+
+
+# --------------------------------------------------------------------------------------------------
+# validation
+# --------------------------------------------------------------------------------------------------
+def _cell(row: int, col: str, lines: Sequence[int] | None) -> str:
+    """Field text for a cell; ``row`` is the 0-based data row."""
+    line = lines[row] if lines is not None else row + 2
+    return f"row {row + 1} (line {line}), column {col}"
+
+
+def _check_numbers(
+    arrays: Mapping[str, np.ndarray], meta: RunMeta, source: str | Path, lines: Sequence[int] | None
+) -> None:
+    """Contract checks on finite numeric columns (time, pressures, commands, position)."""
+    n = len(arrays["time_s"])
+    if n < 2:
+        raise InputError(source, "data rows", f"{n} data row(s); a run needs at least 2")
+
+    t = arrays["time_s"]
+    step = np.diff(t)
+    bad = np.flatnonzero(step <= 0)
+    if bad.size:
+        r = int(bad[0]) + 1
+        raise InputError(source, _cell(r, "time_s", lines),
+                         f"time not strictly increasing ({float(t[r])!r} s after {float(t[r - 1])!r} s)")
+    expected = float(np.median(step))
+    bad = np.flatnonzero(np.abs(step - expected) > TIME_STEP_RTOL * expected)
+    if bad.size:
+        r = int(bad[0]) + 1
+        raise InputError(source, _cell(r, "time_s", lines),
+                         f"non-uniform time step: found {step[r - 1]:.9g} s, expected {expected:.9g} s "
+                         f"(tolerance {TIME_STEP_RTOL:g} relative)")
+
+    pa, ps = meta.p_ambient_Pa, meta.p_supply_Pa
+    for col in PRESSURE_COLUMNS:
+        p = arrays[col]
+        amax = float(np.max(np.abs(p)))
+        if amax < BAR_LIMIT_PA:
+            raise InputError(source, f"column {col}",
+                             f"all values below {BAR_LIMIT_PA:g} (max {amax:g}) while p_ambient_Pa is {pa:g}: "
+                             "looks like bar (or MPa); the contract wants absolute Pa")
+        if p.min() < GAUGE_FRACTION * pa and p.min() >= GAUGE_FRACTION * pa / 1000 \
+                and p.max() <= SUPPLY_FACTOR * ps / 1000:
+            raise InputError(source, f"column {col}",
+                             f"values {p.min():g}..{p.max():g} while p_ambient_Pa is {pa:g}: "
+                             "looks like kPa; the contract wants absolute Pa")
+        bad = np.flatnonzero((p < GAUGE_FRACTION * pa) | (p > SUPPLY_FACTOR * ps))
+        if bad.size:
+            r = int(bad[0])
+            v = float(p[r])
+            if v <= 0:
+                what = (f"pressure {v:g} Pa is not positive (absolute pressure must be > 0): "
+                        "looks like gauge pressure")
+            elif v < GAUGE_FRACTION * pa:
+                what = (f"pressure {v:g} Pa is below {GAUGE_FRACTION:g} x ambient ({pa:g} Pa): "
+                        "looks like gauge pressure; the contract wants absolute Pa")
+            else:
+                what = (f"pressure {v:g} Pa is above {SUPPLY_FACTOR:g} x p_supply_Pa ({ps:g} Pa): "
+                        "implausible (check the unit or [conditions].p_supply_Pa)")
+            raise InputError(source, _cell(r, col, lines), what)
+
+    lo, hi = COMMAND_RANGE_V
+    for col in COMMAND_COLUMNS:
+        u = arrays[col]
+        bad = np.flatnonzero((u < lo) | (u > hi))
+        if bad.size:
+            r = int(bad[0])
+            raise InputError(source, _cell(r, col, lines),
+                             f"command {u[r]:g} V outside the sane range [{lo:g}, {hi:g}] V (check the unit)")
+
+    if "x_m" in arrays:
+        x = arrays["x_m"]
+        half = meta.stroke_m / 2
+        bad = np.flatnonzero(np.abs(x) > half * (1 + STROKE_MARGIN))
+        if bad.size:
+            r = int(bad[0])
+            raise InputError(source, _cell(r, "x_m", lines),
+                             f"position {x[r]:g} m outside the stroke ±{half:g} m "
+                             f"(+{STROKE_MARGIN:.0%} margin; metres expected)")
+
+
+def _check_columns(cols: Sequence[str], source: str | Path) -> None:
+    seen: set[str] = set()
+    for c in cols:
+        if c in seen:
+            raise InputError(source, f"column {c}", f"appears {list(cols).count(c)} times in the header")
+        seen.add(c)
+    missing = [c for c in REQUIRED_COLUMNS if c not in cols]
+    unknown = [c for c in cols if c not in CSV_COLUMNS]
+    allowed = f"allowed: {', '.join(REQUIRED_COLUMNS)} and optionally {', '.join(OPTIONAL_COLUMNS)}"
+    if missing:
+        hint = f"; unknown column(s) present: {', '.join(map(repr, unknown))}" if unknown else ""
+        raise InputError(source, f"column{'s' if len(missing) > 1 else ''} {', '.join(missing)}",
+                         f"missing required column{'s' if len(missing) > 1 else ''}{hint}")
+    if unknown:
+        raise InputError(source, f"column{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}",
+                         f"unknown column{'s' if len(unknown) > 1 else ''} ({allowed})")
+
+
+def _check_blocked(cols: Sequence[str], meta: RunMeta, sidecar: str | Path) -> RunMeta:
+    if "x_m" in cols and meta.x_blocked_m is not None:
+        raise InputError(sidecar, "[geometry].x_blocked_m",
+                         "given, but the CSV has an x_m column (a free-piston run): contradictory; drop one")
+    if "x_m" not in cols and meta.x_blocked_m is None:
+        return dataclasses.replace(meta, x_blocked_m=0.0)
+    return meta
+
+
+def validate_frame(data: pd.DataFrame, meta: RunMeta, source: str | Path = "<frame>") -> pd.DataFrame:
+    """Check an in-memory frame against the run contract.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Contract columns (any order), numeric.
+    meta : RunMeta
+        Conditions and geometry the samples are checked against.
+    source : str or Path
+        Name used in error messages.
+
+    Returns
+    -------
+    pandas.DataFrame
+        A float64 copy in storage column order with a fresh ``RangeIndex``.
+
+    Raises
+    ------
+    InputError
+        On the first broken rule (same rules and messages as :func:`load_run`; rows are 1-based data
+        rows, "line" the line they would have in the CSV).
+    """
+    cols = [str(c) for c in data.columns]
+    _check_columns(cols, source)
+    if "x_m" in cols and meta.x_blocked_m is not None:
+        raise InputError(source, "x_m", "a free-piston run (x_m column) must have meta.x_blocked_m = None")
+    arrays: dict[str, np.ndarray] = {}
+    first: tuple[int, int, str] | None = None
+    for j, c in enumerate(col for col in CSV_COLUMNS if col in cols):
+        try:
+            a = np.asarray(data[c].to_numpy(), dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(source, f"column {c}", "not numeric") from None
+        arrays[c] = a
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size and (first is None or (int(bad[0]), j) < first[:2]):
+            first = (int(bad[0]), j, c)
+    if first is not None:
+        r, _, c = first
+        v = arrays[c][r]
+        raise InputError(source, _cell(r, c, None), "NaN value" if np.isnan(v) else f"infinite value ({v!r})")
+    _check_numbers(arrays, meta, source, None)
+    return pd.DataFrame({c: arrays[c] for c in CSV_COLUMNS if c in arrays})
+
+
+# --------------------------------------------------------------------------------------------------
+# files
+# --------------------------------------------------------------------------------------------------
+def run_paths(path: str | Path) -> tuple[Path, Path]:
+    """The CSV and sidecar paths of a run given as its CSV, its TOML or its stem.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``bench_01.csv``, ``bench_01.toml`` or ``bench_01``.
+
+    Returns
+    -------
+    csv_path, toml_path : Path
+    """
+    p = Path(path)
+    if p.suffix.lower() == ".csv":
+        csv_path = p
+    elif p.suffix.lower() == ".toml":
+        csv_path = p.with_suffix(".csv")
+    else:
+        csv_path = p.with_name(p.name + ".csv")
+    return csv_path, csv_path.with_suffix(".toml")
+
+
+def _read_csv_cells(csv_path: Path) -> tuple[list[str], list[list[str]], list[int]]:
+    """Header, rows of raw cell strings and the file line of each row."""
+    try:
+        with csv_path.open(newline="", encoding="utf-8-sig") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            rows: list[list[str]] = []
+            lines: list[int] = []
+            for rec in reader:
+                rows.append(rec)
+                lines.append(reader.line_num)
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(csv_path, None, f"unreadable CSV ({exc})") from None
+    if header is None or not any(h.strip() for h in header):
+        raise InputError(csv_path, None, "unreadable CSV (empty file, no header row)")
+    while rows and not rows[-1]:  # trailing blank lines
+        rows.pop()
+        lines.pop()
+    header = [h.strip() for h in header]
+    for i, rec in enumerate(rows):
+        if len(rec) != len(header):
+            what = "blank line inside the data" if not rec else \
+                f"unreadable CSV row: {len(rec)} fields, the header has {len(header)}"
+            raise InputError(csv_path, f"row {i + 1} (line {lines[i]})", what)
+    return header, rows, lines
+
+
+def _parse_cells(cells: list[str]) -> tuple[np.ndarray | None, int, str]:
+    """Parse a column of strings exactly; ``(array, -1, "")`` or ``(None, bad_row, problem)``."""
+    try:
+        a = np.array([float(s) for s in cells], dtype=np.float64)
+    except ValueError:
+        a = None
+    if a is not None:
+        bad = np.flatnonzero(~np.isfinite(a))
+        if not bad.size:
+            return a, -1, ""
+    for i, s in enumerate(cells):
+        text = s.strip()
+        if not text:
+            return None, i, "empty cell (every sample needs a value)"
+        try:
+            v = float(text)
+        except ValueError:
+            return None, i, f"not a number: {s!r}"
+        if math.isnan(v):
+            return None, i, f"NaN value ({s!r}); every sample needs a finite value"
+        if math.isinf(v):
+            return None, i, f"infinite value ({s!r})"
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def load_run(path: str | Path) -> Run:
+    """Read and validate a logged run.
+
+    Parameters
+    ----------
+    path : str or Path
+        The run's CSV (``bench_01.csv``), its sidecar (``bench_01.toml``) or its stem (``bench_01``).
+
+    Returns
+    -------
+    Run
+        ``data`` holds exactly the contract columns as float64 (parsed exactly from the text), ``meta``
+        the sidecar; a blocked run without ``x_blocked_m`` gets ``x_blocked_m = 0.0``.
+
+    Raises
+    ------
+    InputError
+        One clear line for the first broken rule: missing CSV or sidecar, unreadable CSV, missing,
+        duplicated or unknown column, empty/NaN/non-numeric cell, fewer than 2 rows, time not strictly
+        increasing or not uniform (tolerance 1e-6 of the step), pressures not positive or looking like
+        gauge pressure, bar or kPa, or above 1.5 x supply, commands outside [-1, 12] V, position outside
+        the stroke (+1 %), missing/unknown/mistyped sidecar table or key, non-positive geometry,
+        supply not above ambient, ``x_blocked_m`` contradicting an ``x_m`` column or the stroke.
+    """
+    csv_path, toml_path = run_paths(path)
+    if not csv_path.is_file():
+        raise InputError(csv_path, None, "file not found" if not csv_path.exists() else "not a file")
+    if not toml_path.is_file():
+        raise InputError(toml_path, None, "sidecar file not found (every run needs a .toml of the same stem)")
+    meta = RunMeta.from_dict(read_toml(toml_path), source=toml_path)
+
+    header, rows, lines = _read_csv_cells(csv_path)
+    _check_columns(header, csv_path)
+    meta = _check_blocked(header, meta, toml_path)
+    if len(rows) < 2:
+        raise InputError(csv_path, "data rows", f"{len(rows)} data row(s); a run needs at least 2")
+
+    arrays: dict[str, np.ndarray] = {}
+    first: tuple[int, int, str, str] | None = None
+    for j, name in enumerate(header):
+        a, r, problem = _parse_cells([rec[j] for rec in rows])
+        if a is None:
+            if first is None or (r, j) < first[:2]:
+                first = (r, j, name, problem)
+        else:
+            arrays[name] = a
+    if first is not None:
+        r, _, name, problem = first
+        raise InputError(csv_path, _cell(r, name, lines), problem)
+    _check_numbers(arrays, meta, csv_path, lines)
+    data = pd.DataFrame({c: arrays[c] for c in CSV_COLUMNS if c in arrays})
+    return Run(path=csv_path, data=data, meta=meta)
+
+
+def _toml_clean(v: Any) -> Any:
+    if isinstance(v, Mapping):
+        return {str(k): _toml_clean(x) for k, x in v.items() if x is not None}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_toml_clean(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def save_run(run_or_frame: Run | pd.DataFrame, meta: RunMeta | None, path: str | Path) -> Path:
+    """Validate a run and write its CSV and TOML sidecar atomically.
+
+    Parameters
+    ----------
+    run_or_frame : Run or pandas.DataFrame
+        The samples (contract columns, SI, absolute Pa).
+    meta : RunMeta or None
+        Conditions and geometry; ``None`` takes ``run_or_frame.meta`` (a :class:`Run` only).
+    path : str or Path
+        Target CSV, TOML or stem; both ``<stem>.csv`` and ``<stem>.toml`` are written.
+
+    Returns
+    -------
+    Path
+        The CSV written (``load_run`` of it returns the same numbers bit for bit: floats are written as
+        their shortest round-trip repr).
+
+    Raises
+    ------
+    InputError
+        If the run breaks the contract (nothing is written), or ``notes`` cannot be written as TOML.
+
+    Notes
+    -----
+    Both files are written to temporary files beside the targets and renamed into place; if either
+    write or rename fails, neither new file is left behind and a sidecar that was overwritten is
+    restored.
+    """
+    import tomli_w
+
+    csv_path, toml_path = run_paths(path)
+    if isinstance(run_or_frame, Run):
+        frame = run_or_frame.data
+        meta = run_or_frame.meta if meta is None else meta
+    else:
+        frame = run_or_frame
+        if meta is None:
+            raise TypeError("save_run needs meta when given a DataFrame")
+    source = f"run to save as {csv_path}"
+    if "x_m" not in frame.columns and meta.x_blocked_m is None:
+        meta = dataclasses.replace(meta, x_blocked_m=0.0)
+    data = validate_frame(frame, meta, source)
+
+    try:
+        toml_bytes = tomli_w.dumps(_toml_clean(meta.to_dict())).encode("utf-8")
+    except (TypeError, ValueError) as exc:
+        raise InputError(source, "[notes]", f"cannot be written as TOML ({exc})") from None
+    columns = [[repr(x) for x in data[c].to_numpy().tolist()] for c in data.columns]
+    csv_text = ",".join(data.columns) + "\n" + "".join(",".join(r) + "\n" for r in zip(*columns))
+
+    old_toml = toml_path.read_bytes() if toml_path.is_file() else None
+    toml_done = False
+    try:
+        with atomic_open(csv_path, "w") as fc:
+            fc.write(csv_text)
+            with atomic_open(toml_path, "wb", encoding=None) as ft:
+                ft.write(toml_bytes)
+            toml_done = True
+    except BaseException:
+        if toml_done:  # the CSV rename failed after the sidecar was replaced: undo the sidecar
+            if old_toml is None:
+                try:
+                    os.unlink(toml_path)
+                except FileNotFoundError:
+                    pass
+            else:
+                with atomic_open(toml_path, "wb", encoding=None) as ft:
+                    ft.write(old_toml)
+        raise
+    return csv_path
