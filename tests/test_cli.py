@@ -1,0 +1,59 @@
+"""The command line: help, the main job, and bad input ending in one clear line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from click.testing import CliRunner
+
+from pneuid.cli import main
+
+
+def test_help_lists_commands() -> None:
+    r = CliRunner().invoke(main, ["--help"])
+    assert r.exit_code == 0
+    assert "simulate" in r.output and "datasets" in r.output
+
+
+def test_simulate_writes_metrics_series_and_plot(tmp_path: Path) -> None:
+    out = tmp_path / "scan"
+    r = CliRunner().invoke(main, ["simulate", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "max position error" in r.output
+    m = json.loads((out / "scan_metrics.json").read_text())
+    assert set(m) >= {"max_position_error_m", "max_pressure_error_Pa", "rms_position_error_cv_m"}
+    assert len(m["max_pressure_error_Pa"]) == 2
+    # The simple cascade follows the 60 mm scan to within a few mm (it has no predictor, no NL⁻¹).
+    assert 0 < m["max_position_error_m"] < 5e-3
+    assert (out / "scan.png").stat().st_size > 10_000
+    assert (out / "timeseries.csv").read_text().startswith("time_s,")
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_bad_plant_file_is_one_line_and_exit_1(tmp_path: Path) -> None:
+    bad = tmp_path / "plant.toml"
+    bad.write_text("[geometry]\nmass_kg = 0\n")
+    out = tmp_path / "never"
+    r = CliRunner().invoke(main, ["simulate", "--plant", str(bad), "--out", str(out)])
+    assert r.exit_code == 1
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "plant.toml" in lines[0] and "geometry.mass_kg" in lines[0]
+    assert "Traceback" not in r.output
+    assert not out.exists()
+
+
+def test_unknown_option_is_a_usage_error() -> None:
+    r = CliRunner().invoke(main, ["simulate", "--bogus"])
+    assert r.exit_code == 2
+    assert "No such option" in r.output
+
+
+def test_datasets_generate_reproduces_bundled_logs(tmp_path: Path) -> None:
+    r = CliRunner().invoke(main, ["datasets", "generate", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    bundled = Path(__file__).resolve().parents[1] / "datasets"
+    for name in ("bench_01", "bench_02", "step_01", "free_01"):
+        for ext in ("csv", "toml"):
+            assert (tmp_path / f"{name}.{ext}").read_bytes() == (bundled / f"{name}.{ext}").read_bytes(), name
+    assert (tmp_path / "true_plant.toml").read_bytes() == (bundled / "true_plant.toml").read_bytes()
