@@ -74,7 +74,7 @@ def run(quick: bool = False) -> list[dict]:
         rows.append({"variant": label, "wall_s_per_sim_s": per, "x_real_time": 1.0 / per})
         return per
 
-    nat = timed("compiled mapaccum (C, -O1 -ffast-math)",
+    nat = timed("compiled mapaccum (C, -O2 -ffast-math)",
                 lambda: simulate(ctrl, ext, cfg, x0_m=x0, noise=False), sim_s)
     vm = timed("CasADi VM mapaccum", lambda: simulate(ctrl, ext, cfg, x0_m=x0, noise=False, compiled=False), sim_s)
     n_py = 100 if quick else 400

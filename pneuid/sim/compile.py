@@ -19,7 +19,7 @@ from pathlib import Path
 
 import casadi as ca
 
-_FLAGS = ("-O1", "-ffast-math", "-fPIC", "-shared")
+_FLAGS = ("-O2", "-ffast-math", "-fPIC", "-shared")
 _LOCK = threading.Lock()
 _LOADED: dict[str, ca.Function] = {}
 

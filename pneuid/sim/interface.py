@@ -28,6 +28,8 @@ class Controller(ABC):
     """
 
     ext_names: tuple[str, ...] = ()
+    ext_defaults: dict[str, float] = {}  # noqa: RUF012  (read-only class constant)
+    """Exogenous inputs that may be left out of a DataFrame (filled with this value)."""
     log_names: tuple[str, ...] = ()
 
     @property
