@@ -34,7 +34,8 @@ N_STATE = len(STATE_NAMES)
 
 def valve_opening(v: Valve, u: Any, ops: SimpleNamespace = NUMPY) -> Any:
     """Normalised opening s ∈ [0, 1] of valve ``v`` at command u [V]: zero below cracking, one above saturation."""
-    lin = ops.fmin(ops.fmax((u - v.u_crack_V) / (v.u_sat_V - v.u_crack_V), 0.0), 1.0)
+    # Constant divisions are written as products: a division costs several multiplications.
+    lin = ops.fmin(ops.fmax((u - v.u_crack_V) * (1.0 / (v.u_sat_V - v.u_crack_V)), 0.0), 1.0)
     # A progressive law s = (1 − κ)·lin + κ·lin² (a poppet opens slowly, then fast): a
     # polynomial, because a power law costs more than the rest of the valve model together.
     return lin * ((1.0 - v.progressivity) + v.progressivity * lin)
@@ -53,8 +54,8 @@ def iso_flow(c: Any, b: Any, p_up: Any, p_down: Any, temperature: float, laminar
     # Branch-free: z is clipped to [0, z(rl)], and the factor (1 − r)/(1 − rl) only bites above rl,
     # so one square root serves the choked, subsonic and laminar parts (b < rl always).
     z = ops.fmax((ops.fmin(r, rl) - b) / (1.0 - b), 0.0)
-    phi = ops.sqrt(1.0 - z * z) * ops.fmin(1.0, (1.0 - r) / (1.0 - rl))
-    return c * RHO_ANR * p_up * (T_ANR / temperature) ** 0.5 * phi
+    phi = ops.sqrt(1.0 - z * z) * ops.fmin(1.0, (1.0 - r) * (1.0 / (1.0 - rl)))
+    return (RHO_ANR * (T_ANR / temperature) ** 0.5) * c * p_up * phi
 
 
 def valve_mass_flow(v: Valve, u: Any, p_a: Any, p_b: Any, temperature: float, laminar_ratio: float,
@@ -118,15 +119,15 @@ def plant_rhs(cfg: PlantConfig, x: Any, u: Any, ops: SimpleNamespace = NUMPY, bl
 
     # Valve lag: the opening follows the delayed command through a first-order lag.
     ue = (ue1, ue2, ue3, ue4)
-    due = [(u[i] - ue[i]) / cfg.valves[i].lag_s for i in range(4)]
+    due = [(u[i] - ue[i]) * (1.0 / cfg.valves[i].lag_s) for i in range(4)]
     m1, m2 = chamber_mass_flows(cfg, ue, P1, P2, ops)
 
     # Volumes from the piston position; the floor only guards a deep end-stop penetration.
     V1 = ops.fmax(V0 + A * (half + xp), 0.2 * V0)
     V2 = ops.fmax(V0 + A * (half - xp), 0.2 * V0)
     dV1, dV2 = A * vp, -A * vp
-    dP1 = n * (-P1 * dV1 + m1 * RT) / V1
-    dP2 = n * (-P2 * dV2 + m2 * RT) / V2
+    dP1 = (-P1 * dV1 + m1 * RT) * (n / V1)
+    dP2 = (-P2 * dV2 + m2 * RT) * (n / V2)
 
     if blocked:
         dxp = dvp = dxt = dvt = 0.0 * vp
@@ -144,14 +145,14 @@ def plant_rhs(cfg: PlantConfig, x: Any, u: Any, ops: SimpleNamespace = NUMPY, bl
             k = mu * w * w
             cr = 2.0 * st.mode_zeta * mu * w
             coupling = k * (xt - xp) + cr * (vt - vp)
-            dxp, dvp = vp, (force + coupling) / mp
-            dxt, dvt = vt, -coupling / mt
+            dxp, dvp = vp, (force + coupling) * (1.0 / mp)
+            dxt, dvt = vt, coupling * (-1.0 / mt)
         else:
-            dxp, dvp = vp, force / g.mass_kg
-            dxt, dvt = vp, force / g.mass_kg
+            dxp, dvp = vp, force * (1.0 / g.mass_kg)
+            dxt, dvt = vp, dvp
     tau_s = cfg.sensors.pressure_lag_s
-    dpm1 = (P1 - pm1) / tau_s
-    dpm2 = (P2 - pm2) / tau_s
+    dpm1 = (P1 - pm1) * (1.0 / tau_s)
+    dpm2 = (P2 - pm2) * (1.0 / tau_s)
     return [dP1, dP2, dxp, dvp, dxt, dvt, *due, dpm1, dpm2]
 
 

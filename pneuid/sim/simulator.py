@@ -28,10 +28,13 @@ U_MAX_V = 10.0
 """Command range of the valves: 0 … U_MAX_V [V]."""
 
 CHUNK = 250
-"""Samples per compiled ``mapaccum`` call (a run calls it repeatedly and shows progress; small chunks stay in cache and waste little padding)."""
+"""Samples per compiled ``mapaccum`` call (a run calls it repeatedly and shows progress; a small chunk stays in cache)."""
+TAIL = 25
+"""Samples per call for the tail of a run that is not a whole number of chunks."""
 
 COMMAND_COLUMNS = tuple(f"{n}_V" for n in VALVE_NAMES)
 TRUE_COLUMNS = ("true_p1_Pa", "true_p2_Pa", "true_xp_m", "true_vp_m_s", "true_xt_m", "true_vt_m_s")
+LOGGED_STATES = tuple(STATE_NAMES.index(n) for n in ("P1", "P2", "xp", "vp", "xt", "vt"))
 
 
 def delay_split(plant: PlantConfig) -> tuple[int, int]:
@@ -55,7 +58,7 @@ def build_step(plant_model: Plant, controller: Controller) -> ca.Function:
     """The closed loop over one sample as a CasADi Function.
 
     ``step(z, ext, noise, theta) -> (z_next, out)`` with z = [plant state, delay buffer,
-    controller state] and out = [y (3), u (4), plant state at the sample (12), log].
+    controller state] and out = [y (3), u (4), the true P1, P2, xp, vp, xt, vt at the sample, log].
     """
     cfg = plant_model.cfg
     ts, n_sub = cfg.timing.ts_s, cfg.timing.substeps
@@ -82,31 +85,33 @@ def build_step(plant_model: Plant, controller: Controller) -> ca.Function:
     for j in range(n_sub):
         x = plant_model.substep(x, newer if j >= frac else older)
     z_next = ca.vertcat(x, ca.vec(hist[:, 1:]), xc_next)
-    out = ca.vertcat(y, u, xs, log)
+    out = ca.vertcat(y, u, xs[list(LOGGED_STATES)], log)
     return ca.Function("closed_loop_step", [z, ext, noise, theta], [z_next, out])
 
 
-_RUNS: dict[tuple[Plant, str, bool], tuple[ca.Function, bool]] = {}
+_RUNS: dict[tuple[Plant, str, bool, int], tuple[ca.Function, bool]] = {}
 
 
-def _chunk_function(plant_model: Plant, controller_key: str, controller: Controller, compiled: bool) -> tuple[ca.Function, bool]:
+def _chunk_function(plant_model: Plant, controller_key: str, controller: Controller, compiled: bool,
+                    length: int = CHUNK) -> tuple[ca.Function, bool]:
     # Keyed by the controller's structure, not the instance: its gains travel in theta.
-    key = (plant_model, controller_key, compiled)
+    key = (plant_model, controller_key, compiled, length)
     if key not in _RUNS:
-        _RUNS[key] = _build_chunk_function(plant_model, controller_key, controller, compiled)
+        _RUNS[key] = _build_chunk_function(plant_model, controller_key, controller, compiled, length)
     return _RUNS[key]
 
 
-def _build_chunk_function(plant_model: Plant, controller_key: str, controller: Controller, compiled: bool) -> tuple[ca.Function, bool]:
+def _build_chunk_function(plant_model: Plant, controller_key: str, controller: Controller, compiled: bool,
+                          length: int) -> tuple[ca.Function, bool]:
     step = build_step(plant_model, controller)
-    acc = step.mapaccum("closed_loop_run", CHUNK)
+    acc = step.mapaccum("closed_loop_run", length)
     # theta is the same at every sample: take it once and repeat it inside.
     z = ca.MX.sym("z", step.size1_in(0))
-    ext = ca.MX.sym("ext", step.size1_in(1), CHUNK)
-    noise = ca.MX.sym("noise", 3, CHUNK)
+    ext = ca.MX.sym("ext", step.size1_in(1), length)
+    noise = ca.MX.sym("noise", 3, length)
     theta = ca.MX.sym("theta", step.size1_in(3))
-    zs, outs = acc(z, ext, noise, ca.repmat(theta, 1, CHUNK))
-    name = f"pneuid_{controller_key}"
+    zs, outs = acc(z, ext, noise, ca.repmat(theta, 1, length))
+    name = f"pneuid_{controller_key}_{length}"
     run = ca.Function(name, [z, ext, noise, theta], [zs[:, -1], outs])
     return compile_function(run, compiled)
 
@@ -244,24 +249,29 @@ def simulate(
     xc0 = np.asarray(controller.initial_state(cfg, y0), dtype=float).ravel()
     z = np.concatenate([xs0, buf0, xc0])
 
-    run, native = _chunk_function(model, controller.structure_key(cfg), controller, compiled)
+    key = controller.structure_key(cfg)
+    run, native = _chunk_function(model, key, controller, compiled)
+    tail_run = None
     outs = []
-    for start in range(0, n, CHUNK):
-        stop = min(start + CHUNK, n)
-        e = np.zeros((controller.n_ext, CHUNK))
-        w = np.zeros((3, CHUNK))
-        e[:, : stop - start] = ext_arr[start:stop].T
-        w[:, : stop - start] = nz[:, start:stop]
-        if stop - start < CHUNK:  # pad with the last input; the padded samples are discarded
-            e[:, stop - start:] = e[:, [stop - start - 1]]
-        z_end, out = run(z, e, w, theta)
-        out = np.asarray(out)
-        if stop - start < CHUNK:
-            out = out[:, : stop - start]
-        else:
-            z = np.asarray(z_end).ravel()
-        outs.append(out)
-        if progress is not None:
+    start = 0
+    while start < n:
+        # Whole chunks, then short ones for the tail, so at most TAIL − 1 samples are padding.
+        length = CHUNK if n - start >= CHUNK else TAIL
+        if length == TAIL and tail_run is None:
+            tail_run, _ = _chunk_function(model, key, controller, compiled, TAIL)
+        f = run if length == CHUNK else tail_run
+        stop = min(start + length, n)
+        m = stop - start
+        e = np.empty((controller.n_ext, length))
+        w = np.zeros((3, length))
+        e[:, :m] = ext_arr[start:stop].T
+        e[:, m:] = e[:, [m - 1]]  # padding repeats the last input; its samples are discarded
+        w[:, :m] = nz[:, start:stop]
+        z_end, out = f(z, e, w, theta)
+        outs.append(np.asarray(out)[:, :m])
+        z = np.asarray(z_end).ravel()
+        start = stop
+        if progress is not None and (length == CHUNK or stop == n):
             progress(stop, n)
     out = np.hstack(outs).T
     if not np.all(np.isfinite(out)):
@@ -275,11 +285,10 @@ def simulate(
         cols[name] = out[:, i]
     for i, name in enumerate(COMMAND_COLUMNS):
         cols[name] = out[:, 3 + i]
-    idx = {nm: 7 + i for i, nm in enumerate(STATE_NAMES)}
-    for col, st in zip(TRUE_COLUMNS, ("P1", "P2", "xp", "vp", "xt", "vt")):
-        cols[col] = out[:, idx[st]]
+    for i, col in enumerate(TRUE_COLUMNS):
+        cols[col] = out[:, 7 + i]
     for i, name in enumerate(controller.log_names):
-        cols[name] = out[:, 7 + N_STATE + i]
+        cols[name] = out[:, 7 + len(TRUE_COLUMNS) + i]
     meta = {"seed": seed, "x0_m": x0_m, "p0_Pa": list(p0), "controller": type(controller).__name__}
     return SimResult(pd.DataFrame(cols), cfg, blocked, native, meta)
 
