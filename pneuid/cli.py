@@ -58,6 +58,8 @@ def main() -> None:
 
 
 @main.command("simulate")
+@click.option("--controller", "controller_path", type=click.Path(dir_okay=False), default=None,
+              help="Controller file (TOML, as `pneuid tune` writes it); default: a simple PI + lead cascade.")
 @click.option("--plant", "plant_path", type=click.Path(dir_okay=False), default=None,
               help="Plant configuration TOML (default: the built-in plant of DESIGN §4).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
@@ -66,22 +68,33 @@ def main() -> None:
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
 @click.option("--no-compile", is_flag=True, help="Use CasADi's virtual machine instead of compiled C.")
 @reports_errors
-def simulate_command(plant_path: str | None, out_dir: str | None, cycles: int, seed: int, no_compile: bool) -> None:
-    """Run the scan on the nonlinear simulator and print the tracking metrics."""
+def simulate_command(controller_path: str | None, plant_path: str | None, out_dir: str | None, cycles: int,
+                     seed: int, no_compile: bool) -> None:
+    """Run the scan on the nonlinear simulator and print the tracking metrics (Table III)."""
     from pneuid.config import load_plant
     from pneuid.io import write_json
     from pneuid.sim.controllers import SimpleCascade
     from pneuid.sim.scan import run_scan
 
     plant = load_plant(plant_path)
-    controller = SimpleCascade()
+    if controller_path:
+        from pneuid.control.cascade import controller_for, load_controller
+
+        spec = load_controller(controller_path)
+        if abs(spec.ts_s - plant.timing.ts_s) > 1e-12:
+            raise click.ClickException(f"{controller_path}: controller.ts_s: {spec.ts_s} s differs from the "
+                                       f"plant's sample time {plant.timing.ts_s} s")
+        controller = controller_for(spec, plant, controller_path)
+        label = f"{spec.name} ({spec.structure})"
+    else:
+        controller, label = SimpleCascade(), "simple PI + lead cascade"
     bar = Progress("simulate", 1)
     try:
         scan = run_scan(controller, plant, cycles=cycles, seed=seed, compiled=not no_compile, progress=bar)
     finally:
         bar.close()
-    traj, metrics = scan.trajectory, dict(scan.metrics, controller="simple")
-    click.echo(f"scan: {traj.duration:.2f} s, {traj.timepts.size} samples, controller: simple PI + lead cascade")
+    traj, metrics = scan.trajectory, dict(scan.metrics, controller=label)
+    click.echo(f"scan: {traj.duration:.2f} s, {traj.timepts.size} samples, controller: {label}")
     click.echo(scan.report())
     if out_dir:
         from pneuid.report.plots import plot_scan
@@ -89,7 +102,7 @@ def simulate_command(plant_path: str | None, out_dir: str | None, cycles: int, s
         out = Path(out_dir)
         scan.sim.save(out / "timeseries.csv")
         write_json(out / "scan_metrics.json", metrics)
-        plot_scan(scan.sim.frame, out / "scan.png", "scan, simple cascade")
+        plot_scan(scan.sim.frame, out / "scan.png", f"scan, {label}")
         click.echo(f"wrote {out / 'timeseries.csv'}, {out / 'scan_metrics.json'}, {out / 'scan.png'}")
 
 

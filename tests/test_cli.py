@@ -57,3 +57,24 @@ def test_datasets_generate_reproduces_bundled_logs(tmp_path: Path) -> None:
         for ext in ("csv", "toml"):
             assert (tmp_path / f"{name}.{ext}").read_bytes() == (bundled / f"{name}.{ext}").read_bytes(), name
     assert (tmp_path / "true_plant.toml").read_bytes() == (bundled / "true_plant.toml").read_bytes()
+
+
+def test_simulate_with_a_controller_file(tmp_path: Path) -> None:
+    from pneuid.control.cascade import LoopGains, proposed
+
+    ctl = proposed(pressure=(LoopGains(150.0, 1500.0),) * 2, name="hand-set").save(tmp_path / "c.toml")
+    out = tmp_path / "o"
+    r = CliRunner().invoke(main, ["simulate", "--controller", str(ctl), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "hand-set (proposed)" in r.output
+    m = json.loads((out / "scan_metrics.json").read_text())
+    assert m["controller"] == "hand-set (proposed)" and 0 < m["max_position_error_m"] < 5e-3
+
+
+def test_simulate_with_a_broken_controller_file(tmp_path: Path) -> None:
+    bad = tmp_path / "c.toml"
+    bad.write_text("[controller]\nstructure = 'proposed'\nts_s = 0.001\n")
+    r = CliRunner().invoke(main, ["simulate", "--controller", str(bad), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 1
+    assert r.output.strip().splitlines() == [f"Error: {bad}: position: missing table"]
+    assert not (tmp_path / "o").exists()

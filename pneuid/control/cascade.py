@@ -35,7 +35,7 @@ import numpy as np
 
 from pneuid.config import R_AIR, PlantConfig
 from pneuid.control.blocks import PI, Block, Lead, Notch, Series
-from pneuid.control.inverse import PlantValveInverse, ValveInverse
+from pneuid.control.inverse import PlantValveInverse, ValveInverse, as_valve_inverse
 from pneuid.control.predictors import DelayCompensator, ModifiedSmithPredictor, NoPredictor, SmithPredictor
 from pneuid.errors import InputError
 from pneuid.io import read_toml, write_toml
@@ -409,3 +409,26 @@ def proposed(K: tuple[float, float] = (0.3, 0.4), eps_rad_s: float = 2 * math.pi
     """A Fig. 11 cascade with the modified Smith predictor in both pressure loops (paper's K1, K2, ε, τ_n)."""
     pred = tuple(PredictorSpec("msp", k, eps_rad_s, tau_n_s) for k in K)
     return replace(CascadeSpec(name=name, structure="proposed", predictor=pred), **kw)  # type: ignore[arg-type]
+
+
+def controller_for(spec: CascadeSpec, plant: PlantConfig, source: str | Path | None = None) -> CascadeController:
+    """The simulator's controller for ``spec``, with its valve inverse resolved.
+
+    Parameters
+    ----------
+    spec : CascadeSpec
+    plant : PlantConfig
+        Used for ``valve_model = "plant"`` (the plant's own valve law).
+    source : path, optional
+        The controller file; a relative ``valve_model`` path is taken from its folder.
+    """
+    if spec.valve_model == "plant":
+        return CascadeController(spec, PlantValveInverse(plant))
+    path = Path(spec.valve_model)
+    if not path.is_absolute() and source is not None:
+        path = Path(source).parent / path
+    if not path.is_file():
+        raise InputError(source or "controller", "controller.valve_model", f"valve model file not found: {path}")
+    from pneuid.identify import load_valve
+
+    return CascadeController(spec, as_valve_inverse(load_valve(path)))
