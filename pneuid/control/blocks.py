@@ -480,6 +480,8 @@ class PI(Block):
     kp: float
     ki: float
 
+    default_method = "zoh"  # exact integral of the held error, the same hold as the predictor's integrator
+
     def __post_init__(self) -> None:
         for name in ("kp", "ki"):
             if not math.isfinite(float(getattr(self, name))):
@@ -524,7 +526,7 @@ class Lead(Block):
     f_hz: float
     phase_deg: float
 
-    default_method = "tustin"
+    default_method = "tustin"  # prewarped at f_c: keeps the maximum phase, its frequency and the unit gain
 
     def __post_init__(self) -> None:
         _positive(self.f_hz, "f_hz")
@@ -591,7 +593,7 @@ class Notch(Block):
     depth_db: float
     zeta: float = 0.3
 
-    default_method = "tustin"
+    default_method = "tustin"  # prewarped at f_0: a notch must keep its centre frequency and depth
 
     def __post_init__(self) -> None:
         _positive(self.f_hz, "f_hz")
