@@ -75,3 +75,12 @@ def test_closed_loop_scan_tracks_and_is_seeded() -> None:
     f = a.sim.frame
     assert_allclose(f["p1_ref_Pa"] - cfg.p_set, cfg.p_set - f["p2_ref_Pa"], rtol=1e-9)
     assert_allclose((f["p1_ref_Pa"] - f["p2_ref_Pa"]) * cfg.area, f["f_ref_N"], rtol=1e-9, atol=1e-9)
+
+
+def test_native_simulator_leaves_the_process_floating_point_state_alone() -> None:
+    # A library linked with -ffast-math would set flush-to-zero for the whole process.
+    simulate_commands(_commands(300), blocked=True)
+    tiny = np.nextafter(0.0, 1.0)
+    assert tiny > 0.0 and tiny * 0.5 == 0.0 and np.float64(5e-324) > 0.0
+    assert np.finfo(float).smallest_subnormal > 0.0
+    assert float(np.array([2.2250738585072014e-308])[0] / 4.0) > 0.0

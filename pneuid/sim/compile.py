@@ -19,7 +19,10 @@ from pathlib import Path
 
 import casadi as ca
 
-_FLAGS = ("-O2", "-ffast-math", "-fPIC", "-shared")
+_FLAGS = ("-O2", "-ffast-math", "-fPIC")
+# Compiled with -ffast-math but linked without it: linking with it would pull in crtfastmath,
+# which switches the whole process to flush-subnormals-to-zero when the library loads.
+_LINK = ("-shared",)
 _LOCK = threading.Lock()
 _LOADED: dict[str, ca.Function] = {}
 
@@ -55,7 +58,7 @@ def compile_function(fun: ca.Function, enabled: bool = True) -> tuple[ca.Functio
             src = Path(tmp, src_name).read_text()
         finally:
             os.chdir(cwd)
-    key = hashlib.sha256("\n".join([src, cc, *_FLAGS, platform.machine(), ca.__version__]).encode()).hexdigest()[:20]
+    key = hashlib.sha256("\n".join([src, cc, *_FLAGS, *_LINK, platform.machine(), ca.__version__]).encode()).hexdigest()[:20]
     with _LOCK:
         if key in _LOADED:
             return _LOADED[key], True
@@ -67,8 +70,10 @@ def compile_function(fun: ca.Function, enabled: bool = True) -> tuple[ca.Functio
                 with tempfile.TemporaryDirectory(dir=d) as build:
                     c_file = Path(build, "f.c")
                     c_file.write_text(src)
-                    out = Path(build, "f.so")
-                    subprocess.run([cc, *_FLAGS, str(c_file), "-o", str(out), "-lm"], check=True,
+                    obj, out = Path(build, "f.o"), Path(build, "f.so")
+                    subprocess.run([cc, *_FLAGS, "-c", str(c_file), "-o", str(obj)], check=True,
+                                   capture_output=True, timeout=300)
+                    subprocess.run([cc, *_LINK, str(obj), "-o", str(out), "-lm"], check=True,
                                    capture_output=True, timeout=300)
                     os.replace(out, lib)  # atomic: a concurrent reader never sees half a library
             except (OSError, subprocess.SubprocessError):
