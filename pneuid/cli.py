@@ -125,5 +125,16 @@ def datasets_generate_command(out_dir: str | None, seed: int) -> None:
         click.echo(f"wrote {path} ({n} samples)")
 
 
+def _register() -> None:
+    # Each command lives beside the library code it calls; the group only collects them.
+    from pneuid.export_cli import export_command
+    from pneuid.sim.freqresp_cli import freqresp_command
+
+    main.add_command(freqresp_command)
+    main.add_command(export_command)
+
+
+_register()
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -1,0 +1,42 @@
+"""``pneuid export``: write a controller file as coefficients (JSON) and C for a real-time target.
+
+Registered in :mod:`pneuid.cli` with ``main.add_command(export_command)``.
+"""
+
+from __future__ import annotations
+
+import click
+
+from pneuid.errors import PneuidError
+
+
+@click.command("export")
+@click.argument("controller_path", metavar="CONTROLLER.toml", type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Folder for controller.json, pneuid_controller.c/.h and README.md.")
+@click.option("--plant", "plant_path", type=click.Path(dir_okay=False), default=None,
+              help="Plant configuration TOML (default: the built-in plant of DESIGN §4); gives M, A, "
+                   "P_set, V0 and, for valve_model = \"plant\", the valve law.")
+def export_command(controller_path: str, out_dir: str, plant_path: str | None) -> None:
+    """Export the tuned discrete controller for a real-time target (JSON coefficients and C).
+
+    Writes controller.json (second-order sections of each C_fb, predictor, feedforward gains,
+    the constants of (7) and (8), the valve inverse), pneuid_controller.c/.h (the whole step,
+    CasADi-generated, with the pneuid_ctrl_init / pneuid_ctrl_step wrapper) and README.md.
+    """
+    from pneuid.config import load_plant
+    from pneuid.control.cascade import load_controller
+    from pneuid.export import export_controller
+
+    try:
+        plant = load_plant(plant_path)
+        spec = load_controller(controller_path)
+        res = export_controller(spec, plant, out_dir, source=controller_path)
+    except PneuidError as err:
+        raise click.ClickException(str(err)) from None
+    except OSError as err:  # the target folder cannot be written
+        raise click.ClickException(f"{err.filename or out_dir}: {err.strerror or err}") from None
+    click.echo(f"exported controller '{spec.name}' ({spec.structure}), T_s = {spec.ts_s} s, "
+               f"{res.n_state} states")
+    for path in res.files:
+        click.echo(f"wrote {path}")
