@@ -1011,7 +1011,7 @@ def plot_bode(f_hz: np.ndarray, measured: Mapping[str, tuple[np.ndarray, np.ndar
             ci += 1
             Hm = np.asarray(fn(2.0 * np.pi * fm), dtype=complex).ravel()
             with np.errstate(divide="ignore"):
-                ax_m.semilogx(fm, 20.0 * np.log10(np.abs(Hm)), "-", color=c, label=f"{label} (model)")
+                ax_m.semilogx(fm, 20.0 * np.log10(np.abs(Hm)), "-", color=c, label=label)
             ax_p.semilogx(fm, _unwrapped_deg(Hm, low(label)), "-", color=c)
     for y in mag_lines_db:
         ax_m.axhline(y, color="0.5", lw=0.8, ls=":")

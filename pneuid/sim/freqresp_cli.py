@@ -32,14 +32,28 @@ FULL = {"n_lines": 50, "periods": 5, "settle_s": 5.0}
 """Measurement settings of a normal run."""
 
 
-def linear_models_for(spec: CascadeSpec, plant: PlantConfig) -> LinearModels | None:
-    """The linear predictions overlaid on the measured responses (none yet).
+def linear_models_for(spec: CascadeSpec, plant: PlantConfig, valve_timing: Any = None) -> LinearModels:
+    """The exact-delay design model's predictions (:class:`pneuid.tuning.model.DesignModel`) to overlay.
 
-    Replace or extend this to return, e.g.,
-    ``{"pressure_loop": {"linear": H_p}, "position_open_loop": {"linear": L_x}}`` with callables
-    ω [rad/s] ↦ complex (the exact-delay design model of :mod:`pneuid.analysis`).
+    Parameters
+    ----------
+    spec : CascadeSpec
+        The controller whose loops are predicted.
+    plant : PlantConfig
+        Geometry, mass, structural mode, sensor lag and sample time of the design model.
+    valve_timing : optional
+        Valve delay and lag (a fitted valve model or ``ValveTiming``); default the plant's.
     """
-    return None
+    from pneuid.tuning.model import DesignModel
+
+    model = DesignModel.from_plant(plant, valve_timing)
+    loops = model.pressure_loops(spec.pressure, spec.predictor)
+    F = model.force_response(loops)
+    L = model.position_loop_gain(spec.position, loops)
+    T = model.position_closed_loop(spec.position, loops)
+    return {"pressure_loop": {"exact-delay design model": F.frequency_response},
+            "position_open_loop": {"exact-delay design model": L.frequency_response},
+            "position_closed_loop": {"exact-delay design model": T.frequency_response}}
 
 
 def run_freqresp(
@@ -104,6 +118,12 @@ def run_freqresp(
     return frf, paths
 
 
+def _valve_timing(controller: CascadeController) -> Any:
+    # A fitted valve model carries its own delay and lag; the plant's law uses the plant's.
+    inv = controller.valve_inverse
+    return None if inv is None or type(inv).__name__ == "PlantValveInverse" else inv
+
+
 @click.command("freqresp")
 @click.option("--controller", "controller_path", required=True, type=click.Path(dir_okay=False),
               help="Controller file (TOML) of the cascade to measure.")
@@ -137,7 +157,8 @@ def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str,
             bar = None
         frf, paths = run_freqresp(spec, plant, out_dir, quick=quick, method=method, amplitude_N=amplitude_N,
                                   seed=seed, compiled=not no_compile, controller=controller,
-                                  linear_models=linear_models_for(spec, plant), progress=bar)
+                                  linear_models=linear_models_for(spec, plant, _valve_timing(controller)),
+                                  progress=bar)
     except PneuidError as err:
         raise click.ClickException(str(err)) from None
     finally:
