@@ -1,0 +1,28 @@
+"""Tuning: gains of the pressure loops (PI, lead, notch, modified Smith predictor K and ε) and of the
+position loop, by CasADi/IPOPT on the exact-delay linear design model, verified by analysis.
+
+* :mod:`pneuid.tuning.model` -- the linear design model, numeric and symbolic;
+* :mod:`pneuid.tuning.spec` -- the tuning spec (targets, presets case1/case2/case3/beyond);
+* :mod:`pneuid.tuning.tuner` -- :func:`tune`, the optimiser and the verification;
+* :mod:`pneuid.tuning.cli` -- ``pneuid tune``.
+"""
+
+from __future__ import annotations
+
+__all__ = ["tune", "TuneResult", "TuneSpec", "load_spec", "preset", "DesignModel", "ValveTiming"]
+
+
+def __getattr__(name: str):  # lazy: importing pneuid.tuning stays cheap
+    if name in ("tune", "TuneResult"):
+        from pneuid.tuning import tuner
+
+        return getattr(tuner, name)
+    if name in ("TuneSpec", "load_spec", "preset"):
+        from pneuid.tuning import spec
+
+        return getattr(spec, name)
+    if name in ("DesignModel", "ValveTiming"):
+        from pneuid.tuning import model
+
+        return getattr(model, name)
+    raise AttributeError(name)

@@ -1,0 +1,383 @@
+"""The tuning spec: what ``pneuid tune`` is asked to reach, with the paper's configurations as presets.
+
+A spec file is TOML::
+
+    preset = "case2"          # case1 | case2 | case3 | beyond (default case3)
+    name = "my controller"    # optional; default the preset's name
+    n_starts = 8              # starting points per NLP
+
+    [pressure]                # every key optional: absent keys keep the preset's value
+    phase_margin_deg = 35.0   # minimum phase margin of each pressure loop
+    gain_margin_db = 6.0      # minimum gain margin (false: no target)
+    max_sensitivity_db = 10.0 # bound on |S| = |1/(1 + L)| on the whole axis (false: none)
+    max_peak_db = false       # bound on the peak of |f̂/f_ref| (false: none)
+    predictor = "msp"         # none | msp | smith
+    K = [0.3, 0.4]            # MSP gains of chamber 1 and 2, one number for both, or "free"
+    eps_rad_s = 6.283         # MSP HPF cut-off ε [rad/s], or "free"
+    tau_n_s = 0.010           # predictor delay τ_n [s] (a whole number of samples)
+    lead = true               # a phase lead in C_fb^P
+    notch = false             # a notch in C_fb^P (the pressure model has no resonance: rarely useful)
+    integral_ratio = 5.0      # the PI zero k_i/k_p is at least ω_c / integral_ratio
+    lead_max_deg = 60.0       # upper bound of the lead's phase
+    K_bounds = [0.1, 1.0]     # range of a free K
+    eps_bounds_rad_s = [1.0, 30.0]   # range of a free ε
+
+    [position]
+    phase_margin_deg = 26.0
+    gain_margin_db = 9.6
+    max_sensitivity_db = false
+    max_peak_db = false       # bound on the peak of |x/x_ref|
+    lead = true
+    notch = false             # a notch near the structural mode, its placement a variable
+    keep_from = "case1"       # keep that preset's position gains instead of tuning (false: tune)
+    integral_ratio = 5.0
+    lead_max_deg = 80.0
+    objective = "crossover"   # maximise the gain crossover ("crossover") or the −3 dB bandwidth ("bandwidth")
+
+Presets (DESIGN §8, Sec. VI):
+
+* ``case1`` — conventional system (Fig. 10, no predictor); pressure PI at PM ≥ 35° (and GM ≥ 6 dB);
+  position PI + lead tuned for the paper's case-1 margins, GM ≥ 7.0 dB and PM ≥ 22°.
+* ``case2`` — proposed system (Fig. 11), MSP with τ_n = 10 ms, K1 = 0.3, K2 = 0.4, ε = 2π rad/s;
+  pressure PI + lead (the paper's C_fb^P is "PI, phase lead and notch filters") retuned at
+  PM ≥ 35°, GM ≥ 6 dB; position gains *the same as case 1* (``keep_from = "case1"``), not retuned:
+  the report gives the margins they have on the faster inner loops.
+* ``case3`` — pressure as case 2; position retuned for bandwidth at GM ≥ 9.6 dB, PM ≥ 26°.
+* ``beyond`` — K1, K2 and ε free (tuned jointly with the PI + lead of the pressure loops) with the
+  peak of |f̂/f_ref| held to 6 dB (the MSP at high gain otherwise makes a 10–15 dB force resonance),
+  position PI + lead + notch at margins no worse than case 3.
+
+Case 1 has no pressure lead: it is the paper's "low gain" configuration.  (``lead = true`` is one
+line in a spec file; on the default plant it roughly doubles the conventional loop's −90° bandwidth,
+with a flat |L| just below 1 that pushes the −90° point up at a much larger phase margin.)  The GM
+target of 6 dB keeps the pressure loops from the degenerate shape in which |L| hovers at 1 and a
+closed-loop resonance, not the loop bandwidth, sets the −90° frequency.
+
+Every target is a *minimum* margin (or a maximum sensitivity or peak); the tuner maximises
+bandwidth subject to them, so a margin usually ends at its target.  "About 35°" in the paper
+becomes PM ≥ 35°.
+
+``integral_ratio`` is a choice the paper does not state: maximising bandwidth alone would push the
+PI zero towards zero (its phase lag costs bandwidth), leaving no integral action.  The bound keeps
+the PI zero within a factor ``integral_ratio`` of the gain crossover.
+
+Errors in a spec file are one :class:`~pneuid.errors.InputError` line each (file, key, problem).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from pneuid.errors import InputError
+from pneuid.io import read_toml
+
+__all__ = ["PRESETS", "PressureTargets", "PositionTargets", "TuneSpec", "preset", "spec_from_dict", "load_spec"]
+
+PRESETS = ("case1", "case2", "case3", "beyond")
+PREDICTORS = ("none", "msp", "smith")
+OBJECTIVES = ("crossover", "bandwidth")
+DEFAULT_PRESET = "case3"
+
+
+@dataclass(frozen=True)
+class PressureTargets:
+    """Targets and structure of the two pressure loops (see the module docstring for each field).
+
+    ``K`` None means free (tuned), else (K1, K2); ``eps_rad_s`` None means free.
+    """
+
+    phase_margin_deg: float = 35.0
+    gain_margin_db: float | None = None
+    max_sensitivity_db: float | None = 10.0
+    max_peak_db: float | None = None
+    predictor: str = "none"
+    K: tuple[float, float] | None = (0.3, 0.4)
+    eps_rad_s: float | None = 2.0 * math.pi
+    tau_n_s: float = 0.010
+    lead: bool = False
+    notch: bool = False
+    integral_ratio: float = 5.0
+    lead_max_deg: float = 60.0
+    K_bounds: tuple[float, float] = (0.1, 1.0)
+    eps_bounds_rad_s: tuple[float, float] = (1.0, 30.0)
+
+    @property
+    def K_free(self) -> bool:
+        """K is a decision variable."""
+        return self.predictor == "msp" and self.K is None
+
+    @property
+    def eps_free(self) -> bool:
+        """ε is a decision variable."""
+        return self.predictor == "msp" and self.eps_rad_s is None
+
+
+@dataclass(frozen=True)
+class PositionTargets:
+    """Targets and structure of the position loop (see the module docstring)."""
+
+    phase_margin_deg: float = 26.0
+    gain_margin_db: float | None = 9.6
+    max_sensitivity_db: float | None = None
+    max_peak_db: float | None = None
+    lead: bool = True
+    notch: bool = False
+    keep_from: str | None = None
+    integral_ratio: float = 5.0
+    lead_max_deg: float = 80.0
+    objective: str = "crossover"
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """A complete tuning spec.
+
+    Parameters
+    ----------
+    preset : str
+        The preset it was built from.
+    name : str
+        Name of the controller it produces.
+    pressure : PressureTargets
+    position : PositionTargets
+    n_starts : int
+        Starting points per NLP (deterministic grid).
+    """
+
+    preset: str = DEFAULT_PRESET
+    name: str = DEFAULT_PRESET
+    pressure: PressureTargets = field(default_factory=PressureTargets)
+    position: PositionTargets = field(default_factory=PositionTargets)
+    n_starts: int = 8
+
+    @property
+    def structure(self) -> str:
+        """"conventional" (Fig. 10) without a predictor, else "proposed" (Fig. 11)."""
+        return "conventional" if self.pressure.predictor == "none" else "proposed"
+
+    def targets_dict(self) -> dict[str, Any]:
+        """The targets as a plain dict (for the report and the controller file)."""
+        p, x = self.pressure, self.position
+        out: dict[str, Any] = {
+            "preset": self.preset,
+            "pressure": {"phase_margin_deg": p.phase_margin_deg, "gain_margin_db": p.gain_margin_db,
+                         "max_sensitivity_db": p.max_sensitivity_db, "predictor": p.predictor,
+                         "K": "free" if p.K_free else (list(p.K) if p.predictor == "msp" and p.K else None),
+                         "eps_rad_s": "free" if p.eps_free else (p.eps_rad_s if p.predictor == "msp" else None),
+                         "tau_n_s": p.tau_n_s if p.predictor != "none" else None, "lead": p.lead,
+                         "notch": p.notch, "integral_ratio": p.integral_ratio},
+            "position": {"phase_margin_deg": x.phase_margin_deg, "gain_margin_db": x.gain_margin_db,
+                         "max_sensitivity_db": x.max_sensitivity_db, "lead": x.lead, "notch": x.notch,
+                         "keep_from": x.keep_from, "integral_ratio": x.integral_ratio},
+        }
+        return out
+
+
+def preset(name: str) -> TuneSpec:
+    """The spec of preset ``name`` (case1, case2, case3, beyond)."""
+    paper_msp = dict(predictor="msp", K=(0.3, 0.4), eps_rad_s=2.0 * math.pi, tau_n_s=0.010, lead=True)
+    if name == "case1":
+        return TuneSpec("case1", "case1", PressureTargets(phase_margin_deg=35.0, gain_margin_db=6.0, predictor="none"),
+                        PositionTargets(phase_margin_deg=22.0, gain_margin_db=7.0))
+    if name == "case2":
+        return TuneSpec("case2", "case2",
+                        PressureTargets(phase_margin_deg=35.0, gain_margin_db=6.0, **paper_msp),  # type: ignore[arg-type]
+                        PositionTargets(phase_margin_deg=22.0, gain_margin_db=7.0, keep_from="case1"))
+    if name == "case3":
+        return TuneSpec("case3", "case3",
+                        PressureTargets(phase_margin_deg=35.0, gain_margin_db=6.0, **paper_msp),  # type: ignore[arg-type]
+                        PositionTargets(phase_margin_deg=26.0, gain_margin_db=9.6))
+    if name == "beyond":
+        return TuneSpec("beyond", "beyond",
+                        PressureTargets(phase_margin_deg=35.0, gain_margin_db=6.0, predictor="msp", K=None,
+                                        eps_rad_s=None, tau_n_s=0.010, lead=True, max_peak_db=6.0),
+                        PositionTargets(phase_margin_deg=26.0, gain_margin_db=9.6, notch=True))
+    raise ValueError(f"unknown preset {name!r} (expected one of {', '.join(PRESETS)})")
+
+
+# ====================================================================== reading
+_TOP_KEYS = {"preset", "name", "n_starts", "pressure", "position"}
+
+
+def _number(v: Any, src: str, key: str, lo: float | None = None, hi: float | None = None,
+            open_lo: bool = True, open_hi: bool = True) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise InputError(src, key, f"must be a finite number, got {v!r}")
+    v = float(v)
+    if lo is not None and (v <= lo if open_lo else v < lo):
+        raise InputError(src, key, f"must be {'>' if open_lo else '>='} {lo:g}, got {v:g}")
+    if hi is not None and (v >= hi if open_hi else v > hi):
+        raise InputError(src, key, f"must be {'<' if open_hi else '<='} {hi:g}, got {v:g}")
+    return v
+
+
+def _optional_number(v: Any, src: str, key: str, lo: float | None = None, hi: float | None = None) -> float | None:
+    if v is False:
+        return None
+    if v is True:
+        raise InputError(src, key, "must be a number or false (no target)")
+    return _number(v, src, key, lo, hi)
+
+
+def _bool(v: Any, src: str, key: str) -> bool:
+    if not isinstance(v, bool):
+        raise InputError(src, key, f"must be true or false, got {v!r}")
+    return v
+
+
+def _pair(v: Any, src: str, key: str, lo: float = 0.0) -> tuple[float, float]:
+    if not isinstance(v, list) or len(v) != 2:
+        raise InputError(src, key, "must be a list of two numbers [low, high]")
+    a, b = (_number(x, src, key, lo) for x in v)
+    if not a < b:
+        raise InputError(src, key, f"low must be below high, got [{a:g}, {b:g}]")
+    return a, b
+
+
+def _check_keys(table: dict[str, Any], allowed: set[str], src: str, where: str) -> None:
+    extra = sorted(set(table) - allowed)
+    if extra:
+        key = f"{where}.{extra[0]}" if where else extra[0]
+        raise InputError(src, key, f"unknown key (expected one of: {', '.join(sorted(allowed))})")
+
+
+def _pressure(table: Any, base: PressureTargets, src: str) -> PressureTargets:
+    if not isinstance(table, dict):
+        raise InputError(src, "pressure", "must be a table")
+    allowed = {f.name for f in fields(PressureTargets)}
+    _check_keys(table, allowed, src, "pressure")
+    kw: dict[str, Any] = {}
+    w = "pressure."
+    for key, v in table.items():
+        k = w + key
+        if key == "phase_margin_deg":
+            kw[key] = _number(v, src, k, 0.0, 180.0)
+        elif key in ("gain_margin_db", "max_sensitivity_db", "max_peak_db"):
+            kw[key] = _optional_number(v, src, k, 0.0)
+        elif key == "predictor":
+            if v not in PREDICTORS:
+                raise InputError(src, k, f"must be one of {', '.join(PREDICTORS)}, got {v!r}")
+            kw[key] = v
+        elif key == "K":
+            if v == "free":
+                kw[key] = None
+            elif isinstance(v, list):
+                if len(v) != 2:
+                    raise InputError(src, k, "must be [K1, K2], one number, or \"free\"")
+                kw[key] = tuple(_number(x, src, k, 0.0) for x in v)
+            elif isinstance(v, (int, float)) and not isinstance(v, bool):
+                kk = _number(v, src, k, 0.0)
+                kw[key] = (kk, kk)
+            else:
+                raise InputError(src, k, f"must be [K1, K2], one number, or \"free\", got {v!r}")
+        elif key == "eps_rad_s":
+            kw[key] = None if v == "free" else _number(v, src, k, 0.0, open_lo=False)
+        elif key == "tau_n_s":
+            kw[key] = _number(v, src, k, 0.0)
+        elif key in ("lead", "notch"):
+            kw[key] = _bool(v, src, k)
+        elif key == "integral_ratio":
+            kw[key] = _number(v, src, k, 1.0, open_lo=False)
+        elif key == "lead_max_deg":
+            kw[key] = _number(v, src, k, 0.0, 90.0)
+        elif key == "K_bounds":
+            kw[key] = _pair(v, src, k)
+        elif key == "eps_bounds_rad_s":
+            kw[key] = _pair(v, src, k)
+    out = replace(base, **kw)
+    if out.predictor != "msp":
+        for key in ("K", "eps_rad_s", "K_bounds", "eps_bounds_rad_s"):
+            if key in table:
+                raise InputError(src, w + key, f"only applies to predictor = \"msp\" (predictor is {out.predictor!r})")
+    if out.predictor == "none" and "tau_n_s" in table:
+        raise InputError(src, w + "tau_n_s", "needs a predictor (predictor is \"none\")")
+    return out
+
+
+def _position(table: Any, base: PositionTargets, src: str) -> PositionTargets:
+    if not isinstance(table, dict):
+        raise InputError(src, "position", "must be a table")
+    allowed = {f.name for f in fields(PositionTargets)}
+    _check_keys(table, allowed, src, "position")
+    kw: dict[str, Any] = {}
+    w = "position."
+    for key, v in table.items():
+        k = w + key
+        if key == "phase_margin_deg":
+            kw[key] = _number(v, src, k, 0.0, 180.0)
+        elif key in ("gain_margin_db", "max_sensitivity_db", "max_peak_db"):
+            kw[key] = _optional_number(v, src, k, 0.0)
+        elif key in ("lead", "notch"):
+            kw[key] = _bool(v, src, k)
+        elif key == "objective":
+            if v not in OBJECTIVES:
+                raise InputError(src, k, f"must be one of {', '.join(OBJECTIVES)}, got {v!r}")
+            kw[key] = v
+        elif key == "keep_from":
+            if v is False:
+                kw[key] = None
+            elif v not in PRESETS:
+                raise InputError(src, k, f"must be one of {', '.join(PRESETS)} or false, got {v!r}")
+            else:
+                kw[key] = v
+        elif key == "integral_ratio":
+            kw[key] = _number(v, src, k, 1.0, open_lo=False)
+        elif key == "lead_max_deg":
+            kw[key] = _number(v, src, k, 0.0, 90.0)
+    return replace(base, **kw)
+
+
+def spec_from_dict(data: dict[str, Any], source: str = "tuning spec") -> TuneSpec:
+    """Build a :class:`TuneSpec` from the TOML layout of the module docstring."""
+    src = str(source)
+    if not isinstance(data, dict):
+        raise InputError(src, None, "must be a TOML table")
+    _check_keys(data, _TOP_KEYS, src, "")
+    name = data.get("preset", DEFAULT_PRESET)
+    if name not in PRESETS:
+        raise InputError(src, "preset", f"must be one of {', '.join(PRESETS)}, got {name!r}")
+    spec = preset(name)
+    if "name" in data:
+        if not isinstance(data["name"], str) or not data["name"].strip():
+            raise InputError(src, "name", "must be a non-empty string")
+        spec = replace(spec, name=data["name"])
+    if "n_starts" in data:
+        n = data["n_starts"]
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
+            raise InputError(src, "n_starts", f"must be a whole number in 1..64, got {n!r}")
+        spec = replace(spec, n_starts=n)
+    if "pressure" in data:
+        spec = replace(spec, pressure=_pressure(data["pressure"], spec.pressure, src))
+    if "position" in data:
+        spec = replace(spec, position=_position(data["position"], spec.position, src))
+    keep = spec.position.keep_from
+    if keep is not None:
+        if keep == spec.preset:
+            raise InputError(src, "position.keep_from", f"cannot keep the position gains of its own preset {keep!r}")
+        if preset(keep).position.keep_from is not None:
+            raise InputError(src, "position.keep_from", f"preset {keep!r} does not tune its own position loop")
+    return spec
+
+
+def load_spec(path: str | Path | None = None, preset_name: str | None = None) -> TuneSpec:
+    """Read a spec file (or none: the preset); ``preset_name`` overrides the file's ``preset``.
+
+    Raises
+    ------
+    InputError
+        One line naming the file, the key and the problem.
+    """
+    if path is None:
+        name = preset_name or DEFAULT_PRESET
+        if name not in PRESETS:
+            raise InputError("--preset", None, f"must be one of {', '.join(PRESETS)}, got {name!r}")
+        return preset(name)
+    data = read_toml(path)
+    if preset_name is not None:
+        if preset_name not in PRESETS:
+            raise InputError("--preset", None, f"must be one of {', '.join(PRESETS)}, got {preset_name!r}")
+        data = dict(data, preset=preset_name)
+    return spec_from_dict(data, str(path))

@@ -1,0 +1,1480 @@
+"""``tune``: gains of the cascade by nonlinear programming on the exact-delay design model.
+
+The inner loops first, then the outer loop (DESIGN §6).  The design model is
+:mod:`pneuid.tuning.model`; every frequency response below is exact in the delay.
+
+1. **Pressure loops** (both chambers in one NLP).  Decision variables, scaled to O(1) (logarithms
+   of gains and frequencies, phases in radians): per chamber k_p, the PI zero ω_i = k_i/k_p,
+   optionally a lead (centre, phase ≤ ``lead_max_deg``) and a notch (centre, depth, width), the
+   predictor's K and ε unless the spec fixes them, and a gain-crossover frequency ω_c; shared, the
+   −90° bandwidth ω_90 of f̂/f_ref.  Objective: maximise ln ω_90.  Constraints, per chamber:
+
+   * gain crossover: |L(jω_c)|² = 1;
+   * phase margin: Re L(jω_c) ≥ −cos PM.  On the unit circle this is exactly "∠L is at least PM
+     away from −180°", written without atan2 (no branch cut, smooth);
+   * a single crossover: |L(jω_c c_j)| ≤ 1 for c_j ∈ [1.15, 40] — without it a lead lets |L|
+     rise above 1 again where the predictor's undelayed path K/(jω) dominates, a fiction of the
+     continuous model that the sampled loop does not survive;
+   * integral action: ω_i ≥ ω_c / integral_ratio (see :mod:`pneuid.tuning.spec`);
+   * the lead's pole f_c·√α below half the Nyquist frequency (the design must survive its Tustin
+     discretisation at T_s);
+   * sensitivity peak: |1 + L(jω_k)|² ≥ 1/M_s² on a fixed log grid ω_k (60 per decade up to the
+     Nyquist frequency), which also keeps other near-crossings away from −1;
+   * gain margin: L(jω_k) stays out of the flat ellipse whose real axis is the segment
+     [−1, −1/GM] (height 0.3 × width: a disc would be more conservative), on the same grid;
+
+   and for f̂/f_ref = (T_1 + T_2)/2: Re F(jω_90) = 0 with Im F(jω_90) < 0, and on c_j ∈ [0.02,
+   0.99]: Re F(jω_90 c_j) ≥ 0 (ω_90 is the *first* −90° crossing), |F(jω_90 c_j)|² ≥ 1/2 (still
+   in the pass band: otherwise a closed-loop resonance, not the bandwidth, sets the −90° point),
+   and the same two conditions for each T_i (no chamber is sacrificed to the average); optionally
+   |F(jω_k)| ≤ the peak bound.
+
+2. **Position loop**, on the closed inner loops just designed (G_x at the fixed grid frequencies
+   is computed once, numerically): k_p, ω_i, lead (centre, phase), optionally a notch whose centre,
+   depth and width are all variables, a crossover ω_c.  Objective: maximise the gain crossover
+   ω_c (``objective = "crossover"``, the default) or the closed-loop −3 dB bandwidth ω_b of x/x_ref
+   (``"bandwidth"``: then |x/x_ref(jω_b)|² = 1/2 and ≥ 1/2 below).  The crossover is the default
+   because the −3 dB frequency of a loop with a small gain margin jumps to the phase crossover
+   (|x/x_ref| = 1/(GM − 1) there stays above −3 dB for GM < 7.7 dB), which an optimiser exploits.
+   Constraints: crossover, PM, single crossover, integral action, lead pole as above; GM ellipse, M_s and
+   peak bounds on the grid, which is dense (ζ/3 relative steps) across 0.6–1.6 × the structural
+   mode, where |L| < 1 is also required (the mode is gain-stabilised).
+
+Each NLP is solved by IPOPT (exact derivatives from CasADi, output silenced) from several
+deterministic starting points: a Halton sequence over crossover frequency, PI ratio, lead phase, K
+and ε, the first start at the centre of the box; k_p of a start follows from |L(jω_c)| = 1.  Every
+IPOPT result is then **verified** on the exact-delay loop with :mod:`pneuid.analysis` (``margins``
+on a dense refined grid, ``phase_crossover_bandwidth``, ``bandwidth``) and a stability count by the
+argument principle (:mod:`pneuid.tuning.stability`, with ``analysis.is_stable`` beside it as a
+cross-check); a pressure design must also be stable as the sampled loop at T_s (ZOH plant, delay in
+samples, discrete controller and predictor).  Where a margin misses its target between grid
+points, the frequency of the miss becomes an *exchange point* (a parameter of the NLP, with the
+disc rather than the flat ellipse) and the start is re-solved (at most twice).  A start whose
+verification fails is discarded; the best verified start wins.  If none passes, the NLP is solved
+again in *elastic* form (each target relaxed by a non-negative slack, squared slacks penalised
+with weight 10³ against ln(bandwidth)); the result with the least violation is returned as the
+best compromise, the stage is reported **infeasible**, and the report names each target missed.
+
+Tolerances of the verification: phase margins 0.5°, gain margins, sensitivity and peak bounds
+0.2 dB.  Frequencies in the controller file's ``[achieved]`` table are in Hz.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import scipy.optimize
+
+from pneuid import analysis as an
+from pneuid.config import PlantConfig
+from pneuid.control.cascade import CascadeSpec, LoopGains, PredictorSpec
+from pneuid.errors import SolverError
+from pneuid.tuning.model import (
+    CX,
+    DesignModel,
+    controller_cx,
+    force_response_cx,
+    pressure_loop_cx,
+    position_loop_cx,
+    position_plant_cx,
+    predictor_cx,
+)
+from pneuid.tuning.spec import PositionTargets, PressureTargets, TuneSpec, preset
+from pneuid.tuning.stability import count_rhp_roots
+
+__all__ = ["StageResult", "TuneResult", "tune", "clear_cache", "tune_pressure", "tune_position", "verify_pressure",
+           "verify_position", "PressureStart", "PositionStart", "pressure_starts", "position_starts"]
+
+TAU = 2.0 * math.pi
+PM_TOL_DEG = 0.5
+"""A verified phase margin may fall this far below its target [deg] (the NLP meets it on its own crossover exactly)."""
+DB_TOL = 0.2
+"""A verified gain margin / sensitivity peak may miss its target by this much [dB] (grid between samples)."""
+IPOPT_OPTIONS = {
+    "ipopt.print_level": 0,
+    "print_time": False,
+    "ipopt.sb": "yes",
+    "ipopt.max_iter": 250,
+    "ipopt.max_cpu_time": 20.0,
+    "ipopt.tol": 1e-9,
+    "ipopt.acceptable_tol": 1e-6,
+    "ipopt.constr_viol_tol": 1e-8,
+    "ipopt.mu_strategy": "adaptive",
+}
+GRID_PER_DECADE = 60
+BW_GRID = np.concatenate([np.geomspace(0.02, 0.5, 24, endpoint=False), np.linspace(0.5, 0.99, 25)])
+"""Relative frequencies c_j below a bandwidth variable where the bandwidth condition must not yet hold."""
+ABOVE_GRID = np.geomspace(1.15, 40.0, 60)
+"""Relative frequencies c_j above a gain crossover ω_c where |L(jω_c c_j)| < 1 must hold (a single crossover)."""
+SLACK_WEIGHT = 1.0e3
+LEAD_POLE_MAX = 0.5
+"""A lead's pole stays below this fraction of the Nyquist frequency (the continuous design must survive Tustin at T_s)."""
+GM_ASPECT = 0.3
+"""Imaginary/real semi-axis ratio of the gain-margin ellipse (a flat ellipse is less conservative than a disc;
+the exchange step catches a crossing that slips between grid points)."""
+N_EXCHANGE = 3
+"""Parametric frequencies per loop where the verification's worst points are added (exchange method)."""
+MAX_EXCHANGE = 2
+"""Re-solves per start with new exchange points."""
+EXCHANGE_DB = 0.05
+"""A margin short of its target by more than this [dB] adds its frequency as an exchange point."""
+
+
+def _hz(w: float) -> float:
+    return float(w) / TAU if w is not None and math.isfinite(w) else float("nan")
+
+
+def _db(x: float) -> float:
+    return 20.0 * math.log10(x) if x > 0 and math.isfinite(x) else (math.inf if x == math.inf or x == 0 else math.nan)
+
+
+def _halton(i: int, base: int) -> float:
+    f, r = 1.0, 0.0
+    while i > 0:
+        f /= base
+        r += f * (i % base)
+        i //= base
+    return r
+
+
+def _halton_point(i: int, dim: int) -> list[float]:
+    """Deterministic low-discrepancy point i ≥ 1 in [0, 1)^dim; point 0 is the centre."""
+    if i == 0:
+        return [0.5] * dim
+    primes = [2, 3, 5, 7, 11, 13, 17, 19]
+    return [_halton(i, primes[d]) for d in range(dim)]
+
+
+# ====================================================================== variables and constraints
+class _Vars:
+    """Decision variables with bounds, by name."""
+
+    def __init__(self) -> None:
+        self.names: list[str] = []
+        self.syms: list[ca.SX] = []
+        self.lb: list[float] = []
+        self.ub: list[float] = []
+
+    def add(self, name: str, lb: float, ub: float) -> ca.SX:
+        s = ca.SX.sym(name)
+        self.names.append(name)
+        self.syms.append(s)
+        self.lb.append(float(lb))
+        self.ub.append(float(ub))
+        return s
+
+    @property
+    def x(self) -> ca.SX:
+        return ca.vertcat(*self.syms)
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def vector(self, values: dict[str, float]) -> np.ndarray:
+        x = np.array([values.get(n, 0.5 * (lo + hi)) for n, lo, hi in zip(self.names, self.lb, self.ub)])
+        return np.clip(x, np.array(self.lb) + 1e-9, np.array(self.ub) - 1e-9)
+
+    def values(self, x: Any) -> dict[str, float]:
+        x = np.asarray(x, dtype=float).ravel()
+        return {n: float(v) for n, v in zip(self.names, x)}
+
+
+class _Cons:
+    """Constraints g with bounds and a family label per entry (for diagnostics)."""
+
+    def __init__(self) -> None:
+        self.g: list[Any] = []
+        self.lb: list[float] = []
+        self.ub: list[float] = []
+        self.family: list[str] = []
+
+    def eq(self, e: Any, fam: str) -> None:
+        self.g.append(e)
+        self.lb.append(0.0)
+        self.ub.append(0.0)
+        self.family.append(fam)
+
+    def ge(self, e: Any, fam: str, lo: float = 0.0) -> None:
+        self.g.append(e)
+        self.lb.append(lo)
+        self.ub.append(math.inf)
+        self.family.append(fam)
+
+    def le(self, e: Any, fam: str, hi: float = 0.0) -> None:
+        self.g.append(e)
+        self.lb.append(-math.inf)
+        self.ub.append(hi)
+        self.family.append(fam)
+
+
+def _gm_disc(gm_db: Any) -> tuple[Any, Any]:
+    """Centre and semi-axis of the ellipse whose real axis is the segment [−1, −1/GM]."""
+    inv = ca.exp(-gm_db * (math.log(10.0) / 20.0)) if not isinstance(gm_db, (int, float)) else 10.0 ** (-gm_db / 20.0)
+    return -(1.0 + inv) / 2.0, (1.0 - inv) / 2.0
+
+
+def _lead_pole_log(ln_f: Any, phase: Any) -> Any:
+    """ln of the lead's pole frequency f_c·√α [Hz], √α = (1 + sin φ)/cos φ."""
+    return ln_f + ca.log((1.0 + ca.sin(phase)) / ca.cos(phase))
+
+
+def _scaled(expr: Any, L: CX) -> Any:
+    """expr/(1 + |L|²): the same sign, O(1) even where |L| is huge (low frequencies)."""
+    return expr / (1.0 + L.abs2())
+
+
+def _design_grid(lo: float, hi: float) -> np.ndarray:
+    n = int(math.ceil(GRID_PER_DECADE * math.log10(hi / lo))) + 1
+    return np.geomspace(lo, hi, n)
+
+
+# ====================================================================== results
+@dataclass
+class StageResult:
+    """Outcome of one tuning stage ("pressure" or "position").
+
+    Attributes
+    ----------
+    stage : str
+    status : str
+        "ok" (every target met and the exact delay loop proven stable), "infeasible" (no start met
+        every target; the result is the best compromise), or "kept" (position gains taken from
+        another preset and only evaluated).
+    targets : dict
+        What was asked.
+    reached : dict
+        What the verification measured (margins with their crossover frequencies [Hz], bandwidths
+        [Hz], stability verdict and evidence, per loop).
+    unmet : list of str
+        The targets that are not met, each with the shortfall.
+    starts_tried, starts_feasible : int
+    solver_status : str
+        IPOPT's return status of the kept solution.
+    wall_time_s : float
+    """
+
+    stage: str
+    status: str
+    targets: dict[str, Any]
+    reached: dict[str, Any]
+    unmet: list[str] = field(default_factory=list)
+    starts_tried: int = 0
+    starts_feasible: int = 0
+    solver_status: str = ""
+    wall_time_s: float = 0.0
+    history: list[dict[str, Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        """TOML-ready summary (no wall time: the same command on the same input writes the same file)."""
+        out = {"status": self.status, "solver_status": self.solver_status, "starts_tried": self.starts_tried,
+               "starts_feasible": self.starts_feasible,
+               "targets": self.targets, "unmet": list(self.unmet), "notes": list(self.notes)}
+        out.update(self.reached)
+        return _clean(out)
+
+
+def _clean(v: Any) -> Any:
+    """TOML-friendly: drop None and nan, keep inf, numpy → Python."""
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items() if x is not None and not (isinstance(x, float) and math.isnan(x))}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v if x is not None]
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, complex):
+        return [v.real, v.imag]
+    return v
+
+
+@dataclass
+class TuneResult:
+    """What :func:`tune` produced.
+
+    Attributes
+    ----------
+    spec : CascadeSpec
+        The controller, with ``achieved`` holding targets and reached values per loop.
+    tune_spec : TuneSpec
+        The tuning spec it was asked for.
+    model : DesignModel
+        The linear design model used.
+    pressure, position : StageResult
+    wall_time_s : float
+    """
+
+    spec: CascadeSpec
+    tune_spec: TuneSpec
+    model: DesignModel
+    pressure: StageResult
+    position: StageResult
+    wall_time_s: float
+
+    @property
+    def feasible(self) -> bool:
+        """Every target of both stages met and both proven stable."""
+        return self.pressure.status == "ok" and self.position.status in ("ok", "kept") and bool(
+            self.position.reached.get("stable", False))
+
+    @property
+    def status(self) -> str:
+        """"ok" or "infeasible"."""
+        return "ok" if self.feasible else "infeasible"
+
+    def save(self, path: str | Path) -> Path:
+        """Write the controller file (TOML, atomically)."""
+        return self.spec.save(path)
+
+    def to_frame(self) -> Any:
+        """One row per (loop, quantity): target, reached, met."""
+        import pandas as pd
+
+        return pd.DataFrame(_rows(self), columns=["loop", "quantity", "target", "reached", "unit", "met"])
+
+    def report(self) -> str:
+        """Targets against what was reached, as text."""
+        lines = [f"tune {self.tune_spec.name} (preset {self.tune_spec.preset}, {self.spec.structure} structure): "
+                 f"{self.status.upper()}  [{self.wall_time_s:.1f} s]"]
+        p = self.spec.predictor
+        if p[0].type == "msp":
+            lines.append(f"  predictor: MSP  K = {p[0].K:.3f} / {p[1].K:.3f}, eps = {p[0].eps_rad_s:.3f} / "
+                         f"{p[1].eps_rad_s:.3f} rad/s, tau_n = {p[0].tau_n_s * 1e3:.1f} ms")
+        elif p[0].type == "smith":
+            lines.append(f"  predictor: Smith, tau_n = {p[0].tau_n_s * 1e3:.1f} ms")
+        for i, g in enumerate(self.spec.pressure, 1):
+            lines.append(f"  C_P{i}: {_gains_text(g, '1/s', '1/s^2')}")
+        lines.append(f"  C_x : {_gains_text(self.spec.position, 'N/m', 'N/(m s)')}")
+        lines.append(f"  {'loop':<10} {'quantity':<28} {'target':>10} {'reached':>10}  unit   ok")
+        for loop, q, t, r, unit, met in _rows(self):
+            ts = "" if t is None else (f"{t:10.2f}" if isinstance(t, float) else f"{t!s:>10}")
+            rs = "" if r is None else (f"{r:10.2f}" if isinstance(r, float) else f"{r!s:>10}")
+            flag = "" if met is None else ("yes" if met else "NO")
+            lines.append(f"  {loop:<10} {q:<28} {ts:>10} {rs:>10}  {unit:<5}  {flag}")
+        for st in (self.pressure, self.position):
+            lines.append(f"  {st.stage}: {st.status}; starts {st.starts_feasible}/{st.starts_tried} feasible; "
+                         f"IPOPT {st.solver_status or '-'}; {st.wall_time_s:.1f} s")
+            for u in st.unmet:
+                lines.append(f"    not met: {u}")
+            for u in st.notes:
+                lines.append(f"    note: {u}")
+        return "\n".join(lines)
+
+
+def _gains_text(g: LoopGains, up: str, ui: str) -> str:
+    s = f"kp = {g.kp:.5g} {up}, ki = {g.ki:.5g} {ui}"
+    if g.lead_f_hz:
+        s += f", lead {g.lead_phase_deg:.1f} deg at {g.lead_f_hz:.2f} Hz"
+    for f, d, z in g.notches:
+        s += f", notch {d:.1f} dB at {f:.2f} Hz (zeta {z:.3f})"
+    return s
+
+
+def _rows(res: TuneResult) -> list[tuple[str, str, Any, Any, str, bool | None]]:
+    rows: list[tuple[str, str, Any, Any, str, bool | None]] = []
+    pt = res.pressure.targets
+    pr = res.pressure.reached
+    for i in (1, 2):
+        r = pr.get(f"pressure{i}", {})
+        rows.append((f"pressure{i}", "phase margin", pt.get("phase_margin_deg"), r.get("phase_margin_deg"), "deg",
+                     _ge(r.get("phase_margin_deg"), pt.get("phase_margin_deg"), PM_TOL_DEG)))
+        rows.append((f"pressure{i}", "  at gain crossover", None, r.get("gain_crossover_hz"), "Hz", None))
+        rows.append((f"pressure{i}", "gain margin", pt.get("gain_margin_db"), r.get("gain_margin_db"), "dB",
+                     _ge(r.get("gain_margin_db"), pt.get("gain_margin_db"), DB_TOL)))
+        rows.append((f"pressure{i}", "  at phase crossover", None, r.get("phase_crossover_hz"), "Hz", None))
+        ms = pt.get("max_sensitivity_db")
+        rows.append((f"pressure{i}", "max sensitivity", ms, r.get("max_sensitivity_db"), "dB",
+                     None if ms is None else (r.get("max_sensitivity_db", math.inf) <= ms + DB_TOL)))
+        rows.append((f"pressure{i}", "stable (exact delay)", None, r.get("stable"), "", r.get("stable")))
+    rows.append(("f/f_ref", "-90 deg bandwidth (max)", None, pr.get("bandwidth_90_hz"), "Hz", None))
+    rows.append(("f/f_ref", "-3 dB bandwidth", None, pr.get("bandwidth_3db_hz"), "Hz", None))
+    rows.append(("f/f_ref", "peak gain", None, pr.get("peak_db"), "dB", None))
+    xt = res.position.targets
+    xr = res.position.reached
+    rows.append(("position", "gain margin", xt.get("gain_margin_db"), xr.get("gain_margin_db"), "dB",
+                 _ge(xr.get("gain_margin_db"), xt.get("gain_margin_db"), DB_TOL)))
+    rows.append(("position", "  at phase crossover", None, xr.get("phase_crossover_hz"), "Hz", None))
+    rows.append(("position", "phase margin", xt.get("phase_margin_deg"), xr.get("phase_margin_deg"), "deg",
+                 _ge(xr.get("phase_margin_deg"), xt.get("phase_margin_deg"), PM_TOL_DEG)))
+    rows.append(("position", "  at gain crossover", None, xr.get("gain_crossover_hz"), "Hz", None))
+    ms = xt.get("max_sensitivity_db")
+    rows.append(("position", "max sensitivity", ms, xr.get("max_sensitivity_db"), "dB",
+                 None if ms is None else (xr.get("max_sensitivity_db", math.inf) <= ms + DB_TOL)))
+    rows.append(("position", "-3 dB bandwidth (max)", None, xr.get("bandwidth_3db_hz"), "Hz", None))
+    rows.append(("position", "stable (exact delay)", None, xr.get("stable"), "", xr.get("stable")))
+    return rows
+
+
+def _ge(reached: Any, target: Any, tol: float) -> bool | None:
+    if target is None:
+        return None
+    if reached is None or (isinstance(reached, float) and math.isnan(reached)):
+        return False
+    return bool(reached >= target - tol)
+
+
+# ====================================================================== verification
+def _limits(model: DesignModel) -> tuple[float, float]:
+    return 0.1, math.pi / model.ts_s
+
+
+def _margin_summary(Lf: Any, lim: tuple[float, float]) -> dict[str, Any]:
+    m = an.margins(Lf, omega_limits=lim)
+    pms = np.asarray(m.all_phase_margins_deg, dtype=float)
+    wgc = np.asarray(m.all_gain_crossovers, dtype=float)
+    pm_min, w_pm = float(m.phase_margin_deg), float(m.gain_crossover_omega)
+    sm = float(m.stability_margin)
+    return {
+        "phase_margin_deg": pm_min,
+        "gain_crossover_hz": _hz(w_pm),
+        "gain_margin_db": float(m.gain_margin_db),
+        "phase_crossover_hz": _hz(m.phase_crossover_omega),
+        "max_sensitivity_db": -_db(sm) if sm > 0 else math.inf,
+        "max_sensitivity_hz": _hz(m.stability_margin_omega),
+        "all_gain_crossovers_hz": [round(_hz(w), 4) for w in wgc],
+        "all_phase_margins_deg": [round(float(p), 3) for p in pms],
+        "all_gain_margins_db": [round(_db(float(g)), 3) for g in m.all_gain_margins],
+        "all_phase_crossovers_hz": [round(_hz(w), 4) for w in m.all_phase_crossovers],
+    }
+
+
+def _stability_dict(st: an.StabilityResult) -> dict[str, Any]:
+    return {"stable": bool(st.stable), "n_unstable": int(st.n_unstable), "method": st.method,
+            "winding": None if st.winding is None else round(float(st.winding), 6),
+            "contour_radius_rad_s": None if st.radius is None else float(st.radius),
+            "hidden_modes": [[z.real, z.imag] for z in st.hidden_modes]}
+
+
+def _verdict(q: an.QuasiPolynomial, indent_zero: bool, analysis_result: an.StabilityResult | None,
+             what: str) -> dict[str, Any]:
+    """Stability verdict from :func:`pneuid.tuning.stability.count_rhp_roots`, with analysis' verdict beside it."""
+    r = count_rhp_roots(q, indent_zero=indent_zero)
+    d: dict[str, Any] = {
+        "stable": bool(r.stable), "n_unstable": int(r.count), "winding": round(float(r.winding), 6),
+        "contour_radius_rad_s": float(r.radius), "min_relative_axis_value": float(r.min_relative_axis_value),
+        "method": f"argument principle on {what} (D contour, log + uniform axis grid"
+                  + (", indented at the hidden mode s = 0)" if indent_zero else ")"),
+    }
+    if analysis_result is not None:
+        d["analysis_is_stable"] = bool(analysis_result.stable)
+        d["analysis_n_unstable"] = int(analysis_result.n_unstable)
+        if bool(analysis_result.stable) != bool(r.stable):
+            d["note"] = ("pneuid.analysis.is_stable disagrees; its uniform axis grid can alias roots that lie "
+                         "close to the axis near s = 0 (see pneuid.tuning.stability)")
+    return d
+
+
+def verify_pressure(model: DesignModel, gains: Sequence[LoopGains], predictors: Sequence[PredictorSpec],
+                    discrete: bool = True) -> dict[str, Any]:
+    """Margins, bandwidths and stability of both pressure loops and of f̂/f_ref on the exact delay model.
+
+    Returns a dict with ``pressure1``/``pressure2`` (margins with crossover frequencies, stability
+    verdict and its evidence; with ``discrete`` also the same loop at the controller rate with the
+    ZOH plant and the delay in samples, when the delay is a whole number of samples) and the −90°
+    and −3 dB bandwidths and the peak of f̂/f_ref.
+    """
+    lim = _limits(model)
+    loops = model.pressure_loops(gains, predictors)
+    out: dict[str, Any] = {}
+    for i, lp in enumerate(loops, 1):
+        d = _margin_summary(lp, lim)
+        try:
+            ref = an.is_stable(lp)
+        except SolverError:
+            ref = None
+        d.update(_verdict(lp.characteristic, predictors[i - 1].type == "smith", ref,
+                          "the loop's characteristic quasi-polynomial"))
+        d["bandwidth_90_hz"] = _hz(an.phase_crossover_bandwidth(lp.y_r(), omega_limits=lim))
+        if discrete:
+            d["discrete"] = _discrete_check(model, i - 1, gains[i - 1], predictors[i - 1])
+        out[f"pressure{i}"] = d
+    F = model.force_response(loops)
+    out["bandwidth_90_hz"] = _hz(an.phase_crossover_bandwidth(F, omega_limits=lim))
+    try:
+        out["bandwidth_3db_hz"] = _hz(an.bandwidth(F, omega_limits=lim))
+    except ValueError:
+        out["bandwidth_3db_hz"] = math.nan
+    out["peak_db"], out["peak_hz"] = _peak(F, lim, model)
+    out["stable"] = bool(out["pressure1"]["stable"] and out["pressure2"]["stable"])
+    return out
+
+
+def _discrete_check(model: DesignModel, i: int, g: LoopGains, p: PredictorSpec) -> dict[str, Any]:
+    """The loop at T_s: ZOH plant, delay N = τ_valve/T_s samples, discrete controller and predictor."""
+    ts = model.ts_s
+    tau = model.timing[i].delay_s
+    n = tau / ts
+    if abs(n - round(n)) > 1e-6:
+        return {"checked": False, "why": f"valve delay {tau} s is not a whole number of samples"}
+    try:
+        m = model.pressure[i]
+        lp = an.DelayLoop(g.block(), m.plant_tf(), round(n) * ts, p.compensator()).discrete(ts)
+        st = an.is_stable(lp)
+        mg = an.margins(lp, omega_limits=(0.1, math.pi / ts))
+    except (ValueError, SolverError) as exc:
+        return {"checked": False, "why": str(exc)}
+    return {"checked": True, "stable": bool(st.stable), "phase_margin_deg": float(mg.phase_margin_deg),
+            "gain_crossover_hz": _hz(mg.gain_crossover_omega), "gain_margin_db": float(mg.gain_margin_db)}
+
+
+def _cascade_stability(Tx: an.DelayTF, predictors: Sequence[PredictorSpec]) -> dict[str, Any]:
+    """Argument principle on the characteristic function of the whole cascade (denominator of x/x_ref).
+
+    With a Smith predictor (P_n = 1/s) the inner characteristic functions have a root at s = 0 that
+    every map cancels (analysis' hidden mode); the contour is then indented around s = 0.
+    """
+    smith = any(p.type == "smith" for p in predictors)
+    try:
+        ref = None if smith else an.is_stable(Tx)
+    except SolverError:
+        ref = None
+    return _verdict(Tx.den, smith, ref, "the cascade's characteristic quasi-polynomial")
+
+
+def verify_position(model: DesignModel, xgains: LoopGains, gains: Sequence[LoopGains],
+                    predictors: Sequence[PredictorSpec]) -> dict[str, Any]:
+    """Margins (with crossover frequencies), −3 dB bandwidth and cascade stability of the position loop."""
+    lim = _limits(model)
+    loops = model.pressure_loops(gains, predictors)
+    Lx = model.position_loop_gain(xgains, loops)
+    Tx = Lx.feedback(1.0)
+    d = _margin_summary(Lx, lim)
+    try:
+        d["bandwidth_3db_hz"] = _hz(an.bandwidth(Tx, omega_limits=lim))
+    except ValueError:
+        d["bandwidth_3db_hz"] = math.nan
+    d["peak_db"], d["peak_hz"] = _peak(Tx, lim, model)
+    d.update(_cascade_stability(Tx, predictors))
+    return d
+
+
+def _peak(H: Any, lim: tuple[float, float], model: DesignModel) -> tuple[float, float]:
+    """max |H(jω)| [dB] and its frequency [Hz]: dense log grid plus the structural-mode band, refined locally."""
+    w = np.unique(np.concatenate([np.geomspace(lim[0], lim[1], 4000), _mode_band(model)]))
+    fr = an.frequency_response(H, w)
+    k = int(np.argmax(fr.magnitude))
+    a, b = w[max(k - 1, 0)], w[min(k + 1, len(w) - 1)]
+    best_w, best = float(w[k]), float(fr.magnitude[k])
+    if b > a:
+        res = scipy.optimize.minimize_scalar(lambda x: -abs(complex(H.frequency_response(np.array([x]))[0])),
+                                             bounds=(a, b), method="bounded", options={"xatol": 1e-9 * b})
+        if -res.fun > best:
+            best_w, best = float(res.x), float(-res.fun)
+    return _db(best), _hz(best_w)
+
+
+# ====================================================================== targets and their checks
+@dataclass(frozen=True)
+class _Targets:
+    """The margin targets of one loop (shared by the checks of both stages)."""
+
+    pm: float
+    gm: float | None
+    ms: float | None
+    peak: float | None = None
+
+
+def _shortfalls(reached: dict[str, Any], t: _Targets, peak: float | None = None) -> list[str]:
+    """Targets that ``reached`` misses (beyond the tolerances), in words."""
+    out = []
+    if not reached.get("stable", False):
+        out.append("closed loop not stable")
+    p = reached.get("phase_margin_deg", -math.inf)
+    if not p >= t.pm - PM_TOL_DEG:
+        out.append(f"phase margin {p:.2f} deg < {t.pm:g} deg")
+    if t.gm is not None:
+        g = reached.get("gain_margin_db", -math.inf)
+        if not g >= t.gm - DB_TOL:
+            out.append(f"gain margin {g:.2f} dB < {t.gm:g} dB")
+    if t.ms is not None:
+        s = reached.get("max_sensitivity_db", math.inf)
+        if not s <= t.ms + DB_TOL:
+            out.append(f"sensitivity peak {s:.2f} dB > {t.ms:g} dB")
+    if t.peak is not None and peak is not None and not peak <= t.peak + DB_TOL:
+        out.append(f"closed-loop peak {peak:.2f} dB > {t.peak:g} dB")
+    return out
+
+
+def _violation(reached: dict[str, Any], t: _Targets, peak: float | None = None) -> float:
+    """Normalised total shortfall beyond the tolerances (0 when every target is met); unstable adds 100."""
+    v = 0.0 if reached.get("stable", False) else 100.0
+    p = reached.get("phase_margin_deg", -math.inf)
+    v += max(0.0, t.pm - PM_TOL_DEG - p) / 10.0 if p > -math.inf else 50.0
+    if t.gm is not None:
+        g = reached.get("gain_margin_db", -math.inf)
+        v += max(0.0, t.gm - DB_TOL - g) / 3.0 if g > -math.inf else 50.0
+    if t.ms is not None:
+        s = reached.get("max_sensitivity_db", math.inf)
+        v += max(0.0, s - t.ms - DB_TOL) / 3.0 if s < math.inf else 50.0
+    if t.peak is not None and peak is not None:
+        v += max(0.0, peak - t.peak - DB_TOL) / 3.0 if math.isfinite(peak) else 50.0
+    return v
+
+
+def _offending(reached: dict[str, Any], t: _Targets, peak: float | None = None,
+               peak_hz: float | None = None) -> list[float]:
+    """Frequencies [rad/s] where the verification finds a margin short of its target (exchange points)."""
+    out: list[float] = []
+    if t.gm is not None:
+        for g, f in zip(reached.get("all_gain_margins_db", []), reached.get("all_phase_crossovers_hz", [])):
+            if abs(g) < t.gm - EXCHANGE_DB:
+                out.append(TAU * f)
+    if t.ms is not None and reached.get("max_sensitivity_db", -math.inf) > t.ms + EXCHANGE_DB:
+        out.append(TAU * reached["max_sensitivity_hz"])
+    if t.peak is not None and peak is not None and peak > t.peak + EXCHANGE_DB and peak_hz:
+        out.append(TAU * peak_hz)
+    return [w for w in out if math.isfinite(w) and w > 0.0]
+
+
+# ====================================================================== NLP machinery
+def _mode_band(model: DesignModel) -> np.ndarray:
+    """Dense frequencies around the structural mode (a lightly damped peak a log grid would step over)."""
+    m = model.mech
+    if not m.mode_enabled:
+        return np.zeros(0)
+    w_hi = 0.98 * math.pi / model.ts_s
+    wm = TAU * m.mode_hz
+    step = max(min(m.mode_zeta, 0.05) / 3.0, 0.002)
+    n = int(math.ceil(math.log(1.6 / 0.6) / step))
+    band = wm * np.exp(np.linspace(math.log(0.6), math.log(1.6), n))
+    return band[band < w_hi]
+
+
+class _Problem:
+    """Decision variables, constraints and parametric exchange frequencies of one NLP, solved by IPOPT."""
+
+    def __init__(self, name: str, elastic: bool) -> None:
+        self.name = name
+        self.elastic = elastic
+        self.v = _Vars()
+        self.c = _Cons()
+        self.p_syms: list[ca.SX] = []
+        self.p_groups: dict[str, list[int]] = {}
+        self.slacks: list[Any] = []
+
+    def slack(self, name: str, hi: float) -> Any:
+        """A non-negative slack in elastic mode (0.0 otherwise)."""
+        if not self.elastic:
+            return 0.0
+        s = self.v.add(name, 0.0, hi)
+        self.slacks.append(s)
+        return s
+
+    def params(self, group: str, n: int) -> list[ca.SX]:
+        """``n`` parametric frequencies [rad/s] (exchange points) of ``group``."""
+        syms = [ca.SX.sym(f"{group}_w{k}") for k in range(n)]
+        self.p_groups[group] = list(range(len(self.p_syms), len(self.p_syms) + n))
+        self.p_syms += syms
+        return syms
+
+    def build(self, objective: Any) -> None:
+        f = objective + SLACK_WEIGHT * sum(s * s for s in self.slacks)
+        self.nlp = {"x": self.v.x, "f": f, "g": ca.vertcat(*self.c.g), "p": ca.vertcat(*self.p_syms)}
+        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, IPOPT_OPTIONS)
+
+    def p_default(self, w: float) -> np.ndarray:
+        return np.full(len(self.p_syms), float(w))
+
+    def solve(self, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray | None, str]:
+        try:
+            sol = self.solver(x0=x0, p=p, lbx=self.v.lb, ubx=self.v.ub, lbg=self.c.lb, ubg=self.c.ub)
+        except RuntimeError as exc:  # an evaluation error (NaN) aborts the solve
+            return None, f"error: {exc}"
+        x = np.asarray(sol["x"]).ravel()
+        if not np.all(np.isfinite(x)):
+            return None, "non-finite solution"
+        self.last_g = np.asarray(sol["g"]).ravel()
+        self.last_lam = np.asarray(sol["lam_g"]).ravel()
+        return x, str(self.solver.stats().get("return_status", "unknown"))
+
+    def active(self) -> list[str]:
+        """Constraint families with a non-zero multiplier at the last solution (what limits the objective)."""
+        lam = getattr(self, "last_lam", None)
+        if lam is None:
+            return []
+        scale = max(float(np.max(np.abs(lam), initial=0.0)), 1e-12)
+        fams: dict[str, int] = {}
+        for fam, l, lo, hi in zip(self.c.family, lam, self.c.lb, self.c.ub):
+            if lo == hi:
+                continue  # equalities define the variables (crossovers, bandwidths)
+            if abs(l) > 1e-6 * scale:
+                fams[fam] = fams.get(fam, 0) + 1
+        return [f"{k} ({n})" if n > 1 else k for k, n in fams.items()]
+
+    def at_bounds(self, x: np.ndarray) -> list[str]:
+        """Names of the (non-slack) variables that sit on a bound."""
+        out = []
+        for n, v, lo, hi in zip(self.v.names, x, self.v.lb, self.v.ub):
+            if n.startswith("s_"):
+                continue
+            tol = 1e-6 * max(1.0, hi - lo)
+            if v <= lo + tol:
+                out.append(f"{n} (lower)")
+            elif v >= hi - tol:
+                out.append(f"{n} (upper)")
+        return out
+
+    def nyquist(self, L: CX, t: _Targets, fam: str, s_gm: Any, s_ms: Any, aspect: float = 0.0) -> None:
+        """Sensitivity-peak and gain-margin conditions on one value L(jω).
+
+        ``aspect`` is the gain-margin ellipse's height/width (default :data:`GM_ASPECT`); the
+        exchange points use a disc (1.0), which still holds when the crossing moves a little.
+        """
+        aspect = aspect or GM_ASPECT
+        if t.ms is not None:
+            ms_db = t.ms + 3.0 * s_ms
+            m2 = ca.exp(-ms_db * (math.log(10.0) / 10.0)) if self.elastic else 10.0 ** (-t.ms / 10.0)
+            self.c.ge(_scaled((L + 1.0).abs2() - m2, L), f"sensitivity{fam}")
+        if t.gm is not None:
+            gc, gr = _gm_disc(t.gm - 3.0 * s_gm if self.elastic else t.gm)
+            d = L - gc
+            self.c.ge(_scaled(d.re * d.re + d.im * d.im / (aspect * aspect) - gr * gr, L), f"gain_margin{fam}")
+
+
+def _update_params(p: np.ndarray, idx: list[int], new: list[float], cursor: dict[str, int], group: str) -> bool:
+    """Write new exchange frequencies into p (round robin over the group's slots); True if anything changed."""
+    changed = False
+    for w in new:
+        if any(abs(p[i] - w) <= 1e-6 * w for i in idx):
+            continue
+        k = cursor.get(group, 0)
+        p[idx[k % len(idx)]] = w
+        cursor[group] = k + 1
+        changed = True
+    return changed
+
+
+@dataclass
+class _Candidate:
+    decoded: Any
+    reached: dict[str, Any]
+    status: str
+    score: float
+    violation: float
+    at_bounds: list[str]
+    rounds: int
+    active: list[str] = field(default_factory=list)
+
+
+# ====================================================================== pressure stage
+@dataclass(frozen=True)
+class PressureStart:
+    """A starting point of the pressure NLP (the same controller shape for both chambers).
+
+    Parameters
+    ----------
+    wc : float
+        Gain crossover [rad/s] the start is designed for (k_p then follows from |L(jω_c)| = 1).
+    ratio : float
+        ω_c/ω_i of the PI.
+    lead_deg : float
+        Lead phase at ω_c (0: none).
+    K : float or None
+        Start value of a free K (None: the spec's).
+    eps : float or None
+        Start value of a free ε [rad/s].
+    """
+
+    wc: float
+    ratio: float
+    lead_deg: float = 0.0
+    K: float | None = None
+    eps: float | None = None
+
+
+def _tau_total(model: DesignModel) -> float:
+    m = model.pressure[0]
+    return m.delay_s + m.valve_lag_s + m.sensor_lag_s
+
+
+def pressure_starts(model: DesignModel, t: PressureTargets, n: int) -> list[PressureStart]:
+    """``n`` deterministic starting points (a Halton sequence; the first is the centre of the box).
+
+    The centre crossover is the one at which a PI on e^{−τs}/s (τ the delay plus the lags) has the
+    target phase margin; with a predictor the range reaches higher.
+    """
+    pm = min(t.phase_margin_deg, 80.0)
+    r0 = t.integral_ratio
+    wc0 = max(math.radians(90.0 - pm - math.degrees(math.atan(1.0 / r0))), 0.05) / _tau_total(model)
+    lo, hi = (0.5, 1.6) if t.predictor == "none" else (0.7, 2.5)
+    out = []
+    for i in range(n):
+        u = _halton_point(i, 5)
+        wc = wc0 * lo * (hi / lo) ** u[0]
+        ratio = r0 ** (0.15 + 0.85 * u[1])  # ω_c/ω_i in [r0^0.15, r0]: the integral bound holds at the start
+        lead = (0.15 + 0.6 * u[2]) * t.lead_max_deg if t.lead else 0.0
+        K = t.K_bounds[0] + (t.K_bounds[1] - t.K_bounds[0]) * (0.2 + 0.6 * u[3]) if t.K_free else None
+        e0, e1 = t.eps_bounds_rad_s
+        eps = e0 * (e1 / e0) ** (0.2 + 0.6 * u[4]) if t.eps_free else None
+        out.append(PressureStart(wc, ratio, lead, K, eps))
+    return out
+
+
+def _pressure_targets(t: PressureTargets) -> _Targets:
+    return _Targets(t.phase_margin_deg, t.gain_margin_db, t.max_sensitivity_db, t.max_peak_db)
+
+
+class _PressureNLP(_Problem):
+    """The pressure NLP (both chambers jointly, one ω_90 for f̂/f_ref)."""
+
+    def __init__(self, model: DesignModel, t: PressureTargets, elastic: bool = False) -> None:
+        super().__init__("pressure", elastic)
+        self.model, self.t = model, t
+        tg = _pressure_targets(t)
+        ts = model.ts_s
+        w_hi = math.pi / ts
+        self.w_default = w_hi
+        grid = _design_grid(1.0, w_hi)
+        v, c = self.v, self.c
+        lnw = (math.log(0.5), math.log(w_hi))
+        s_pm = self.slack("s_pm", max(t.phase_margin_deg - 1.0, 0.0) / 10.0)
+        s_gm = self.slack("s_gm", t.gain_margin_db / 3.0) if t.gain_margin_db is not None else 0.0
+        s_ms = self.slack("s_ms", 10.0) if t.max_sensitivity_db is not None else 0.0
+        s_pk = self.slack("s_pk", 10.0) if t.max_peak_db is not None else 0.0
+        pm = math.radians(t.phase_margin_deg) - math.radians(10.0) * s_pm
+        self.loop_fns: list[Callable[[Any], dict[str, CX]]] = []
+        for i in (0, 1):
+            kp = ca.exp(v.add(f"lkp{i}", math.log(0.5), math.log(5e3)))
+            lwi = v.add(f"lwi{i}", math.log(0.05), math.log(1e3))
+            ki = kp * ca.exp(lwi)
+            lead = None
+            if t.lead:
+                lf = v.add(f"llead{i}", math.log(0.5), math.log(0.45 / ts))
+                lead = (ca.exp(lf), v.add(f"ph{i}", 0.0, math.radians(t.lead_max_deg)))
+                c.le(_lead_pole_log(lf, lead[1]) - math.log(LEAD_POLE_MAX * 0.5 / ts), f"lead_pole{i + 1}")
+            notches: list[tuple[Any, Any, Any]] = []
+            if t.notch:
+                lnf = v.add(f"lnotch{i}", math.log(1.0), math.log(0.45 / ts))
+                notches = [(ca.exp(lnf), 20.0 * v.add(f"depth{i}", 0.0, 2.0), v.add(f"zeta{i}", 0.05, 1.0))]
+            K: Any = 1.0
+            eps: Any = 0.0
+            if t.predictor == "msp":
+                K = v.add(f"K{i}", *t.K_bounds) if t.K_free else t.K[i]  # type: ignore[index]
+                eps = ca.exp(v.add(f"leps{i}", *(math.log(b) for b in t.eps_bounds_rad_s))) if t.eps_free \
+                    else t.eps_rad_s
+            lwc = v.add(f"lwc{i}", *lnw)
+            m = model.pressure[i]
+
+            def fn(w: Any, kp: Any = kp, ki: Any = ki, lead: Any = lead, notches: Any = notches, K: Any = K,
+                   eps: Any = eps, m: Any = m) -> dict[str, CX]:
+                C = controller_cx(w, kp, ki, lead, notches)
+                return pressure_loop_cx(m, C, predictor_cx(t.predictor, w, K, eps, t.tau_n_s), w)
+
+            self.loop_fns.append(fn)
+            wc = ca.exp(lwc)
+            Lc = fn(wc)["L"]
+            c.eq(Lc.abs2() - 1.0, f"crossover{i + 1}")
+            c.ge(Lc.re + ca.cos(pm), f"phase_margin{i + 1}")
+            c.ge(lwi - lwc + math.log(t.integral_ratio), f"integral{i + 1}")
+            for cj in ABOVE_GRID:
+                c.le(fn(wc * float(cj))["L"].abs2() - 1.0, f"single_crossover{i + 1}")
+            for wk in grid:
+                self.nyquist(fn(float(wk))["L"], tg, str(i + 1), s_gm, s_ms)
+            for wp in self.params(f"p{i + 1}", N_EXCHANGE):
+                self.nyquist(fn(wp)["L"], tg, str(i + 1), s_gm, s_ms, aspect=1.0)
+        lw90 = v.add("lw90", *lnw)
+        w90 = ca.exp(lw90)
+
+        def F(w: Any) -> CX:
+            return force_response_cx(self.loop_fns[0](w)["T"], self.loop_fns[1](w)["T"])
+
+        F90 = F(w90)
+        c.eq(F90.re, "bandwidth_90")
+        c.le(F90.im, "bandwidth_90_sign", -1e-3)
+        for cj in BW_GRID:
+            wj = w90 * float(cj)
+            T1, T2 = self.loop_fns[0](wj)["T"], self.loop_fns[1](wj)["T"]
+            Fj = force_response_cx(T1, T2)
+            c.ge(Fj.re, "bandwidth_90_first")
+            c.ge(Fj.abs2() - 0.5, "bandwidth_90_passband")
+            for k, Tk in ((1, T1), (2, T2)):
+                c.ge(Tk.re, f"bandwidth_90_first_chamber{k}")
+                c.ge(Tk.abs2() - 0.5, f"bandwidth_90_passband_chamber{k}")
+        if t.max_peak_db is not None:
+            pk_db = t.max_peak_db + 3.0 * s_pk
+            peak2 = ca.exp(pk_db * (math.log(10.0) / 10.0)) if elastic else 10.0 ** (t.max_peak_db / 10.0)
+            for w in list(grid) + self.params("F", N_EXCHANGE):
+                c.le(F(float(w) if not isinstance(w, ca.SX) else w).abs2() - peak2, "peak")
+        self.build(-lw90)
+
+    def decode(self, x: np.ndarray) -> tuple[tuple[LoopGains, LoopGains], tuple[PredictorSpec, PredictorSpec]]:
+        val = self.v.values(x)
+        t = self.t
+        gains, preds = [], []
+        for i in (0, 1):
+            kp = math.exp(val[f"lkp{i}"])
+            ki = kp * math.exp(val[f"lwi{i}"])
+            lead_f, lead_ph = None, 0.0
+            if t.lead and val[f"ph{i}"] > math.radians(0.05):
+                lead_f, lead_ph = math.exp(val[f"llead{i}"]), math.degrees(val[f"ph{i}"])
+            notches: tuple[tuple[float, float, float], ...] = ()
+            if t.notch and 20.0 * val[f"depth{i}"] > 0.05:
+                notches = ((math.exp(val[f"lnotch{i}"]), 20.0 * val[f"depth{i}"], val[f"zeta{i}"]),)
+            gains.append(LoopGains(kp, ki, lead_f, lead_ph, notches))
+            if t.predictor == "msp":
+                K = val[f"K{i}"] if t.K_free else t.K[i]  # type: ignore[index]
+                eps = math.exp(val[f"leps{i}"]) if t.eps_free else t.eps_rad_s
+                preds.append(PredictorSpec("msp", float(K), float(eps), t.tau_n_s))
+            elif t.predictor == "smith":
+                preds.append(PredictorSpec("smith", 1.0, 0.0, t.tau_n_s))
+            else:
+                preds.append(PredictorSpec())
+        return (gains[0], gains[1]), (preds[0], preds[1])
+
+    def encode(self, start: PressureStart) -> np.ndarray:
+        """x0 of a start: k_p from |L(jω_c)| = 1 at the start's crossover, ω_90 from the start's f̂/f_ref."""
+        t, model = self.t, self.model
+        val: dict[str, float] = {}
+        gains, preds = [], []
+        for i in (0, 1):
+            if t.predictor == "msp":
+                K = (start.K if start.K is not None else 0.5) if t.K_free else t.K[i]  # type: ignore[index]
+                eps = (start.eps if start.eps is not None else 5.0) if t.eps_free else t.eps_rad_s
+                pred = PredictorSpec("msp", float(K), float(eps), t.tau_n_s)  # type: ignore[arg-type]
+            elif t.predictor == "smith":
+                pred = PredictorSpec("smith", 1.0, 0.0, t.tau_n_s)
+            else:
+                pred = PredictorSpec()
+            wi = start.wc / start.ratio
+            lead_f = start.wc / TAU if (t.lead and start.lead_deg > 0) else None
+            notches = ((0.3 / model.ts_s, 3.0, 0.3),) if t.notch else ()
+            g1 = LoopGains(1.0, wi, lead_f, start.lead_deg if lead_f else 0.0, notches)
+            L1 = complex(model.pressure[i].loop(g1, pred).loop_gain().frequency_response(np.array([start.wc]))[0])
+            kp = 1.0 / max(abs(L1), 1e-12)
+            gains.append(LoopGains(kp, kp * wi, lead_f, g1.lead_phase_deg, notches))
+            preds.append(pred)
+            val.update({f"lkp{i}": math.log(kp), f"lwi{i}": math.log(wi), f"lwc{i}": math.log(start.wc)})
+            if t.lead:
+                val[f"llead{i}"] = math.log(start.wc / TAU)
+                val[f"ph{i}"] = math.radians(max(start.lead_deg, 1.0))
+            if t.notch:
+                val.update({f"lnotch{i}": math.log(0.3 / model.ts_s), f"depth{i}": 0.15, f"zeta{i}": 0.3})
+            if t.K_free:
+                val[f"K{i}"] = pred.K
+            if t.eps_free:
+                val[f"leps{i}"] = math.log(pred.eps_rad_s)
+        loops = model.pressure_loops(gains, preds)
+        w90 = an.phase_crossover_bandwidth(model.force_response(loops), omega_limits=_limits(model))
+        val["lw90"] = math.log(w90 if math.isfinite(w90) else 1.2 * start.wc)
+        return self.v.vector(val)
+
+
+def _pressure_targets_dict(t: PressureTargets) -> dict[str, Any]:
+    return {"phase_margin_deg": t.phase_margin_deg, "gain_margin_db": t.gain_margin_db,
+            "max_sensitivity_db": t.max_sensitivity_db, "max_peak_db": t.max_peak_db, "predictor": t.predictor,
+            "K": "free" if t.K_free else (list(t.K) if t.predictor == "msp" and t.K else None),
+            "eps_rad_s": "free" if t.eps_free else (t.eps_rad_s if t.predictor == "msp" else None),
+            "tau_n_s": t.tau_n_s if t.predictor != "none" else None, "lead": t.lead, "notch": t.notch,
+            "integral_ratio": t.integral_ratio}
+
+
+def _pressure_eval(model: DesignModel, t: PressureTargets, decoded: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
+    gains, preds = decoded
+    reached = verify_pressure(model, gains, preds, discrete=False)
+    tg = _pressure_targets(t)
+    viol = sum(_violation(reached[f"pressure{i}"], tg) for i in (1, 2))
+    viol += _violation({"stable": True, "phase_margin_deg": math.inf}, _Targets(0.0, None, None, t.max_peak_db),
+                       reached["peak_db"])
+    off = {f"p{i}": _offending(reached[f"pressure{i}"], tg) for i in (1, 2)}
+    off["F"] = _offending({}, _Targets(0.0, None, None, t.max_peak_db), reached["peak_db"], reached["peak_hz"])
+    score = reached["bandwidth_90_hz"]
+    return reached, viol, score if math.isfinite(score) else -math.inf, off
+
+
+def _run_start(problem: _Problem, x0: np.ndarray, evaluate: Callable[[Any], tuple[dict[str, Any], float, float, dict[str, list[float]]]]) -> _Candidate | None:
+    """Solve from x0, verify, and re-solve with the verification's offending frequencies added (exchange)."""
+    p = problem.p_default(problem.w_default)  # type: ignore[attr-defined]
+    cursor: dict[str, int] = {}
+    best: _Candidate | None = None
+    x_start = x0
+    for rnd in range(MAX_EXCHANGE + 1):
+        x, status = problem.solve(x_start, p)
+        if x is None:
+            break
+        try:
+            decoded = problem.decode(x)  # type: ignore[attr-defined]
+            reached, viol, score, off = evaluate(decoded)
+        except (ValueError, ZeroDivisionError, OverflowError, SolverError):
+            break
+        cand = _Candidate(decoded, reached, status, score, viol, problem.at_bounds(x), rnd, problem.active())
+        # a later round saw more exchange points: among results within tolerance it is the better verified
+        if best is None or cand.violation == 0.0 or cand.violation < best.violation:
+            if not (best is not None and best.violation == 0.0 and cand.violation > 0.0):
+                best = cand
+        changed = False
+        for group, ws in off.items():
+            if ws and group in problem.p_groups:
+                changed |= _update_params(p, problem.p_groups[group], ws, cursor, group)
+        if not changed:
+            break
+        x_start = x
+    return best
+
+
+def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
+                  starts: Sequence[PressureStart] | None = None,
+                  progress: Callable[[int, int], None] | None = None
+                  ) -> tuple[StageResult, tuple[LoopGains, LoopGains], tuple[PredictorSpec, PredictorSpec]]:
+    """Tune both pressure loops for ``t``: the stage result, the gains and the predictors.
+
+    ``starts`` overrides the deterministic starting points (:func:`pressure_starts`).
+    """
+    t0 = time.perf_counter()
+    starts = list(starts) if starts is not None else pressure_starts(model, t, n_starts)
+    nlp = _PressureNLP(model, t)
+
+    def evaluate(decoded: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
+        return _pressure_eval(model, t, decoded)
+
+    cands: list[_Candidate] = []
+    history: list[dict[str, Any]] = []
+    for k, st in enumerate(starts):
+        try:
+            x0 = nlp.encode(st)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            x0 = None
+        cand = _run_start(nlp, x0, evaluate) if x0 is not None else None
+        history.append(_history_entry(k, cand, "bandwidth_90_hz"))
+        if cand is not None:
+            cands.append(cand)
+        if progress:
+            progress(k + 1, len(starts))
+    feasible = sorted((c for c in cands if c.violation == 0.0 and math.isfinite(c.score)), key=lambda c: -c.score)
+    best = None
+    for c in feasible:  # the sampled-loop cross-check: a continuous design that fails at T_s is discarded
+        disc = [_discrete_check(model, i, c.decoded[0][i], c.decoded[1][i]) for i in (0, 1)]
+        for i in (0, 1):
+            c.reached[f"pressure{i + 1}"]["discrete"] = disc[i]
+        if all(d.get("stable", True) for d in disc):
+            best = c
+            break
+    n_feasible = sum(1 for c in feasible if all(c.reached[f"pressure{i}"].get("discrete", {}).get("stable", True)
+                                                 for i in (1, 2)))
+    if best is not None:
+        status, unmet = "ok", []
+    else:
+        el = _PressureNLP(model, t, elastic=True)
+        for st in starts[: max(2, (len(starts) + 1) // 2)]:
+            x0 = el.encode(st)
+            x0[[el.v.index(n) for n in el.v.names if n.startswith("s_")]] = 0.0
+            cand = _run_start(el, x0, evaluate)
+            if cand is not None:
+                cands.append(cand)
+        if not cands:
+            raise SolverError(f"pressure NLP: no start could be solved ({len(starts)} tried)")
+        best = min(cands, key=lambda c: (c.violation, -c.score))
+        for i in (0, 1):
+            best.reached[f"pressure{i + 1}"]["discrete"] = _discrete_check(model, i, best.decoded[0][i], best.decoded[1][i])
+        status = "infeasible"
+        tg = _pressure_targets(t)
+        unmet = [f"pressure{i}: {s}" for i in (1, 2) for s in _shortfalls(best.reached[f"pressure{i}"], tg)]
+        unmet += [f"f/f_ref: {s}" for s in _shortfalls({"stable": True, "phase_margin_deg": math.inf},
+                                                        _Targets(0.0, None, None, t.max_peak_db), best.reached["peak_db"])]
+        unmet += [f"pressure{i}: sampled loop at Ts unstable" for i in (1, 2)
+                  if not best.reached[f"pressure{i}"]["discrete"].get("stable", True)]
+    best.reached["at_bounds"] = best.at_bounds
+    best.reached["active_constraints"] = best.active
+    best.reached["exchange_rounds"] = best.rounds
+    res = StageResult("pressure", status, _pressure_targets_dict(t), best.reached, unmet, len(starts), n_feasible,
+                      best.status, time.perf_counter() - t0, history, _limit_notes(best))
+    for i in (1, 2):  # the sampled loop is the truth at high frequency: say where it is short of a target
+        d = best.reached[f"pressure{i}"].get("discrete", {})
+        if d.get("checked"):
+            short = _shortfalls({"stable": d["stable"], "phase_margin_deg": d["phase_margin_deg"],
+                                 "gain_margin_db": d["gain_margin_db"]}, _Targets(t.phase_margin_deg, t.gain_margin_db, None))
+            if short:
+                res.notes.append(f"sampled loop at Ts (chamber {i}): " + "; ".join(short)
+                                 + " (the continuous model's T_s/2 delay is optimistic near Nyquist)")
+    gains, preds = best.decoded
+    return res, gains, preds
+
+
+_VAR_WORDS = {"ph": "lead phase", "lkp": "k_p", "lwi": "PI zero", "llead": "lead centre", "K": "predictor K",
+              "leps": "predictor eps", "lnotch": "notch centre", "depth": "notch depth", "zeta": "notch width",
+              "lwc": "crossover", "lw90": "bandwidth", "lwb": "bandwidth"}
+
+
+def _limit_notes(c: _Candidate) -> list[str]:
+    """What limits the result: variables on a bound and the constraint families with non-zero multipliers."""
+    out = []
+    for b in c.at_bounds:
+        name, side = b.split(" ", 1)
+        base = name.rstrip("0123456789")
+        idx = name[len(base):]
+        where = f" (chamber {int(idx) + 1})" if idx and base not in ("lw90",) else ""
+        out.append(f"{_VAR_WORDS.get(base, base)}{where} at its {side.strip('()')} bound")
+    if c.active:
+        out.append("active constraints: " + ", ".join(c.active))
+    return out
+
+
+def _history_entry(k: int, cand: _Candidate | None, key: str) -> dict[str, Any]:
+    if cand is None:
+        return {"start": k, "status": "failed"}
+    return {"start": k, "status": cand.status, key: cand.score, "violation": round(cand.violation, 6),
+            "exchange_rounds": cand.rounds}
+
+
+# ====================================================================== position stage
+@dataclass(frozen=True)
+class PositionStart:
+    """A starting point of the position NLP: crossover ω_c [rad/s], PI ratio ω_c/ω_i, lead phase [deg] at ω_c."""
+
+    wc: float
+    ratio: float
+    lead_deg: float
+
+
+def _position_phase_frequency(Gx: an.DelayTF, lim: tuple[float, float], phase_deg: float) -> float:
+    """First frequency where the unwrapped phase of G_x drops below ``phase_deg``."""
+    w = np.geomspace(1.0, lim[1], 3000)
+    ph = an.frequency_response(Gx, w).phase_deg
+    ph = ph - 360.0 * round((ph[0] + 180.0) / 360.0)  # G_x starts near −180° (double integrator)
+    idx = np.nonzero(ph < phase_deg)[0]
+    return float(w[idx[0]]) if idx.size else float(w[-1])
+
+
+def position_starts(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGains],
+                    preds: Sequence[PredictorSpec], n: int) -> list[PositionStart]:
+    """``n`` deterministic starting points; the centre crossover is where ∠G_x = −180° − φ_lead + PM + PI lag."""
+    lead0 = 0.6 * t.lead_max_deg if t.lead else 0.0
+    pi_lag = math.degrees(math.atan(1.0 / t.integral_ratio))
+    Gx = model.position_plant(model.pressure_loops(gains, preds))
+    wc0 = _position_phase_frequency(Gx, _limits(model), -180.0 - lead0 + t.phase_margin_deg + pi_lag)
+    out = []
+    for i in range(n):
+        u = _halton_point(i, 3)
+        wc = wc0 * 0.4 * (1.5 / 0.4) ** u[0]
+        ratio = t.integral_ratio ** (0.15 + 0.85 * u[1])
+        lead = (0.35 + 0.6 * u[2]) * t.lead_max_deg if t.lead else 0.0
+        out.append(PositionStart(wc, ratio, lead))
+    return out
+
+
+def _position_targets(t: PositionTargets) -> _Targets:
+    return _Targets(t.phase_margin_deg, t.gain_margin_db, t.max_sensitivity_db, t.max_peak_db)
+
+
+class _PositionNLP(_Problem):
+    """The position NLP on fixed inner loops."""
+
+    def __init__(self, model: DesignModel, t: PositionTargets, gains: Sequence[LoopGains],
+                 preds: Sequence[PredictorSpec], elastic: bool = False) -> None:
+        super().__init__("position", elastic)
+        self.model, self.t, self.gains, self.preds = model, t, tuple(gains), tuple(preds)
+        tg = _position_targets(t)
+        ts = model.ts_s
+        w_hi = math.pi / ts
+        self.w_default = w_hi
+        band = _mode_band(model)
+        grid = np.unique(np.concatenate([_design_grid(0.5, w_hi), band]))
+        # the inner loops are fixed numbers: G_x at the fixed frequencies is computed once, exactly
+        Gx_num = model.position_plant(model.pressure_loops(gains, preds)).frequency_response(grid)
+        v, c = self.v, self.c
+        lnw = (math.log(0.2), math.log(w_hi))
+        s_pm = self.slack("s_pm", max(t.phase_margin_deg - 1.0, 0.0) / 10.0)
+        s_gm = self.slack("s_gm", t.gain_margin_db / 3.0) if t.gain_margin_db is not None else 0.0
+        s_ms = self.slack("s_ms", 10.0) if t.max_sensitivity_db is not None else 0.0
+        s_pk = self.slack("s_pk", 10.0) if t.max_peak_db is not None else 0.0
+        pm = math.radians(t.phase_margin_deg) - math.radians(10.0) * s_pm
+        kp = ca.exp(v.add("lkp", math.log(1.0), math.log(1e8)))
+        lwi = v.add("lwi", math.log(0.01), math.log(1e3))
+        ki = kp * ca.exp(lwi)
+        lead = None
+        if t.lead:
+            lf = v.add("llead", math.log(0.1), math.log(0.45 / ts))
+            lead = (ca.exp(lf), v.add("ph", 0.0, math.radians(t.lead_max_deg)))
+            c.le(_lead_pole_log(lf, lead[1]) - math.log(LEAD_POLE_MAX * 0.5 / ts), "lead_pole")
+        notches: list[tuple[Any, Any, Any]] = []
+        if t.notch:
+            fm = model.mech.mode_hz
+            lnf = v.add("lnotch", math.log(0.5 * fm), math.log(min(2.0 * fm, 0.45 / ts)))
+            notches = [(ca.exp(lnf), 20.0 * v.add("depth", 0.0, 2.0), v.add("zeta", 0.05, 1.0))]
+        lwc = v.add("lwc", *lnw)
+        # ω_b (the −3 dB bandwidth) is a variable only when it is the objective: as a by-stander its
+        # "first −3 dB crossing" conditions would pin the design to whichever crossing it started at
+        lwb = v.add("lwb", *lnw) if t.objective == "bandwidth" else None
+
+        def fn(w: Any, Gx: CX | None = None) -> dict[str, CX]:
+            C = controller_cx(w, kp, ki, lead, notches)
+            return position_loop_cx(C, Gx if Gx is not None else position_plant_cx(model, self.gains, self.preds, w))
+
+        wc = ca.exp(lwc)
+        Lc = fn(wc)["L"]
+        c.eq(Lc.abs2() - 1.0, "crossover")
+        c.ge(Lc.re + ca.cos(pm), "phase_margin")
+        c.ge(lwi - lwc + math.log(t.integral_ratio), "integral")
+        for cj in ABOVE_GRID:
+            c.le(_scaled(fn(wc * float(cj))["L"].abs2() - 1.0, CX(0.0)), "single_crossover")
+        pk = 10.0 ** (t.max_peak_db / 10.0) if t.max_peak_db is not None else None
+        if pk is not None and elastic:
+            pk = ca.exp((t.max_peak_db + 3.0 * s_pk) * (math.log(10.0) / 10.0))
+        band_set = set(band.tolist())
+        for wk, g in zip(grid, Gx_num):
+            L = fn(float(wk), CX(float(g.real), float(g.imag)))["L"]
+            self.nyquist(L, tg, "", s_gm, s_ms)
+            if pk is not None:
+                c.le(_scaled(L.abs2() - pk * (L + 1.0).abs2(), L), "peak")  # |x/x_ref|² ≤ pk
+            if float(wk) in band_set:  # gain-stabilise the structural mode: |L| < 1 across its band
+                c.le(_scaled(L.abs2() - 1.0, CX(0.0)), "mode_gain")
+        for wp in self.params("x", N_EXCHANGE):
+            L = fn(wp)["L"]
+            self.nyquist(L, tg, "", s_gm, s_ms, aspect=1.0)
+            if pk is not None:
+                c.le(_scaled(L.abs2() - pk * (L + 1.0).abs2(), L), "peak")
+        if lwb is not None:
+            wb = ca.exp(lwb)
+
+            def bw_expr(w: Any) -> Any:
+                L = fn(w)["L"]
+                return _scaled(2.0 * L.abs2() - (L + 1.0).abs2(), L)  # ≥ 0 ⇔ |x/x_ref|² ≥ 1/2
+
+            c.eq(bw_expr(wb), "bandwidth_3db")
+            for cj in BW_GRID:
+                c.ge(bw_expr(wb * float(cj)), "bandwidth_3db_first")
+        self.build(-lwc if lwb is None else -lwb)
+
+    def decode(self, x: np.ndarray) -> LoopGains:
+        val = self.v.values(x)
+        t = self.t
+        kp = math.exp(val["lkp"])
+        ki = kp * math.exp(val["lwi"])
+        lead_f, lead_ph = None, 0.0
+        if t.lead and val["ph"] > math.radians(0.05):
+            lead_f, lead_ph = math.exp(val["llead"]), math.degrees(val["ph"])
+        notches: tuple[tuple[float, float, float], ...] = ()
+        if t.notch and 20.0 * val["depth"] > 0.05:
+            notches = ((math.exp(val["lnotch"]), 20.0 * val["depth"], val["zeta"]),)
+        return LoopGains(kp, ki, lead_f, lead_ph, notches)
+
+    def encode(self, st: PositionStart) -> np.ndarray:
+        t, model = self.t, self.model
+        wi = st.wc / st.ratio
+        lead_f = st.wc / TAU if t.lead else None
+        lead_ph = st.lead_deg if t.lead else 0.0
+        notches = ((model.mech.mode_hz, 6.0, 0.3),) if t.notch else ()
+        g1 = LoopGains(1.0, wi, lead_f, lead_ph, notches)
+        loops = model.pressure_loops(self.gains, self.preds)
+        L1 = complex(model.position_loop_gain(g1, loops).frequency_response(np.array([st.wc]))[0])
+        kp = 1.0 / max(abs(L1), 1e-300)
+        g = LoopGains(kp, kp * wi, lead_f, lead_ph, notches)
+        val = {"lkp": math.log(kp), "lwi": math.log(wi), "lwc": math.log(st.wc)}
+        if t.objective == "bandwidth":
+            try:
+                wb = an.bandwidth(model.position_closed_loop(g, loops), omega_limits=_limits(model))
+            except ValueError:
+                wb = math.nan
+            val["lwb"] = math.log(wb if math.isfinite(wb) else 1.3 * st.wc)
+        if t.lead:
+            val["llead"] = math.log(st.wc / TAU)
+            val["ph"] = math.radians(max(lead_ph, 1.0))
+        if t.notch:
+            val.update({"lnotch": math.log(model.mech.mode_hz), "depth": 0.3, "zeta": 0.3})
+        return self.v.vector(val)
+
+
+def _position_targets_dict(t: PositionTargets) -> dict[str, Any]:
+    return {"phase_margin_deg": t.phase_margin_deg, "gain_margin_db": t.gain_margin_db,
+            "max_sensitivity_db": t.max_sensitivity_db, "max_peak_db": t.max_peak_db, "lead": t.lead,
+            "notch": t.notch, "keep_from": t.keep_from, "integral_ratio": t.integral_ratio,
+            "objective": "gain crossover" if t.objective == "crossover" else "-3 dB bandwidth"}
+
+
+def _position_eval(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGains], preds: Sequence[PredictorSpec],
+                   xg: LoopGains) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
+    reached = verify_position(model, xg, gains, preds)
+    tg = _position_targets(t)
+    viol = _violation(reached, tg, reached["peak_db"])
+    off = {"x": _offending(reached, tg, reached["peak_db"], reached["peak_hz"])}
+    score = reached["gain_crossover_hz"] if t.objective == "crossover" else reached["bandwidth_3db_hz"]
+    return reached, viol, score if math.isfinite(score) else -math.inf, off
+
+
+def tune_position(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGains], preds: Sequence[PredictorSpec],
+                  n_starts: int = 8, starts: Sequence[PositionStart] | None = None,
+                  progress: Callable[[int, int], None] | None = None) -> tuple[StageResult, LoopGains]:
+    """Tune C_fb^x on the closed inner loops (``gains``, ``preds``) for ``t``."""
+    t0 = time.perf_counter()
+    starts = list(starts) if starts is not None else position_starts(model, t, gains, preds, n_starts)
+    nlp = _PositionNLP(model, t, gains, preds)
+
+    def evaluate(xg: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
+        return _position_eval(model, t, gains, preds, xg)
+
+    key = "gain_crossover_hz" if t.objective == "crossover" else "bandwidth_3db_hz"
+    cands: list[_Candidate] = []
+    history: list[dict[str, Any]] = []
+    for k, st in enumerate(starts):
+        try:
+            x0 = nlp.encode(st)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            x0 = None
+        cand = _run_start(nlp, x0, evaluate) if x0 is not None else None
+        history.append(_history_entry(k, cand, key))
+        if cand is not None:
+            cands.append(cand)
+        if progress:
+            progress(k + 1, len(starts))
+    feasible = [c for c in cands if c.violation == 0.0 and math.isfinite(c.score)]
+    if feasible:
+        best = max(feasible, key=lambda c: c.score)
+        status, unmet = "ok", []
+    else:
+        el = _PositionNLP(model, t, gains, preds, elastic=True)
+        for st in starts[: max(2, (len(starts) + 1) // 2)]:
+            x0 = el.encode(st)
+            x0[[el.v.index(n) for n in el.v.names if n.startswith("s_")]] = 0.0
+            cand = _run_start(el, x0, evaluate)
+            if cand is not None:
+                cands.append(cand)
+        if not cands:
+            raise SolverError(f"position NLP: no start could be solved ({len(starts)} tried)")
+        best = min(cands, key=lambda c: (c.violation, -c.score))
+        status = "infeasible"
+        unmet = [f"position: {s}" for s in _shortfalls(best.reached, _position_targets(t), best.reached["peak_db"])]
+    best.reached["at_bounds"] = best.at_bounds
+    best.reached["active_constraints"] = best.active
+    best.reached["exchange_rounds"] = best.rounds
+    res = StageResult("position", status, _position_targets_dict(t), best.reached, unmet, len(starts), len(feasible),
+                      best.status, time.perf_counter() - t0, history, _limit_notes(best))
+    return res, best.decoded
+
+
+# ====================================================================== the whole tuner
+def _as_model(plant: PlantConfig | DesignModel, valve_timing: Any) -> DesignModel:
+    if isinstance(plant, DesignModel):
+        return plant
+    return DesignModel.from_plant(plant, valve_timing)
+
+
+_CACHE: dict[tuple[Any, ...], Any] = {}
+_CACHE_SIZE = 32
+
+
+def _cached(key: tuple[Any, ...], make: Callable[[], Any]) -> tuple[Any, bool]:
+    """A deep copy of the cached value of ``key`` (computed by ``make`` on a miss) and whether it was a hit.
+
+    Tuning is deterministic, so the same design model and targets give the same stage; a preset
+    that keeps another's position gains, or two presets with the same pressure targets, reuse it.
+    """
+    hit = key in _CACHE
+    if not hit:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = make()
+    return copy.deepcopy(_CACHE[key]), hit
+
+
+def clear_cache() -> None:
+    """Forget every cached stage (the tuner is deterministic; this only frees memory or times a cold run)."""
+    _CACHE.clear()
+
+
+def _tune_cached(model: DesignModel, spec: TuneSpec, valve_model: str) -> TuneResult:
+    return _cached(("tune", model, spec, valve_model), lambda: _tune(model, spec, valve_model, None))[0]
+
+
+def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneSpec | str | None = None,
+         progress: Callable[[int, int], None] | None = None, valve_model: str = "plant") -> TuneResult:
+    """Tune the cascade for ``spec`` on the design model of ``plant``.
+
+    Parameters
+    ----------
+    plant : PlantConfig or DesignModel
+        The plant configuration (geometry, mass, friction, mode, sensor lag, sample time; its valve
+        timing unless ``valve_timing`` is given), or a ready design model.
+    valve_timing : optional
+        One object or one per chamber with ``delay_s`` and ``lag_s`` (a fitted valve model works:
+        its ``transport_delay_s`` is used), see :func:`pneuid.tuning.model.as_valve_timing`.
+    spec : TuneSpec or preset name, optional
+        What to reach (default preset case3).
+    progress : callable(done, total), optional
+        Called after each start of each NLP.
+    valve_model : str
+        Written into the controller file ("plant" or the fitted valve JSON's path).
+
+    Returns
+    -------
+    TuneResult
+        Unreachable targets do not raise: the stage is reported infeasible with the best compromise.
+    """
+    model = _as_model(plant, valve_timing)
+    if spec is None:
+        spec = preset("case3")
+    elif isinstance(spec, str):
+        spec = preset(spec)
+    return _tune(model, spec, valve_model, progress)
+
+
+def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callable[[int, int], None] | None) -> TuneResult:
+    t0 = time.perf_counter()
+    n = spec.n_starts
+    keep = spec.position.keep_from
+    total = 2 * n
+    done = [0]
+
+    def tick(_k: int, _n: int) -> None:
+        done[0] += 1
+        if progress:
+            progress(done[0], total)
+
+    (pres, gains, preds), hit = _cached(("pressure", model, spec.pressure, n),
+                                        lambda: tune_pressure(model, spec.pressure, n, progress=tick))
+    if hit:
+        for _ in range(n):
+            tick(0, n)
+    if keep is None:
+        (xres, xg), hit = _cached(("position", model, spec.position, gains, preds, n),
+                                  lambda: tune_position(model, spec.position, gains, preds, n, progress=tick))
+        if hit:
+            for _ in range(n):
+                tick(0, n)
+    else:
+        ref = _tune_cached(model, replace(preset(keep), n_starts=n), valve_model)
+        xg = ref.spec.position
+        reached = verify_position(model, xg, gains, preds)
+        t = spec.position
+        targets = _position_targets_dict(t)
+        targets["note"] = (f"position gains kept from {keep} (tuned there for its own targets) and not retuned; "
+                           "the margins they have on these inner loops are reported")
+        reached["kept_from"] = keep
+        reached["kept_from_reached"] = {k: ref.position.reached.get(k) for k in (
+            "gain_margin_db", "phase_crossover_hz", "phase_margin_deg", "gain_crossover_hz", "bandwidth_3db_hz")}
+        xres = StageResult("position", "kept", targets, reached, [], 0, 0, f"kept from {keep}",
+                           ref.position.wall_time_s)
+        if not reached.get("stable", False):
+            xres.unmet.append("position: closed loop not stable with the kept gains")
+        xres.notes += [f"kept gains (not retuned, not required): {m}"
+                       for m in _shortfalls(reached, _position_targets(t), reached["peak_db"])
+                       if "not stable" not in m]
+        done[0] += n
+        if progress:
+            progress(done[0], total)
+    structure = "conventional" if all(p.type == "none" for p in preds) else "proposed"
+    wall = time.perf_counter() - t0
+    result = TuneResult(CascadeSpec(name=spec.name, structure=structure, ts_s=model.ts_s, position=xg,
+                                    pressure=gains, predictor=preds, valve_model=valve_model),
+                        spec, model, pres, xres, wall)
+    achieved = {
+        "status": result.status,
+        "tuner": "pneuid.tuning: CasADi/IPOPT on the exact-delay design model, verified by pneuid.analysis",
+        "preset": spec.preset,
+        "design_model": {
+            "delay_s": [m.delay_s for m in model.pressure], "valve_lag_s": [m.valve_lag_s for m in model.pressure],
+            "sensor_lag_s": model.sensor_lag_s, "mass_kg": model.mech.mass_kg,
+            "viscous_N_s_m": model.mech.viscous_N_s_m, "mode_enabled": model.mech.mode_enabled,
+            "mode_hz": model.mech.mode_hz,
+            "note": "delay = valve transport delay + Ts/2 (ZOH); P_i = exp(-delay s) / (s (1 + lag s)(1 + sensor s))",
+        },
+        "pressure": pres.as_dict(),
+        "position": xres.as_dict(),
+    }
+    result.spec = replace(result.spec, achieved=_clean(achieved))
+    return result

@@ -1,0 +1,182 @@
+"""The tuner: targets reached and verified on the exact-delay loops, multi-start, infeasibility, presets."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pneuid import analysis as an
+from pneuid.config import PlantConfig
+from pneuid.control.cascade import load_controller
+from pneuid.tuning import tuner
+from pneuid.tuning.model import DesignModel
+from pneuid.tuning.spec import PositionTargets, preset
+
+N = 4  # starts per NLP in the tests (the default is 8; these cases find the same optimum with 4)
+
+
+@pytest.fixture(scope="module")
+def model() -> DesignModel:
+    return DesignModel.from_plant(PlantConfig())
+
+
+@pytest.fixture(scope="module")
+def presets() -> dict[str, tuner.TuneResult]:
+    plant = PlantConfig()
+    return {name: tuner.tune(plant, None, replace(preset(name), n_starts=N)) for name in ("case1", "case3", "case2")}
+
+
+def test_pm_target_reached_and_verified_by_analysis(model: DesignModel) -> None:
+    """PM is the active target (no GM target): the NLP meets it within 0.5° and analysis.margins agrees."""
+    t = replace(preset("case1").pressure, gain_margin_db=None)
+    res, gains, preds = tuner.tune_pressure(model, t, n_starts=3)
+    assert res.status == "ok" and res.starts_feasible >= 1
+    for i, lp in enumerate(model.pressure_loops(gains, preds), 1):
+        m = an.margins(lp, omega_limits=(0.1, math.pi / model.ts_s))
+        reached = res.reached[f"pressure{i}"]
+        assert abs(m.phase_margin_deg - 35.0) < 0.5
+        assert reached["phase_margin_deg"] == pytest.approx(m.phase_margin_deg, abs=1e-6)
+        assert reached["gain_crossover_hz"] == pytest.approx(m.gain_crossover_omega / (2 * math.pi), rel=1e-9)
+        assert reached["stable"] and an.is_stable(lp).stable
+    F = model.force_response(model.pressure_loops(gains, preds))
+    assert res.reached["bandwidth_90_hz"] == pytest.approx(an.phase_crossover_bandwidth(F, omega_limits=(0.1, 3141.6)) / (2 * math.pi))
+
+
+def test_multistart_beats_a_single_bad_start(model: DesignModel, presets: dict[str, tuner.TuneResult]) -> None:
+    """The position loop has local optima: a start at a low crossover with little lead stops at one
+    (a lead centred far below crossover, PM not active); the multi-start finds the better one."""
+    r1 = presets["case1"]
+    gains, preds = r1.spec.pressure, r1.spec.predictor
+    t = preset("case1").position
+    bad = tuner.PositionStart(wc=2 * math.pi * 1.0, ratio=4.5, lead_deg=30.0)
+    single, _ = tuner.tune_position(model, t, gains, preds, starts=[bad])
+    multi, _ = tuner.tune_position(model, t, gains, preds, n_starts=N)
+    assert single.status == multi.status == "ok"
+    assert multi.reached["gain_crossover_hz"] >= single.reached["gain_crossover_hz"] - 1e-9
+    assert multi.reached["gain_crossover_hz"] > single.reached["gain_crossover_hz"] + 0.3
+    scores = [h["gain_crossover_hz"] for h in multi.history if h.get("violation") == 0.0]
+    assert multi.reached["gain_crossover_hz"] == pytest.approx(max(scores))
+
+
+def test_impossible_target_is_reported_not_raised(model: DesignModel) -> None:
+    t = replace(preset("case1").pressure, phase_margin_deg=89.0)
+    res, gains, preds = tuner.tune_pressure(model, t, n_starts=2)
+    assert res.status == "infeasible" and res.starts_feasible == 0
+    assert any("phase margin" in u for u in res.unmet)
+    # the compromise is the most phase margin a PI on an integrator with delay can have with the integral bound
+    pm = res.reached["pressure1"]["phase_margin_deg"]
+    assert 70.0 < pm < 90.0 - math.degrees(math.atan(1 / t.integral_ratio)) + 0.5
+    assert res.reached["pressure1"]["stable"]
+
+
+def test_infeasible_tune_result(model: DesignModel) -> None:
+    spec = replace(preset("case1"), n_starts=2, position=PositionTargets(phase_margin_deg=170.0, gain_margin_db=9.6))
+    res = tuner.tune(model, spec=spec)
+    assert res.status == "infeasible" and not res.feasible
+    assert res.position.status == "infeasible" and res.position.unmet
+    assert res.spec.achieved["status"] == "infeasible"
+    assert "NO" in res.report() and "not met" in res.report()
+
+
+def test_presets_give_the_papers_ordering(presets: dict[str, tuner.TuneResult]) -> None:
+    c1, c2, c3 = presets["case1"], presets["case2"], presets["case3"]
+    for r in (c1, c2, c3):
+        assert r.feasible, r.report()
+        assert r.pressure.reached["stable"] and r.position.reached["stable"]
+    # Table I: the predictor (and the higher gains it allows) raises the −90° bandwidth of f̂/f_ref
+    bw = {k: r.pressure.reached["bandwidth_90_hz"] for k, r in presets.items()}
+    assert bw["case2"] > 1.8 * bw["case1"]
+    assert bw["case3"] == pytest.approx(bw["case2"])
+    assert min(c2.pressure.reached[f"pressure{i}"]["phase_margin_deg"] for i in (1, 2)) >= 35.0 - 0.5
+    # case 2 keeps case 1's position gains; on the faster inner loops they have larger margins (Table II)
+    assert c2.spec.position == c1.spec.position and c2.position.status == "kept"
+    assert c2.position.reached["gain_margin_db"] > c1.position.reached["gain_margin_db"] + 3.0
+    assert c2.position.reached["phase_margin_deg"] >= c1.position.reached["phase_margin_deg"]
+    # case 3 retunes the position loop: more bandwidth than both, at its (larger) margins
+    for key in ("gain_crossover_hz", "bandwidth_3db_hz"):
+        assert c3.position.reached[key] > c2.position.reached[key]
+        assert c3.position.reached[key] > c1.position.reached[key]
+    assert c3.position.reached["gain_margin_db"] >= 9.6 - 0.2 and c3.position.reached["phase_margin_deg"] >= 26.0 - 0.5
+    assert c1.position.reached["gain_margin_db"] >= 7.0 - 0.2 and c1.position.reached["phase_margin_deg"] >= 22.0 - 0.5
+
+
+def test_controller_file_holds_gains_and_achieved(presets: dict[str, tuner.TuneResult], tmp_path: Path) -> None:
+    r = presets["case3"]
+    path = r.save(tmp_path / "c3.toml")
+    back = load_controller(path)
+    assert back.pressure == r.spec.pressure and back.position == r.spec.position
+    assert back.predictor == r.spec.predictor and back.structure == "proposed" and back.ts_s == 1e-3
+    a = back.achieved
+    assert a["status"] == "ok" and a["preset"] == "case3"
+    p1 = a["pressure"]["pressure1"]
+    for key in ("phase_margin_deg", "gain_crossover_hz", "gain_margin_db", "phase_crossover_hz", "stable", "method"):
+        assert key in p1
+    assert a["pressure"]["bandwidth_90_hz"] > 20.0 and a["pressure"]["targets"]["phase_margin_deg"] == 35.0
+    x = a["position"]
+    for key in ("gain_margin_db", "phase_crossover_hz", "phase_margin_deg", "gain_crossover_hz", "bandwidth_3db_hz",
+                "stable", "winding", "starts_tried", "starts_feasible", "solver_status"):
+        assert key in x
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_report_and_frame(presets: dict[str, tuner.TuneResult]) -> None:
+    r = presets["case2"]
+    text = r.report()
+    assert "OK" in text and "kept" in text and "MSP" in text
+    df = r.to_frame()
+    assert {"loop", "quantity", "target", "reached", "unit", "met"} <= set(df.columns)
+    pm = df[(df.loop == "pressure1") & (df.quantity == "phase margin")].iloc[0]
+    assert pm.target == 35.0 and pm.met
+
+
+def test_progress_is_reported(model: DesignModel) -> None:
+    calls: list[tuple[int, int]] = []
+    tuner.tune(model, spec=replace(preset("case1"), n_starts=1, position=replace(preset("case1").position, lead_max_deg=79.0)),
+               progress=lambda d, n: calls.append((d, n)))
+    assert calls and calls[-1] == (2, 2) and [d for d, _ in calls] == sorted(d for d, _ in calls)
+
+
+def test_altered_plant_still_verified_stable() -> None:
+    """15 kg and 12 ms of valve delay: a verified stable controller (or a clear infeasible report)."""
+    plant = PlantConfig().with_changes(geometry={"mass_kg": 15.0}, timing={"valve_delay_s": 0.012})
+    r = tuner.tune(plant, None, replace(preset("case3"), n_starts=N))
+    assert r.model.pressure[0].delay_s == pytest.approx(0.0125)
+    if r.feasible:
+        assert r.pressure.reached["stable"] and r.position.reached["stable"]
+        assert r.position.reached["gain_margin_db"] >= 9.6 - 0.2
+    else:
+        assert r.pressure.unmet or r.position.unmet
+    # the longer delay costs pressure bandwidth
+    assert r.pressure.reached["bandwidth_90_hz"] < 25.0
+
+
+def test_cascade_stability_verdict_where_analysis_aliases() -> None:
+    """A cascade whose roots all lie in the left half-plane (Newton), which analysis.is_stable miscounts.
+
+    Reported to the analysis maintainer; the tuner's verdict uses pneuid.tuning.stability.
+    """
+    from pneuid.control.cascade import LoopGains, PredictorSpec
+    from pneuid.tuning.stability import count_rhp_roots
+
+    plant = PlantConfig().with_changes(geometry={"mass_kg": 15.0}, timing={"valve_delay_s": 0.012})
+    dm = DesignModel.from_plant(plant)
+    g = (LoopGains(108.3341650485622, 1395.4815957856347, 18.76538385756369, 60.0),
+         LoopGains(102.06671399023728, 1250.5346461053064, 6.1562571275080815, 60.0))
+    p = (PredictorSpec("msp", 0.3, 2 * math.pi, 0.01), PredictorSpec("msp", 0.4, 2 * math.pi, 0.01))
+    xg = LoopGains(5490.404026443184, 30493.54992455134, 1.6634814877339363, 80.0)
+    Tx = dm.position_closed_loop(xg, dm.pressure_loops(g, p))
+    assert count_rhp_roots(Tx.den).count == 0
+    # Newton from right-half-plane and near-axis starts ends in the left half-plane
+    q = Tx.den
+    for s0 in (1 + 508j, 50 + 300j, 5 + 50j, 0.5 + 2j):
+        s = complex(s0)
+        for _ in range(80):
+            h = 1e-6
+            d = (q(np.array([s + h]))[0] - q(np.array([s - h]))[0]) / (2 * h)
+            s = s - q(np.array([s]))[0] / d
+        assert s.real < 0.0
+    assert tuner.verify_position(dm, xg, g, p)["stable"]
