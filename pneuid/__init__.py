@@ -1,3 +1,38 @@
-"""pneuid: from logged data to a tuned, validated controller for a pneumatic scan stage."""
+"""pneuid: from logged data to a tuned, validated controller for a pneumatic scan stage.
+
+The public functions follow the flow (each is imported on first use, so ``import pneuid`` stays
+light): :func:`load_run` → :func:`fit_valve` / :func:`load_valve` → :func:`build_plant` →
+:func:`tune` → :func:`simulate` / :func:`run_scan`.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from typing import Any
 
 __version__ = "0.1.0"
+
+_LAZY = {
+    "load_run": "pneuid.data",
+    "save_run": "pneuid.data",
+    "load_plant": "pneuid.config",
+    "PlantConfig": "pneuid.config",
+    "fit_valve": "pneuid.identify.fit",
+    "load_valve": "pneuid.identify.valve_model",
+    "build_plant": "pneuid.models.plant",
+    "tune": "pneuid.tuning.tuner",
+    "load_controller": "pneuid.control.cascade",
+    "controller_for": "pneuid.control.cascade",
+    "simulate": "pneuid.sim.simulator",
+    "run_scan": "pneuid.sim.scan",
+    "measure_frequency_response": "pneuid.sim.freqresp",
+    "scan_trajectory": "pneuid.trajectory",
+}
+
+__all__ = ["__version__", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'pneuid' has no attribute {name!r}")

@@ -1,0 +1,96 @@
+"""``pneuid fit-valve``: fit the valve model NL (+ delay) to logged runs and write it as JSON.
+
+Registered in the main group by :mod:`pneuid.cli` (``main.add_command(fit_valve_command)``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import click
+
+from pneuid.errors import PneuidError
+
+
+def _parse_degree(ctx: click.Context, param: click.Parameter, text: str) -> tuple[int, int]:
+    """``--degree D[,M]`` → (D, M)."""
+    parts = [p.strip() for p in text.replace("x", ",").split(",") if p.strip()]
+    try:
+        nums = [int(p) for p in parts]
+    except ValueError:
+        raise click.BadParameter(f"expected D or D,M (integers), got {text!r}") from None
+    if len(nums) == 1:
+        return nums[0], 3
+    if len(nums) == 2:
+        return nums[0], nums[1]
+    raise click.BadParameter(f"expected D or D,M, got {text!r}")
+
+
+def _parse_fix(ctx: click.Context, param: click.Parameter, items: tuple[str, ...]) -> dict[str, float]:
+    """``--fix NAME=VALUE`` (repeatable) → {name: value}."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise click.BadParameter(f"expected NAME=VALUE, got {item!r}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise click.BadParameter(f"{name.strip()}: not a number: {value!r}") from None
+        if not math.isfinite(v):
+            raise click.BadParameter(f"{name.strip()}: must be finite")
+        out[name.strip()] = v
+    return out
+
+
+@click.command("fit-valve")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
+              help="Valve model JSON to write (atomically).")
+@click.option("--validate", "validate", multiple=True, type=click.Path(dir_okay=False),
+              help="Held-out run to validate on (repeatable).")
+@click.option("--degree", default="3,3", show_default=True, callback=_parse_degree,
+              help="Polynomial degree in the command and the pressure: D,M (or D, keeping M = 3).")
+@click.option("--pressure-variable", type=click.Choice(["sqrt_ratio", "pressure"]), default="sqrt_ratio",
+              show_default=True, help="Pressure variable of the polynomial: σ = √(1 − P_down/P_up) with the flow ∝ "
+              "P_up (ISO 6358 structure), or the chamber pressure itself.")
+@click.option("--no-lag", is_flag=True, help="Fit a pure delay (no first-order valve lag); the delay absorbs the lag.")
+@click.option("--max-delay-ms", type=click.FloatRange(0.5, 500.0), default=50.0, show_default=True,
+              help="Largest valve delay searched [ms].")
+@click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE", callback=_parse_fix,
+              help="Hold a parameter, e.g. --fix u1_in.u_sat=10 or --fix lag=0.002 (repeatable; SI units).")
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder for measured-vs-simulated pressure plots and the flow map.")
+@click.option("-v", "--verbose", is_flag=True, help="One progress line per solver iteration on stderr.")
+def fit_valve_command(runs: tuple[str, ...], out_path: str, validate: tuple[str, ...], degree: tuple[int, int],
+                      pressure_variable: str, no_lag: bool, max_delay_ms: float, fix: dict[str, float],
+                      plot_dir: str | None, verbose: bool) -> None:
+    """Fit the valve polynomial NL, cracking voltages and delay to logged RUNS (CSV + TOML sidecar).
+
+    Prints the fit report (coefficients with standard errors, delay, cracking voltages, NRMSE per
+    run, warnings) and writes the valve model to --out; pneuid.load_valve reads it back.
+    """
+    from pneuid.data import load_run
+    from pneuid.identify.fit import fit_valve
+
+    try:
+        fit_runs = [load_run(p) for p in runs]
+        val_runs = [load_run(p) for p in validate]
+        fit = fit_valve(fit_runs, validate=val_runs, degree=degree, lag=not no_lag, fix=fix,
+                        pressure_variable=pressure_variable, max_delay_s=max_delay_ms * 1e-3,
+                        progress=True if verbose else None)
+        click.echo(fit.report())
+        fit.save(out_path)
+        click.echo(f"\nwrote {out_path}")
+        if plot_dir:
+            from pneuid.identify.plots import plot_flow_map, plot_pressures
+
+            names = fit.stats["runs"] + fit.stats["validation_runs"]
+            paths = plot_pressures(fit, fit_runs + val_runs, names, plot_dir)
+            paths.append(plot_flow_map(fit.model, plot_dir))
+            click.echo("wrote " + ", ".join(str(p) for p in paths))
+    except PneuidError as err:
+        raise click.ClickException(str(err)) from None
+
+
+__all__ = ["fit_valve_command"]
