@@ -125,11 +125,46 @@ def datasets_generate_command(out_dir: str | None, seed: int) -> None:
         click.echo(f"wrote {path} ({n} samples)")
 
 
+@main.command("demo")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="out/demo", show_default=True,
+              help="Folder for the report and every intermediate file.")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder of the logged runs (default: the bundled datasets/).")
+@click.option("--quick", is_flag=True, help="Coarser frequency responses (faster).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
+@reports_errors
+def demo_command(out_dir: str, data_dir: str | None, quick: bool, seed: int) -> None:
+    """Fit the valves, tune cases 1–3 and beyond, prove them on the simulator, write the report."""
+    from pneuid.demo import run_demo
+
+    m = run_demo(out_dir, data_dir=data_dir, quick=quick, seed=seed, say=lambda s: click.echo(s, err=True))
+    click.echo(_summary(Path(out_dir)))
+    click.echo(f"wrote {out_dir}/REPORT.md and {len(m['outputs'])} files in {m['wall_time']['total_s']:.0f} s")
+
+
+def _summary(out: Path) -> str:
+    import pandas as pd
+
+    t3 = pd.read_csv(out / "table3_scan.csv", index_col="case")
+    t1 = pd.read_csv(out / "table1_pressure.csv", index_col="case")
+    t2 = pd.read_csv(out / "table2_position.csv", index_col="case")
+    lines = ["case     pressure BW [Hz]  position BW [Hz]  max position error [µm]   (paper)"]
+    for c in t3.index:
+        paper = t3.loc[c, "paper_position_um"]
+        lines.append(f"{c:<8} {t1.loc[c, 'sim_bandwidth_hz']:16.1f} {t2.loc[c, 'sim_bandwidth_hz']:17.1f} "
+                     f"{t3.loc[c, 'sim_position_um']:24.1f}   ({'–' if pd.isna(paper) else f'{paper:.1f}'})")
+    return "\n".join(lines)
+
+
 def _register() -> None:
     # Each command lives beside the library code it calls; the group only collects them.
     from pneuid.export_cli import export_command
+    from pneuid.identify.cli import fit_valve_command
     from pneuid.sim.freqresp_cli import freqresp_command
+    from pneuid.tuning.cli import tune_command
 
+    main.add_command(fit_valve_command)
+    main.add_command(tune_command)
     main.add_command(freqresp_command)
     main.add_command(export_command)
 

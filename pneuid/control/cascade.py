@@ -429,6 +429,6 @@ def controller_for(spec: CascadeSpec, plant: PlantConfig, source: str | Path | N
         path = Path(source).parent / path
     if not path.is_file():
         raise InputError(source or "controller", "controller.valve_model", f"valve model file not found: {path}")
-    from pneuid.identify import load_valve
+    from pneuid.identify.valve_model import load_valve
 
     return CascadeController(spec, as_valve_inverse(load_valve(path)))

@@ -1,0 +1,67 @@
+"""Every benchmark in one run: prints one table and writes ``benchmarks/RESULTS.md`` and ``results.json``.
+
+Each row is a ratio measured within this one run (both sides timed on the same machine, minutes
+apart at most), so the ratios, not the absolute seconds, are what carries over between machines.
+Usage: ``python benchmarks/run_all.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import bench_analysis  # noqa: E402
+import bench_fit  # noqa: E402
+import bench_sim  # noqa: E402
+import bench_tune  # noqa: E402
+
+
+def _table(rows: list[dict]) -> list[str]:
+    if not rows:
+        return ["(no rows)"]
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+
+    def fmt(v: object) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    out += ["| " + " | ".join(fmt(r.get(k, "")) for k in keys) + " |" for r in rows]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smaller problems (a smoke run)")
+    quick = ap.parse_args().quick
+    sections = {}
+    t0 = time.perf_counter()
+    for name, mod, what in [
+        ("simulator", bench_sim, "closed-loop scan at 1 kHz control, 10 kHz RK4: compiled mapaccum vs CasADi VM vs plain Python, and real time"),
+        ("valve fit", bench_fit, "fit-valve (CasADi/IPOPT, exact Jacobian, Gauss-Newton) vs scipy least_squares (finite differences) and the linear least-squares floor, against the number of samples"),
+        ("analysis", bench_analysis, "exact-delay margins (pneuid) vs python-control on the same discrete loop"),
+        ("tuner", bench_tune, "wall time of pneuid tune per preset"),
+    ]:
+        print(f"running {name} …", file=sys.stderr)
+        sections[name] = {"what": what, "rows": mod.run(quick)}
+    lines = ["# Benchmarks", "",
+             f"`python benchmarks/run_all.py{' --quick' if quick else ''}` on {platform.machine()}, "
+             f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}; {time.perf_counter() - t0:.0f} s in all.", ""]
+    for name, s in sections.items():
+        lines += [f"## {name}", "", s["what"], ""] + _table(s["rows"]) + [""]
+    text = "\n".join(lines)
+    print(text)
+    (HERE / "RESULTS.md").write_text(text)
+    (HERE / "results.json").write_text(json.dumps(sections, indent=2, default=float))
+
+
+if __name__ == "__main__":
+    main()

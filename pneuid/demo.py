@@ -1,0 +1,161 @@
+"""``pneuid demo``: the whole pipeline on the bundled logs, from valve fit to proven controllers.
+
+1. fit the valve model NL (+ delay, lag, NL⁻¹) to ``bench_01``, validated on the held-out ``bench_02``;
+2. tune cases 1, 2, 3 of the paper and the beyond-the-paper configuration on the design model built
+   from that fit, with NL⁻¹ of the fit in every controller;
+3. prove each on the nonlinear simulator: the scan (Table III) and the frequency responses
+   (Tables I, II);
+4. write the report (Markdown with the tables and the plots) and every intermediate file, and a
+   ``manifest.json`` recording what produced the folder: versions, inputs with their SHA-256,
+   options, solver statistics and wall times.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import platform
+import sys
+import time
+from collections.abc import Callable
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from pneuid.config import PlantConfig
+from pneuid.io import write_json, write_text
+from pneuid.sim.bench import default_dataset_dir
+
+FIT_RUNS = ("bench_01",)
+VALIDATION_RUNS = ("bench_02",)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and of the packages pneuid's numbers depend on."""
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for name in ("pneuid", "casadi", "numpy", "scipy", "control", "pandas", "matplotlib"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:  # pragma: no cover
+            out[name] = "not installed"
+    return out
+
+
+def plot_flow_map(fit: Any, plant: PlantConfig | None, path: Path) -> Path:
+    """The fitted flow of each valve against the command at several pressures (true plant dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from pneuid.config import VALVE_NAMES
+    from pneuid.models.plant import true_valve_flow
+    from pneuid.report.plots import save_figure
+
+    model = fit.model
+    fig, axes = plt.subplots(2, 2, figsize=(9, 6.5), sharex=True)
+    u = np.linspace(0.0, 10.0, 201)
+    for j, ax in enumerate(axes.ravel()):
+        vm = model.valves[j]
+        for p in np.linspace(vm.p_lo_Pa, vm.p_hi_Pa, 4):
+            q = np.abs(model.valve_flow(j, u, np.full_like(u, p))) * 1e3
+            line, = ax.plot(u, q, label=f"{p / 1e3:.0f} kPa")
+            if plant is not None:
+                ax.plot(u, np.abs(true_valve_flow(plant, j, u, p)) * 1e3, "--", color=line.get_color(), lw=0.8)
+        ax.set_title(f"{VALVE_NAMES[j]} (fit solid, true plant dashed)")
+        ax.set_ylabel("|ṁ| [g/s]")
+        ax.grid(True, alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("command [V]")
+    axes[0, 0].legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: bool = False, seed: int = 0,
+             say: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the pipeline into ``out_dir``; returns the manifest.
+
+    Parameters
+    ----------
+    out_dir : path
+        Receives ``valve.json``, ``controller_<case>.toml``, the metrics, plots, ``REPORT.md`` and
+        ``manifest.json``.
+    data_dir : path, optional
+        Folder of the logged runs (default: the bundled ``datasets/``).
+    quick : bool
+        Coarser frequency responses.
+    seed : int
+        Sensor-noise seed of the simulations.
+    say : callable(str), optional
+        Progress messages.
+    """
+    from pneuid.config import load_plant
+    from pneuid.data import load_run
+    from pneuid.errors import InputError
+    from pneuid.identify.fit import fit_valve
+    from pneuid.report.paper import reproduce_paper
+
+    tell = say or (lambda s: None)
+    out = Path(out_dir)
+    data = Path(data_dir) if data_dir else default_dataset_dir()
+    if not data.is_dir():
+        raise InputError(data, None, "dataset folder not found (run `pneuid datasets generate --out DIR`)")
+    t_all = time.perf_counter()
+    walls: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    tell(f"[1/3] fitting the valve model to {', '.join(FIT_RUNS)} (held out: {', '.join(VALIDATION_RUNS)})")
+    fit_runs = [load_run(data / f"{n}.csv") for n in FIT_RUNS]
+    val_runs = [load_run(data / f"{n}.csv") for n in VALIDATION_RUNS]
+    fit = fit_valve(fit_runs, validate=val_runs)
+    valve_path = fit.model.save(out / "valve.json")
+    write_text(out / "valve_fit.txt", fit.report() + "\n")
+    truth = data / "true_plant.toml"
+    true_plant = load_plant(truth) if truth.is_file() else None
+    plot_flow_map(fit, true_plant, out / "flow_map.png")
+    walls["fit_valve_s"] = time.perf_counter() - t0
+    tell(f"      delay {fit.model.delay_s * 1e3:.2f} ms (transport {fit.model.transport_delay_s * 1e3:.2f} ms + "
+         f"lag {fit.model.lag_s * 1e3:.2f} ms); NRMSE held-out "
+         + ", ".join(f"{k} {v['all'] * 100:.2f} %" for k, v in fit.validation.items()))
+
+    t0 = time.perf_counter()
+    tell("[2/3] tuning cases 1–3 and beyond, proving each on the nonlinear simulator")
+    plant = PlantConfig()
+    res = reproduce_paper(plant, fit.model, out_dir=out, valve_path=valve_path.name, quick=quick, seed=seed,
+                          progress=lambda s: tell(f"      {s}"))
+    walls["tune_and_validate_s"] = time.perf_counter() - t0
+
+    tell("[3/3] writing the report")
+    report = (out / "REPORT.md").read_text()
+    head = ["# pneuid demo", "",
+            f"Valve model fitted to {', '.join(FIT_RUNS)} and validated on {', '.join(VALIDATION_RUNS)} "
+            f"(`valve.json`, `valve_fit.txt`): delay {fit.model.delay_s * 1e3:.2f} ms; NRMSE "
+            + ", ".join(f"{k} {v['all'] * 100:.2f} %" for k, v in {**fit.nrmse, **fit.validation}.items()) + ".", "",
+            "![flow map](flow_map.png)", ""]
+    figs = []
+    for c in res.cases:
+        figs += [f"### {c.name}", "", f"![scan {c.name}](scan_{c.name}.png)",
+                 f"![pressure loop {c.name}](freqresp_{c.name}/bode_pressure.png)",
+                 f"![position loop {c.name}](freqresp_{c.name}/bode_position.png)", ""]
+    write_text(out / "REPORT.md", "\n".join(head) + report.split("\n", 1)[1] + "\n## Plots\n\n" + "\n".join(figs))
+    walls["total_s"] = time.perf_counter() - t_all
+    inputs = {p.name: _sha256(p) for n in (*FIT_RUNS, *VALIDATION_RUNS) for p in (data / f"{n}.csv", data / f"{n}.toml")}
+    manifest = {
+        "command": "pneuid demo", "argv": sys.argv[1:], "versions": versions(),
+        "inputs": {"data_dir": str(data), "sha256": inputs},
+        "options": {"quick": quick, "seed": seed, "fit_runs": list(FIT_RUNS), "validation_runs": list(VALIDATION_RUNS)},
+        "solver": {"fit_valve": fit.stats,
+                   "tune": {c.name: {"status": c.tune.status, "wall_time_s": c.tune.wall_time_s,
+                                     "pressure": {"status": c.tune.pressure.status, "starts": c.tune.pressure.starts_tried,
+                                                  "feasible": c.tune.pressure.starts_feasible},
+                                     "position": {"status": c.tune.position.status, "starts": c.tune.position.starts_tried,
+                                                  "feasible": c.tune.position.starts_feasible}} for c in res.cases}},
+        "wall_time": walls,
+        "outputs": sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.name != "manifest.json"),
+    }
+    write_json(out / "manifest.json", manifest)
+    return manifest

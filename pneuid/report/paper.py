@@ -1,0 +1,335 @@
+"""Reproduce the paper's Tables I–III (cases 1–3) and a fourth, "beyond the paper", configuration.
+
+For each case: tune the cascade with pneuid's tuner (:func:`pneuid.tuning.tune`, the case's
+preset), prove it on the nonlinear simulator — the scan of DESIGN §7 (Table III) and the frequency
+responses of f̂/f_ref and of the position loop (Tables I and II) — and put pneuid's numbers beside
+the paper's. :func:`reproduce_paper` is what the study scripts and ``pneuid demo`` call.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from pneuid.config import PlantConfig
+from pneuid.io import write_json, write_text
+
+CASES = ("case1", "case2", "case3", "beyond")
+
+PAPER: dict[str, dict[str, Any]] = {
+    "case1": {"pressure_bandwidth_hz": 9.4, "position_gm_db": 7.0, "position_gm_hz": 9.0, "position_pm_deg": 22.0,
+              "position_pm_hz": 5.9, "position_bandwidth_hz": 5.3, "max_p1_error_kpa": 7.9, "max_p2_error_kpa": 8.4,
+              "max_position_error_um": 507.7},
+    "case2": {"pressure_bandwidth_hz": 31.0, "position_gm_db": 17.0, "position_gm_hz": 30.0, "position_pm_deg": 53.0,
+              "position_pm_hz": 3.2, "position_bandwidth_hz": 7.7, "max_p1_error_kpa": 6.1, "max_p2_error_kpa": 10.1,
+              "max_position_error_um": 417.8},
+    "case3": {"pressure_bandwidth_hz": 31.0, "position_gm_db": 9.6, "position_gm_hz": 30.0, "position_pm_deg": 26.0,
+              "position_pm_hz": 10.0, "position_bandwidth_hz": 11.0, "max_p1_error_kpa": 6.6, "max_p2_error_kpa": 12.5,
+              "max_position_error_um": 135.3},
+}
+"""Tables I–III of the paper (Table I's bandwidths as quoted in its text)."""
+
+QUICK_FRF = {"n_lines": 25, "periods": 3, "settle_s": 4.0}
+FULL_FRF = {"n_lines": 50, "periods": 5, "settle_s": 5.0}
+
+
+@dataclass
+class CaseResult:
+    """One configuration: its tuning, its scan and its measured frequency responses."""
+
+    name: str
+    tune: Any
+    scan: Any
+    frf: Any
+    controller_path: Path | None = None
+
+    def row(self) -> dict[str, Any]:
+        """pneuid's numbers for this case (design model and nonlinear simulator)."""
+        pr, xr = self.tune.pressure.reached, self.tune.position.reached
+        bw, mg = self.frf.bandwidths(), self.frf.margins()
+        m = self.scan.metrics
+        p_err = m["max_pressure_error_Pa"] or [math.nan, math.nan]
+        spec = self.tune.spec
+        return {
+            "case": self.name,
+            "structure": spec.structure,
+            "tune_status": self.tune.status,
+            "K1": spec.predictor[0].K if spec.predictor[0].type == "msp" else None,
+            "K2": spec.predictor[1].K if spec.predictor[1].type == "msp" else None,
+            "eps_rad_s": spec.predictor[0].eps_rad_s if spec.predictor[0].type == "msp" else None,
+            "pressure_pm_deg_model": min(pr["pressure1"]["phase_margin_deg"], pr["pressure2"]["phase_margin_deg"]),
+            "pressure_bandwidth_hz_model": pr["bandwidth_90_hz"],
+            "pressure_bandwidth_hz_sim": bw.pressure_hz,
+            "position_gm_db_model": xr.get("gain_margin_db"),
+            "position_gm_hz_model": xr.get("phase_crossover_hz"),
+            "position_pm_deg_model": xr.get("phase_margin_deg"),
+            "position_pm_hz_model": xr.get("gain_crossover_hz"),
+            "position_bandwidth_hz_model": xr.get("bandwidth_3db_hz"),
+            "position_gm_db_sim": mg.gain_margin_db,
+            "position_gm_hz_sim": mg.phase_crossover_hz,
+            "position_pm_deg_sim": mg.phase_margin_deg,
+            "position_pm_hz_sim": mg.gain_crossover_hz,
+            "position_bandwidth_hz_sim": bw.position_hz,
+            "max_p1_error_kpa": p_err[0] / 1e3,
+            "max_p2_error_kpa": p_err[1] / 1e3,
+            "max_position_error_um": m["max_position_error_m"] * 1e6,
+            "rms_position_error_cv_um": (m["rms_position_error_cv_m"] or math.nan) * 1e6,
+            "stable_model": bool(pr.get("stable")) and bool(xr.get("stable")),
+        }
+
+
+@dataclass
+class PaperResult:
+    """All cases, with the tables in the paper's layout."""
+
+    cases: list[CaseResult]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def to_frame(self) -> pd.DataFrame:
+        return pd.DataFrame([c.row() for c in self.cases]).set_index("case")
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        """Table I (pressure), Table II (position), Table III (scan): paper vs pneuid, by case."""
+        df = self.to_frame()
+        t1, t2, t3 = [], [], []
+        for case, r in df.iterrows():
+            p = PAPER.get(str(case), {})
+            t1.append({"case": case, "paper_bandwidth_hz": p.get("pressure_bandwidth_hz"),
+                       "model_bandwidth_hz": r.pressure_bandwidth_hz_model, "sim_bandwidth_hz": r.pressure_bandwidth_hz_sim,
+                       "model_phase_margin_deg": r.pressure_pm_deg_model})
+            t2.append({"case": case,
+                       "paper_gm_db": p.get("position_gm_db"), "paper_gm_hz": p.get("position_gm_hz"),
+                       "model_gm_db": r.position_gm_db_model, "model_gm_hz": r.position_gm_hz_model,
+                       "sim_gm_db": r.position_gm_db_sim, "sim_gm_hz": r.position_gm_hz_sim,
+                       "paper_pm_deg": p.get("position_pm_deg"), "paper_pm_hz": p.get("position_pm_hz"),
+                       "model_pm_deg": r.position_pm_deg_model, "model_pm_hz": r.position_pm_hz_model,
+                       "sim_pm_deg": r.position_pm_deg_sim, "sim_pm_hz": r.position_pm_hz_sim,
+                       "paper_bandwidth_hz": p.get("position_bandwidth_hz"),
+                       "model_bandwidth_hz": r.position_bandwidth_hz_model, "sim_bandwidth_hz": r.position_bandwidth_hz_sim})
+            t3.append({"case": case, "paper_p1_kpa": p.get("max_p1_error_kpa"), "sim_p1_kpa": r.max_p1_error_kpa,
+                       "paper_p2_kpa": p.get("max_p2_error_kpa"), "sim_p2_kpa": r.max_p2_error_kpa,
+                       "paper_position_um": p.get("max_position_error_um"), "sim_position_um": r.max_position_error_um,
+                       "sim_rms_cv_um": r.rms_position_error_cv_um})
+        return {"table1_pressure": pd.DataFrame(t1).set_index("case"),
+                "table2_position": pd.DataFrame(t2).set_index("case"),
+                "table3_scan": pd.DataFrame(t3).set_index("case")}
+
+    def save(self, out_dir: str | Path) -> dict[str, Path]:
+        """Write each table as CSV, everything as ``paper_tables.json`` and ``REPORT.md``."""
+        out = Path(out_dir)
+        paths: dict[str, Path] = {}
+        from pneuid.io import atomic_open
+
+        for name, t in self.tables().items():
+            with atomic_open(out / f"{name}.csv") as fh:
+                t.to_csv(fh, float_format="%.6g")
+            paths[name] = out / f"{name}.csv"
+        rows = self.to_frame().reset_index().to_dict(orient="records")
+        paths["json"] = write_json(out / "paper_tables.json", {"cases": _clean(rows), "paper": PAPER, "meta": self.meta})
+        paths["report"] = write_text(out / "REPORT.md", report_markdown(self))
+        return paths
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_clean(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if hasattr(v, "item"):
+        return _clean(v.item())
+    return v
+
+
+def _f(x: Any, fmt: str = ".1f") -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    return f"{x:{fmt}}"
+
+
+def _ratio(a: Any, b: Any) -> str:
+    try:
+        return f"{a / b:.2f}"
+    except (TypeError, ZeroDivisionError):
+        return "–"
+
+
+def report_markdown(res: PaperResult) -> str:
+    """REPORT.md: the paper's tables and pneuid's side by side, ratio by ratio, with comments."""
+    t = res.tables()
+    t1, t2, t3 = t["table1_pressure"], t["table2_position"], t["table3_scan"]
+    df = res.to_frame()
+    lines = ["# pneuid against the paper: Tables I–III", "",
+             "Each case is tuned by `pneuid tune` with its preset on the design model, then proven on the nonlinear",
+             "simulator (ISO 6358 valves, delay + lag, polytropic chambers, two-mass stage, sensor noise): the scan",
+             "for Table III, a multisine frequency response for Tables I and II. *model* = exact-delay linear design",
+             "model, *sim* = measured on the nonlinear simulator. The paper's numbers are from a real stage, so",
+             "absolute values differ; the ratios between cases are what a reproduction should match.", ""]
+    if res.meta:
+        lines += [f"Plant: {res.meta.get('plant', 'default')}; valve model: {res.meta.get('valve', 'plant law')}; "
+                  f"frequency response: {res.meta.get('frf', '')}.", ""]
+    lines += ["## Table I — pressure loop (−90° bandwidth of f̂/f_ref)", "",
+              "| case | paper [Hz] | pneuid model [Hz] | pneuid sim [Hz] | phase margin (model) [°] |", "|---|---|---|---|---|"]
+    for c, r in t1.iterrows():
+        lines.append(f"| {c} | {_f(r.paper_bandwidth_hz)} | {_f(r.model_bandwidth_hz)} | {_f(r.sim_bandwidth_hz)} | "
+                     f"{_f(r.model_phase_margin_deg)} |")
+    lines += ["", "## Table II — position loop", "",
+              "| case | GM paper | GM model | GM sim | PM paper | PM model | PM sim | BW paper | BW model | BW sim |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for c, r in t2.iterrows():
+        lines.append(
+            f"| {c} | {_f(r.paper_gm_db)} dB ({_f(r.paper_gm_hz)} Hz) | {_f(r.model_gm_db)} dB ({_f(r.model_gm_hz)} Hz) | "
+            f"{_f(r.sim_gm_db)} dB ({_f(r.sim_gm_hz)} Hz) | {_f(r.paper_pm_deg, '.0f')}° ({_f(r.paper_pm_hz)} Hz) | "
+            f"{_f(r.model_pm_deg, '.0f')}° ({_f(r.model_pm_hz)} Hz) | {_f(r.sim_pm_deg, '.0f')}° ({_f(r.sim_pm_hz)} Hz) | "
+            f"{_f(r.paper_bandwidth_hz)} Hz | {_f(r.model_bandwidth_hz)} Hz | {_f(r.sim_bandwidth_hz)} Hz |")
+    lines += ["", "## Table III — scan (max errors)", "",
+              "| case | P1 paper [kPa] | P1 sim | P2 paper [kPa] | P2 sim | position paper [µm] | position sim [µm] | rms (const. v) sim [µm] |",
+              "|---|---|---|---|---|---|---|---|"]
+    for c, r in t3.iterrows():
+        lines.append(f"| {c} | {_f(r.paper_p1_kpa)} | {_f(r.sim_p1_kpa)} | {_f(r.paper_p2_kpa)} | {_f(r.sim_p2_kpa)} | "
+                     f"{_f(r.paper_position_um)} | {_f(r.sim_position_um)} | {_f(r.sim_rms_cv_um)} |")
+    lines += ["", "## Ratio by ratio", "", "| ratio | paper | pneuid (sim) | pneuid (model) |", "|---|---|---|---|"]
+
+    def get(tab: pd.DataFrame, case: str, col: str) -> Any:
+        return tab.loc[case, col] if case in tab.index else None
+
+    pairs = [
+        ("pressure bandwidth case 2 / case 1", t1, "paper_bandwidth_hz", "sim_bandwidth_hz", "model_bandwidth_hz", "case2", "case1"),
+        ("position bandwidth case 2 / case 1", t2, "paper_bandwidth_hz", "sim_bandwidth_hz", "model_bandwidth_hz", "case2", "case1"),
+        ("position bandwidth case 3 / case 1", t2, "paper_bandwidth_hz", "sim_bandwidth_hz", "model_bandwidth_hz", "case3", "case1"),
+        ("max position error case 2 / case 1", t3, "paper_position_um", "sim_position_um", None, "case2", "case1"),
+        ("max position error case 3 / case 1", t3, "paper_position_um", "sim_position_um", None, "case3", "case1"),
+    ]
+    for label, tab, pc, sc, mc, a, b in pairs:
+        lines.append(f"| {label} | {_ratio(get(tab, a, pc), get(tab, b, pc))} | {_ratio(get(tab, a, sc), get(tab, b, sc))} | "
+                     f"{_ratio(get(tab, a, mc), get(tab, b, mc)) if mc else '–'} |")
+    lines += ["", "## Verdicts", ""]
+    lines += _verdicts(df)
+    lines += ["", "## Controllers", ""]
+    for c in res.cases:
+        lines += [f"### {c.name}", "", "```", c.tune.report(), "```", ""]
+    return "\n".join(lines) + "\n"
+
+
+def _verdicts(df: pd.DataFrame) -> list[str]:
+    out = []
+
+    def has(*cs: str) -> bool:
+        return all(c in df.index for c in cs)
+
+    if has("case1", "case2", "case3"):
+        e = [df.loc[c, "max_position_error_um"] for c in ("case1", "case2", "case3")]
+        order = e[0] > e[1] > e[2]
+        out.append(f"- Scan errors fall in the paper's order (case 1 > case 2 > case 3): "
+                   f"{'yes' if order else 'no'} ({e[0]:.1f} / {e[1]:.1f} / {e[2]:.1f} µm).")
+        b1, b2 = df.loc["case1", "pressure_bandwidth_hz_sim"], df.loc["case2", "pressure_bandwidth_hz_sim"]
+        out.append(f"- The modified Smith predictor raises the pressure bandwidth (case 2 vs case 1): "
+                   f"{'yes' if b2 > b1 else 'no'} ({b1:.1f} → {b2:.1f} Hz measured; paper 9.4 → 31 Hz).")
+        x1, x3 = df.loc["case1", "position_bandwidth_hz_sim"], df.loc["case3", "position_bandwidth_hz_sim"]
+        out.append(f"- Retuning the position loop on the faster inner loops raises its bandwidth (case 3 vs case 1): "
+                   f"{'yes' if x3 > x1 else 'no'} ({x1:.1f} → {x3:.1f} Hz measured; paper 5.3 → 11 Hz).")
+    for case in df.index:
+        m, s = df.loc[case, "pressure_bandwidth_hz_model"], df.loc[case, "pressure_bandwidth_hz_sim"]
+        if m and s and math.isfinite(m) and math.isfinite(s):
+            out.append(f"- {case}: measured pressure bandwidth within {abs(s / m - 1) * 100:.1f} % of the design model.")
+    if has("case3", "beyond"):
+        e3, eb = df.loc["case3", "max_position_error_um"], df.loc["beyond", "max_position_error_um"]
+        out.append(f"- Beyond the paper: max position error {eb:.1f} µm against case 3's {e3:.1f} µm "
+                   f"({(1 - eb / e3) * 100:+.1f} % better), pressure bandwidth {df.loc['beyond', 'pressure_bandwidth_hz_sim']:.1f} "
+                   f"vs {df.loc['case3', 'pressure_bandwidth_hz_sim']:.1f} Hz; position PM "
+                   f"{df.loc['beyond', 'position_pm_deg_model']:.1f}° vs {df.loc['case3', 'position_pm_deg_model']:.1f}°, GM "
+                   f"{df.loc['beyond', 'position_gm_db_model']:.1f} vs {df.loc['case3', 'position_gm_db_model']:.1f} dB (model).")
+    return out
+
+
+def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_dir: str | Path,
+                    valve_path: str | None = None, cases: tuple[str, ...] = CASES, quick: bool = False, seed: int = 0,
+                    progress: Callable[[str], None] | None = None) -> PaperResult:
+    """Tune, simulate and measure each case; write controllers, metrics, plots and the tables.
+
+    Parameters
+    ----------
+    plant : PlantConfig, optional
+        The plant (default DESIGN §4).
+    valve : optional
+        A fitted valve model (its delay/lag feed the design model and its NL⁻¹ the controllers);
+        None: the plant's own valve law and timing.
+    out_dir : path
+        Receives ``controller_<case>.toml``, ``scan_<case>.json``/``.png``, ``freqresp_<case>/``,
+        the table CSVs, ``paper_tables.json`` and ``REPORT.md``.
+    valve_path : str, optional
+        What the controller files name as their valve model (the JSON of ``valve``).
+    cases : tuple of str
+        Presets to run (``case1`` is needed by ``case2``, which keeps its position gains).
+    quick : bool
+        Coarser frequency responses (for the tests).
+    seed : int
+        Sensor-noise seed of every simulation.
+    progress : callable(str), optional
+        Told what is being done.
+    """
+    from pneuid.control.cascade import controller_for
+    from pneuid.report.plots import plot_scan
+    from pneuid.sim.freqresp import measure_frequency_response, plot_position_loop, plot_pressure_loop
+    from pneuid.sim.freqresp_cli import linear_models_for
+    from pneuid.sim.scan import run_scan
+    from pneuid.tuning import tune
+
+    cfg = plant or PlantConfig()
+    out = Path(out_dir)
+    say = progress or (lambda s: None)
+    results = []
+    frf_opts = QUICK_FRF if quick else FULL_FRF
+    for case in cases:
+        say(f"{case}: tuning")
+        tr = tune(cfg, valve, case, valve_model=valve_path or "plant")
+        ctl_path = tr.save(out / f"controller_{case}.toml")
+        ctrl = controller_for(tr.spec, cfg, ctl_path)
+        say(f"{case}: scan on the nonlinear simulator")
+        scan = run_scan(ctrl, cfg, seed=seed)
+        write_json(out / f"scan_{case}.json", dict(scan.metrics, controller=case))
+        plot_scan(scan.sim.frame, out / f"scan_{case}.png", f"scan, {case}")
+        say(f"{case}: frequency response on the nonlinear simulator")
+        frf = measure_frequency_response(ctrl, cfg, seed=seed, **frf_opts)
+        models = linear_models_for(tr.spec, cfg, valve)
+        frf.save(out / f"freqresp_{case}")
+        plot_pressure_loop(frf, out / f"freqresp_{case}" / "bode_pressure.png", models=models["pressure_loop"])
+        plot_position_loop(frf, out / f"freqresp_{case}" / "bode_position.png", models=models["position_open_loop"],
+                           closed_loop_models=models["position_closed_loop"])
+        results.append(CaseResult(case, tr, scan, frf, ctl_path))
+    from pneuid import __version__
+
+    meta = {"plant": "default" if plant is None else "given", "valve": valve_path or "plant law",
+            "frf": "quick" if quick else "full", "seed": seed, "version": __version__}
+    res = PaperResult(results, meta)
+    res.save(out)
+    return res
+
+
+def ensure_paper_run(out_dir: str | Path, *, quick: bool = False, seed: int = 0,
+                     progress: Callable[[str], None] | None = None) -> dict[str, pd.DataFrame]:
+    """The tables of :func:`reproduce_paper` in ``out_dir``, computed only if not there already.
+
+    A previous run is reused when its ``paper_tables.json`` was made by the same pneuid version
+    with the same options; otherwise everything is recomputed.
+    """
+    import json
+
+    from pneuid import __version__
+
+    out = Path(out_dir)
+    key = {"version": __version__, "frf": "quick" if quick else "full", "seed": seed}
+    j = out / "paper_tables.json"
+    if j.is_file():
+        meta = json.loads(j.read_text()).get("meta", {})
+        if all(meta.get(k) == v for k, v in key.items()) and all(
+                (out / f"{n}.csv").is_file() for n in ("table1_pressure", "table2_position", "table3_scan")):
+            return {n: pd.read_csv(out / f"{n}.csv", index_col="case")
+                    for n in ("table1_pressure", "table2_position", "table3_scan")}
+    return reproduce_paper(out_dir=out, quick=quick, seed=seed, progress=progress).tables()
