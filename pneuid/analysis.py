@@ -1218,6 +1218,84 @@ def _refine_path(path: Callable[[np.ndarray], np.ndarray], f: Callable[[np.ndarr
     raise _OnContour("argument principle: the contour could not be resolved (a root on the contour)")
 
 
+def _derivative(q: QuasiPolynomial) -> QuasiPolynomial:
+    """Δ'(s): d/ds [p(s) e^{−θs}] = (p'(s) − θ p(s)) e^{−θs}, term by term."""
+    terms = []
+    for theta, p in q.terms:
+        dp = p[:-1] * np.arange(len(p) - 1, 0, -1, dtype=float)
+        terms.append((theta, _polyadd(_poly(dp), -theta * p)))
+    return QuasiPolynomial(tuple(terms))
+
+
+_MAX_CONTOUR_POINTS = 4_000_000
+_PHASE_STEP = math.pi / 8  # largest phase change of Δ accepted between neighbouring samples
+_LOG_STEP = math.pi / 4  # largest |Δ'/Δ| × step accepted at either end of a step
+
+
+def _refine_contour(
+    path: Callable[[np.ndarray], np.ndarray],
+    dpath: Callable[[np.ndarray], np.ndarray],
+    f: QuasiPolynomial,
+    df: QuasiPolynomial,
+    t: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Sample Δ along ``path`` (parameter ``t``, monotone) until every phase step is unambiguous.
+
+    Sample values alone cannot tell a phase step φ from φ ± 2π: a root close to the path relative to
+    the spacing turns the phase by about π between two samples, and several such roots (or one plus
+    the smooth phase of the others) can add up to a full turn that looks like no change at all.  So
+    besides the principal phase step Δφ_i (≤ π/8 required), each step is checked against the
+    logarithmic derivative g = Δ'(s)/Δ(s) · ds/dt at its ends (Δ' is exact, term by term):
+
+    * |t_{i+1} − t_i| · max(|g_i|, |g_{i+1}|) ≤ π/4: log Δ is locally nearly linear; a root at
+      distance d from a sample makes |g| ≈ 1/d there, so this forces the spacing below the distance
+      of every root from the path (the analytic form of "|Δ| small relative to its neighbours");
+    * the measured complex step log(Δ_{i+1}/Δ_i) agrees with its trapezoidal estimate
+      (t_{i+1} − t_i)(g_i + g_{i+1})/2 to within π/8 (a step that hides a 2π turn does not);
+    * |Δ_i| is not below half of both neighbours (a dip between samples).
+
+    Offending steps are halved until all pass.  Returns the samples s, the values Δ(s) and the
+    total phase change (the sum of the principal steps).
+    """
+    t = np.asarray(t, dtype=float)
+    s = path(t)
+    v = f(s)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        g = df(s) / v * dpath(t)
+    tiny = 1e-12 * max(float(np.max(np.abs(t))), abs(float(t[-1] - t[0])))
+    for _ in range(60):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            inc = np.log(v[1:] / v[:-1])
+            dt = np.diff(t)
+            est = 0.5 * dt * (g[:-1] + g[1:])
+            ag = np.abs(g)
+            bad = ~np.isfinite(inc) | ~np.isfinite(est)
+            bad |= np.abs(inc.imag) > _PHASE_STEP
+            bad |= np.abs(dt) * np.maximum(ag[:-1], ag[1:]) > _LOG_STEP
+            bad |= np.abs(inc - est) > _PHASE_STEP
+            av = np.abs(v)
+            dip = np.zeros(len(v), dtype=bool)
+            dip[1:-1] = av[1:-1] < 0.5 * np.minimum(av[:-2], av[2:])
+            bad |= dip[:-1] | dip[1:]
+        if not bad.any():
+            return s, v, float(np.sum(inc.imag))
+        if len(t) > _MAX_CONTOUR_POINTS or np.any(np.abs(dt[bad]) <= tiny):
+            break  # no resolution left: Δ vanishes on (or numerically at) the path
+        tm = 0.5 * (t[:-1][bad] + t[1:][bad])
+        sm = path(tm)
+        vm = f(sm)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            gm = df(sm) / vm * dpath(tm)
+        order = np.argsort(np.concatenate([t, tm]), kind="stable")
+        if t[0] > t[-1]:  # keep a descending parameter descending
+            order = order[::-1]
+        t = np.concatenate([t, tm])[order]
+        s = np.concatenate([s, sm])[order]
+        v = np.concatenate([v, vm])[order]
+        g = np.concatenate([g, gm])[order]
+    raise _OnContour("argument principle: the contour could not be resolved (a root on the contour)")
+
+
 def count_rhp_zeros(
     q: QuasiPolynomial, indent: Sequence[complex] = (), delta: float | None = None
 ) -> tuple[int, float, float, float]:
@@ -1227,7 +1305,16 @@ def count_rhp_zeros(
     right-half-plane zero lies outside it), traversed counter-clockwise, with small semicircles of
     radius δ into the right half-plane around the imaginary-axis points ``indent`` (which are thus
     excluded).  Δ is entire, so the winding number of Δ(s) around 0 equals the number of enclosed
-    zeros.  Samples are refined until the phase of Δ changes by less than π/8 between neighbours.
+    zeros.
+
+    The imaginary axis is sampled on the union of a uniform grid (spacing R/4096, and fine enough
+    that every delay term e^{−θjω} turns by at most π/4 per step) and logarithmic grids (60 points
+    per decade, from δ out to R) about s = 0 and about every indentation point, so that slow roots
+    near the origin -- close to the axis relative to R/4096 but not relative to their own frequency --
+    are resolved from the start.  Every contour piece is then refined adaptively
+    (:func:`_refine_contour`): a step is halved while the phase of Δ changes by more than π/8 across
+    it, while it is long compared with the distance to the nearest root as measured by Δ'/Δ, or
+    while the measured step disagrees with the one predicted by Δ'/Δ (an aliased 2π turn).
 
     Returns
     -------
@@ -1247,27 +1334,44 @@ def count_rhp_zeros(
     if delta is None:
         gaps = [abs(a - b) for a, b in zip(pts[:-1], pts[1:])]
         delta = min([1e-6 * R] + [0.1 * g for g in gaps] + [0.1 * (R - abs(p.imag)) for p in pts])
+    dq = _derivative(q)
+    theta = max(q.delays, default=0.0)
 
-    def seg(a: complex, b: complex) -> Callable[[np.ndarray], np.ndarray]:
-        return lambda t: a + (b - a) * t
+    # axis frequencies: uniform grid plus logarithmic grids about 0 and the indentation points
+    n_lin = int(max(8193, math.ceil(2.0 * R * theta * 4.0 / math.pi) + 1))
+    offsets = np.geomspace(delta, 2.0 * R, int(60 * math.log10(2.0 * R / delta)) + 2)
+    grid = [np.linspace(-R, R, n_lin)]
+    for c in {0.0, *(p.imag for p in pts)}:
+        grid += [c + offsets, c - offsets, np.array([c])]
+    omega = np.unique(np.concatenate(grid))[::-1]  # descending: the contour runs down the axis
+
+    def axis_piece(sig: float, hi: float, lo: float) -> tuple[np.ndarray, np.ndarray, float]:
+        inner = omega[(omega < hi) & (omega > lo)]
+        t = np.concatenate([[hi], inner, [lo]])
+        return _refine_contour(lambda t: sig + 1j * t, lambda t: np.full(t.shape, 1j), q, dq, t)
+
+    def arc_piece(c: complex, r: float, a: float, b: float, n: int) -> float:
+        _, _, phase = _refine_contour(
+            lambda t: c + r * np.exp(1j * t), lambda t: 1j * r * np.exp(1j * t), q, dq, np.linspace(a, b, n)
+        )
+        return phase
+
+    n_arc = int(max(4096, math.ceil(R * theta * 4.0) + 1))
 
     def wind(sig: float) -> tuple[float, float]:
         """Total phase change of Δ along the contour whose straight part is Re s = sig."""
-        total, min_rel = 0.0, math.inf
+        min_rel = math.inf
         # arc from sig - jR through R to sig + jR
-        _, v = _refine_path(lambda t: sig + R * np.exp(1j * math.pi * (t - 0.5)), q, 4096)
-        total += float(np.sum(np.angle(v[1:] / v[:-1])))
-        top = complex(sig, R)
+        total = arc_piece(complex(sig, 0.0), R, -0.5 * math.pi, 0.5 * math.pi, n_arc)
+        top = R
         for p in pts:
-            a, b = top, p + sig + 1j * delta
-            s, v = _refine_path(seg(a, b), q, max(64, int(4096 * abs(b - a) / R)))
-            total += float(np.sum(np.angle(v[1:] / v[:-1])))
+            s, v, phase = axis_piece(sig, top, p.imag + delta)
+            total += phase
             min_rel = min(min_rel, float(np.min(np.abs(v) / np.maximum(q.scale(s), 1e-300))))
-            _, v = _refine_path(lambda t, p=p: p + sig + delta * np.exp(1j * math.pi * (0.5 - t)), q, 64)
-            total += float(np.sum(np.angle(v[1:] / v[:-1])))
-            top = p + sig - 1j * delta
-        s, v = _refine_path(seg(top, complex(sig, -R)), q, max(64, int(4096 * abs(top.imag + R) / R)))
-        total += float(np.sum(np.angle(v[1:] / v[:-1])))
+            total += arc_piece(p + sig, delta, 0.5 * math.pi, -0.5 * math.pi, 64)
+            top = p.imag - delta
+        s, v, phase = axis_piece(sig, top, -R)
+        total += phase
         min_rel = min(min_rel, float(np.min(np.abs(v) / np.maximum(q.scale(s), 1e-300))))
         return total, min_rel
 

@@ -8,6 +8,7 @@ import control
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from scipy.special import lambertw
 
 from pneuid.analysis import (
     DelayLoop,
@@ -15,6 +16,7 @@ from pneuid.analysis import (
     FrequencyFunction,
     QuasiPolynomial,
     bandwidth,
+    count_rhp_zeros,
     frequency_response,
     is_stable,
     margins,
@@ -320,6 +322,54 @@ def test_quasi_polynomial_tools():
     assert not marg.stable and marg.marginal
     assert is_stable(control.tf([1.0], [1.0, 2.0, 1.0])).stable
     assert not is_stable(control.tf([1.0], [1.0, -1.0], 0.1)).stable
+
+
+# lightly damped root pairs (ω0 [rad/s], ζ) multiplying s + b e^{−τs} with b = 2e4 (contour radius
+# R ≈ 4.4e4, so a uniform R/4096 grid has steps of ≈ 10.7 rad/s across the axis)
+NEAR_AXIS_CASES = [
+    ([(1.0, 0.05)], 1.0),  # one pair inside the step that straddles s = 0
+    ([(1.0, -0.02)], 1.0),  # the same pair just inside the right half-plane
+    ([(1.0, 0.01)], 3.0),  # ... beside an unstable delay pair
+    ([(0.5, 0.05), (2.0, 0.1)], 1.0),  # two slow pairs near s = 0 (as on the 15 kg / 12 ms cascade)
+    ([(1000.0, 1e-4), (1001.0, 1e-4)], 1.0),  # two pairs within one step, far above the log grid's reach
+    ([(1000.0, -1e-4), (1001.0, -1e-4)], 1.0),
+]
+
+
+@pytest.mark.parametrize(
+    "pairs, btau", NEAR_AXIS_CASES, ids=["slow", "slow-rhp", "slow+delay-rhp", "two-slow", "two-close", "two-close-rhp"]
+)
+def test_count_resolves_roots_close_to_the_axis_under_a_large_radius(pairs, btau):
+    """Regression: the count's axis grid (uniform, spacing ≈ R/4096) stepped over roots close to the axis.
+
+    A root at distance d ≪ h from the axis turns the phase of Δ by ≈ π between the two samples
+    around it; two such roots in the same step (a lightly damped pair -ζω0 ± jω0 with ω0 below the
+    spacing, or two pairs at nearly the same frequency) make ≈ 2π, which is indistinguishable from no
+    change, so the old count was off by one or two.
+    """
+    b = 2.0e4
+    tau = btau / b
+    E = QuasiPolynomial([(0.0, [1.0, 0.0]), (tau, [b])])  # s + b e^{-τs}
+    q = E
+    for w0, zeta in pairs:
+        q = q * QuasiPolynomial.poly([1.0, 2.0 * zeta * w0, w0**2])
+    # independent count: s + b e^{-τs} = 0 ⇔ (τs) e^{τs} = -bτ, so its roots are exactly
+    # W_k(-bτ)/τ over the branches k of Lambert's W (Re → -∞ as |k| grows); the pairs are explicit
+    lam = np.array([complex(lambertw(-btau, k)) for k in range(-100, 101)]) / tau
+    assert np.all(np.abs(E(lam)) <= 1e-9 * E.scale(lam))
+    n_delay = int(np.sum(lam.real > 0.0))
+    assert n_delay == (0 if btau < math.pi / 2 else 2)  # Hayes: stable iff bτ < π/2 (next crossing 5π/2)
+    expected = n_delay + sum(2 for _, zeta in pairs if zeta < 0.0)
+    count, winding, R, min_rel = count_rhp_zeros(q)
+    # each pair is either inside the step of a uniform R/4096 grid that straddles s = 0, or within
+    # 1 % of that step from the axis
+    h = R / 4096
+    assert all(w0 < 0.5 * h or abs(zeta) * w0 < 0.01 * h for w0, zeta in pairs)
+    assert count == expected
+    assert abs(winding - expected) < 1e-6
+    assert min_rel > 1e-9  # no root on the axis
+    res = is_stable(q)
+    assert res.stable is (expected == 0) and res.n_unstable == expected and not res.marginal
 
 
 def test_neutral_loops_are_refused():
