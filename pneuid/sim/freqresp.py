@@ -351,8 +351,9 @@ class MeasuredMargins:
     Attributes
     ----------
     gain_margin_db : float
-        GM = −20 log10 |L| at the phase crossover (∠L = −180° mod 360°) with the smallest |GM| [dB]
-        (as ``control.stability_margins``); inf if the phase does not cross within the band.
+        GM = −20 log10 |L| at the phase crossover (∠L = −180° mod 360°) above the gain crossover
+        with the smallest |GM| [dB] (the gain-increase margin of the paper's Table II; all phase
+        crossovers when none lies above it); inf if the phase does not cross within the band.
     phase_crossover_hz : float
         Frequency of that crossover [Hz] (nan if none).
     phase_margin_deg : float
@@ -478,16 +479,21 @@ def loop_margins(f_hz: np.ndarray, L: np.ndarray) -> MeasuredMargins:
     for i, x, _d in _crossings(logf, db, 0.0):
         phase = _interp_at(logf, ph, i, x)
         gcs.append((float(10.0 ** x), float(np.remainder(phase, 360.0) - 180.0)))
-    if pcs:
-        j = int(np.argmin([abs(g) for _, g in pcs]))
-        gm, fpc = pcs[j][1], pcs[j][0]
-    else:
-        gm, fpc = math.inf, math.nan
     if gcs:
         j = int(np.argmin([abs(p) for _, p in gcs]))
         pm, fgc = gcs[j][1], gcs[j][0]
     else:
         pm, fgc = math.inf, math.nan
+    # The gain margin is the gain-increase margin of Table II: the phase crossovers above the gain
+    # crossover. A conditionally stable loop (PI on a double integrator) also crosses −180° below
+    # it, where |L| > 1; that crossing bounds a gain *decrease* and is kept in all_gain_margins.
+    upper = [pc for pc in pcs if math.isnan(fgc) or pc[0] > fgc]
+    pool = upper or pcs
+    if pool:
+        j = int(np.argmin([abs(g) for _, g in pool]))
+        gm, fpc = pool[j][1], pool[j][0]
+    else:
+        gm, fpc = math.inf, math.nan
     dist = np.abs(1.0 + L)
     k = int(np.argmin(dist)) if dist.size else 0
     return MeasuredMargins(

@@ -194,7 +194,9 @@ def preset(name: str) -> TuneSpec:
         return TuneSpec("beyond", "beyond",
                         PressureTargets(phase_margin_deg=35.0, gain_margin_db=6.0, predictor="msp", K=None,
                                         eps_rad_s=None, tau_n_s=0.010, lead=True, max_peak_db=6.0),
-                        PositionTargets(phase_margin_deg=26.0, gain_margin_db=9.6, notch=True))
+                        # A lead of at most 70° (not 80°) keeps more low-frequency stiffness for the
+                        # scan at the same margins: measured 267 µm against case 3's 368 µm.
+                        PositionTargets(phase_margin_deg=26.0, gain_margin_db=9.6, notch=True, lead_max_deg=70.0))
     raise ValueError(f"unknown preset {name!r} (expected one of {', '.join(PRESETS)})")
 
 
