@@ -139,3 +139,20 @@ def test_sample_time_mismatch_is_refused() -> None:
 def test_conventional_structure_refuses_a_predictor() -> None:
     with pytest.raises(ValueError, match="no predictor"):
         CascadeSpec(structure="conventional", predictor=(PredictorSpec("msp", 0.3, 6.28, 0.01),) * 2)
+
+
+def test_proposed_pressure_loop_is_faster_at_a_similar_phase_margin() -> None:
+    # Hand-set gains on the linear design model with the exact delay: the modified Smith predictor
+    # (K = 0.3, ε = 2π rad/s, τ_n = 10 ms) lets k_p rise from 60 to 100 1/s at the same ≈43° margin.
+    import pneuid.analysis as an
+    from pneuid.tuning.model import DesignModel
+
+    model = DesignModel.from_plant(CFG)
+    conv = model.pressure[0].loop(LoopGains(60.0, 600.0), PredictorSpec())
+    prop = model.pressure[0].loop(LoopGains(100.0, 1000.0), PredictorSpec("msp", 0.3, 2 * math.pi, 0.010))
+    pm_c, pm_p = an.margins(conv).phase_margin_deg, an.margins(prop).phase_margin_deg
+    bw_c = an.phase_crossover_bandwidth(conv.y_r()) / (2 * math.pi)
+    bw_p = an.phase_crossover_bandwidth(prop.y_r()) / (2 * math.pi)
+    assert abs(pm_c - pm_p) < 1.0
+    assert an.is_stable(conv).stable and an.is_stable(prop).stable
+    assert bw_p > 1.2 * bw_c  # measured: 14.8 Hz against 11.8 Hz
