@@ -155,9 +155,8 @@ def test_altered_plant_still_verified_stable() -> None:
 
 
 def test_cascade_stability_verdict_where_analysis_aliases() -> None:
-    """A cascade whose roots all lie in the left half-plane (Newton), which analysis.is_stable miscounts.
-
-    Reported to the analysis maintainer; the tuner's verdict uses pneuid.tuning.stability.
+    """A cascade whose roots all lie in the left half-plane (Newton), which an earlier
+    analysis.count_rhp_zeros miscounted; the tuner's own count gets it right.
     """
     from pneuid.control.cascade import LoopGains, PredictorSpec
     from pneuid.tuning.stability import count_rhp_roots

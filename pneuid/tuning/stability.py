@@ -6,8 +6,10 @@ is only as good as the sampling of the contour: samples whose phase difference i
 alias, and the refinement (which splits steps of more than π/8) cannot see it.  A root close to the
 imaginary axis *relative to the sample spacing* — the slow closed-loop roots of a position loop
 near s = 0, with a uniform axis grid of spacing R/4096 — makes exactly that happen (found on the
-15 kg / 12 ms plant: :func:`pneuid.analysis.count_rhp_zeros` counted one right-half-plane root of a
-cascade whose roots, located by Newton's method, all lie in the left half-plane).
+15 kg / 12 ms plant: an earlier :func:`pneuid.analysis.count_rhp_zeros` counted one right-half-plane
+root of a cascade whose roots, located by Newton's method, all lie in the left half-plane; analysis
+now refines its contour adaptively and agrees). The tuner keeps this count as a second, independent
+verdict beside analysis'.
 
 This module samples the contour so that no root can hide between samples:
 

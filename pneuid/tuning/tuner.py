@@ -466,8 +466,8 @@ def _verdict(q: an.QuasiPolynomial, indent_zero: bool, analysis_result: an.Stabi
         d["analysis_is_stable"] = bool(analysis_result.stable)
         d["analysis_n_unstable"] = int(analysis_result.n_unstable)
         if bool(analysis_result.stable) != bool(r.stable):
-            d["note"] = ("pneuid.analysis.is_stable disagrees; its uniform axis grid can alias roots that lie "
-                         "close to the axis near s = 0 (see pneuid.tuning.stability)")
+            d["note"] = ("pneuid.analysis.is_stable disagrees with the independent count of "
+                         "pneuid.tuning.stability; the verdict above is the independent count's")
     return d
 
 
