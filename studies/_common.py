@@ -30,3 +30,33 @@ def tables(args: argparse.Namespace) -> dict[str, pd.DataFrame]:
     if report.is_file():
         (args.out / "REPORT.md").write_text(report.read_text())
     return t
+
+
+def bode_by_case(args: argparse.Namespace, labels: dict[str, str], response: str, ylabel: str, title: str,
+                 mag_ref_db: float | None, phase_ref_deg: float, path: Path) -> Path:
+    """Bode plot of one measured response (a ``freqresp.csv`` column pair) for each case."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from pneuid.report.plots import save_figure
+
+    fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for case, label in labels.items():
+        f = pd.read_csv(args.out / "paper" / f"freqresp_{case}" / "freqresp.csv")
+        H = f[f"{response}_re"].to_numpy() + 1j * f[f"{response}_im"].to_numpy()
+        ax[0].semilogx(f["f_hz"], 20 * np.log10(np.abs(H)), "o-", ms=3, label=label)
+        ax[1].semilogx(f["f_hz"], np.degrees(np.unwrap(np.angle(H))), "o-", ms=3)
+    if mag_ref_db is not None:
+        ax[0].axhline(mag_ref_db, color="k", lw=0.8, ls=":")
+    ax[1].axhline(phase_ref_deg, color="k", lw=0.8, ls=":")
+    ax[0].set_ylabel(ylabel)
+    ax[1].set_ylabel("phase [deg]")
+    ax[1].set_xlabel("frequency [Hz]")
+    ax[0].legend()
+    ax[0].set_title(title)
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    return save_figure(fig, path)
