@@ -78,3 +78,19 @@ def test_simulate_with_a_broken_controller_file(tmp_path: Path) -> None:
     assert r.exit_code == 1
     assert r.output.strip().splitlines() == [f"Error: {bad}: position: missing table"]
     assert not (tmp_path / "o").exists()
+
+
+def test_tune_then_simulate_with_a_fitted_valve_file_in_another_folder(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    # The controller names its valve model relative to its own folder, whatever the working directory.
+    from pneuid.config import PlantConfig
+    from pneuid.identify.synth import plant_valve_model
+
+    plant_valve_model(PlantConfig()).save(tmp_path / "valve.json")
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(main, ["tune", "--valve", "valve.json", "--preset", "case1", "--out", "ctl/c1.toml"])
+    assert r.exit_code == 0, r.output
+    assert 'valve_model = "../valve.json"' in (tmp_path / "ctl" / "c1.toml").read_text()
+    monkeypatch.chdir(tmp_path / "ctl")
+    r = CliRunner().invoke(main, ["simulate", "--controller", "c1.toml"])
+    assert r.exit_code == 0, r.output
+    assert "max position error" in r.output

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import os
 from pathlib import Path
 from typing import Any
 
@@ -99,6 +100,8 @@ def tune_command(valve: str, plant_path: str | None, spec_path: str | None, pres
             spec = replace(spec, n_starts=starts)
         timing, valve_model, vm = load_valve_timing(valve, plant)
         if vm is not None:
+            # The controller file names its valve model relative to its own folder.
+            valve_model = os.path.relpath(Path(valve_model).resolve(), Path(out_path).resolve().parent)
             ps = getattr(vm, "p_supply_Pa", None)
             if ps is not None and abs(ps - plant.p_supply) > 0.02 * plant.p_supply:
                 click.echo(f"warning: the valve model was identified at {ps:.0f} Pa supply, the plant has "
