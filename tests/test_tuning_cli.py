@@ -68,6 +68,6 @@ def test_fitted_valve_model_sets_the_delay(tmp_path: Path) -> None:
     r = _run("--valve", str(path), "--preset", "case1", "--starts", "1", "--out", str(out), "--allow-infeasible")
     assert r.exit_code in (0, 2), r.output
     c = load_controller(out)
-    assert c.valve_model == str(path)
+    assert (out.parent / c.valve_model).resolve() == path.resolve()  # relative to the controller file
     dm = c.achieved["design_model"]
     assert dm["delay_s"][0] == pytest.approx(0.0075) and dm["valve_lag_s"][0] == pytest.approx(0.0015)
