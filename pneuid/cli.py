@@ -81,9 +81,6 @@ def simulate_command(controller_path: str | None, plant_path: str | None, out_di
         from pneuid.control.cascade import controller_for, load_controller
 
         spec = load_controller(controller_path)
-        if abs(spec.ts_s - plant.timing.ts_s) > 1e-12:
-            raise click.ClickException(f"{controller_path}: controller.ts_s: {spec.ts_s} s differs from the "
-                                       f"plant's sample time {plant.timing.ts_s} s")
         controller = controller_for(spec, plant, controller_path)
         label = f"{spec.name} ({spec.structure})"
     else:

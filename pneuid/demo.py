@@ -44,37 +44,6 @@ def versions() -> dict[str, str]:
     return out
 
 
-def plot_flow_map(fit: Any, plant: PlantConfig | None, path: Path) -> Path:
-    """The fitted flow of each valve against the command at several pressures (true plant dashed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from pneuid.config import VALVE_NAMES
-    from pneuid.models.plant import true_valve_flow
-    from pneuid.report.plots import save_figure
-
-    model = fit.model
-    fig, axes = plt.subplots(2, 2, figsize=(9, 6.5), sharex=True)
-    u = np.linspace(0.0, 10.0, 201)
-    for j, ax in enumerate(axes.ravel()):
-        vm = model.valves[j]
-        for p in np.linspace(vm.p_lo_Pa, vm.p_hi_Pa, 4):
-            q = np.abs(model.valve_flow(j, u, np.full_like(u, p))) * 1e3
-            line, = ax.plot(u, q, label=f"{p / 1e3:.0f} kPa")
-            if plant is not None:
-                ax.plot(u, np.abs(true_valve_flow(plant, j, u, p)) * 1e3, "--", color=line.get_color(), lw=0.8)
-        ax.set_title(f"{VALVE_NAMES[j]} (fit solid, true plant dashed)")
-        ax.set_ylabel("|ṁ| [g/s]")
-        ax.grid(True, alpha=0.3)
-    for ax in axes[1]:
-        ax.set_xlabel("command [V]")
-    axes[0, 0].legend(fontsize=8)
-    return save_figure(fig, path)
-
-
 def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: bool = False, seed: int = 0,
              say: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the pipeline into ``out_dir``; returns the manifest.
@@ -97,6 +66,7 @@ def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: 
     from pneuid.data import load_run
     from pneuid.errors import InputError
     from pneuid.identify.fit import fit_valve
+    from pneuid.identify.plots import plot_flow_map
     from pneuid.report.paper import reproduce_paper
 
     tell = say or (lambda s: None)
@@ -116,7 +86,7 @@ def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: 
     write_text(out / "valve_fit.txt", fit.report() + "\n")
     truth = data / "true_plant.toml"
     true_plant = load_plant(truth) if truth.is_file() else None
-    plot_flow_map(fit, true_plant, out / "flow_map.png")
+    plot_flow_map(fit.model, out, truth=true_plant)
     walls["fit_valve_s"] = time.perf_counter() - t0
     tell(f"      delay {fit.model.delay_s * 1e3:.2f} ms (transport {fit.model.transport_delay_s * 1e3:.2f} ms + "
          f"lag {fit.model.lag_s * 1e3:.2f} ms); NRMSE held-out "

@@ -699,9 +699,6 @@ def export_controller(spec: CascadeSpec, plant: PlantConfig, out_dir: str | Path
         Sample times differ, a block cannot be discretised at T_s, or the valve model is missing or bad.
     """
     src = str(source) if source is not None else "controller"
-    if abs(spec.ts_s - plant.timing.ts_s) > 1e-12:
-        raise InputError(src, "controller.ts_s",
-                         f"{spec.ts_s} s differs from the plant's sample time {plant.timing.ts_s} s")
     try:
         ctrl = controller_for(spec, plant, source)
         desc = describe_controller(spec, plant, ctrl, source)

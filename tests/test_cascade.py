@@ -156,3 +156,10 @@ def test_proposed_pressure_loop_is_faster_at_a_similar_phase_margin() -> None:
     assert abs(pm_c - pm_p) < 1.0
     assert an.is_stable(conv).stable and an.is_stable(prop).stable
     assert bw_p > 1.2 * bw_c  # measured: 14.8 Hz against 11.8 Hz
+
+
+def test_controller_for_refuses_another_sample_time_with_one_line() -> None:
+    from pneuid.control.cascade import controller_for
+
+    with pytest.raises(InputError, match=r"ctl.toml: controller.ts_s: 0.0005 s differs"):
+        controller_for(conventional(ts_s=5e-4), CFG, "ctl.toml")

@@ -422,6 +422,9 @@ def controller_for(spec: CascadeSpec, plant: PlantConfig, source: str | Path | N
     source : path, optional
         The controller file; a relative ``valve_model`` path is taken from its folder.
     """
+    if abs(spec.ts_s - plant.timing.ts_s) > 1e-12:
+        raise InputError(source or spec.name, "controller.ts_s",
+                         f"{spec.ts_s} s differs from the plant's sample time {plant.timing.ts_s} s")
     if spec.valve_model == "plant":
         return CascadeController(spec, PlantValveInverse(plant))
     path = Path(spec.valve_model)

@@ -57,15 +57,22 @@ def plot_pressures(fit: Any, runs: list[Any], names: list[str], out_dir: str | P
     return written
 
 
-def plot_flow_map(model: Any, out_dir: str | Path, n_pressures: int = 5) -> Path:
-    """The fitted flow of each valve against its command at several chamber pressures (``flow_map.png``)."""
+def plot_flow_map(model: Any, out_dir: str | Path, n_pressures: int = 5, truth: Any = None) -> Path:
+    """The fitted flow of each valve against its command at several chamber pressures (``flow_map.png``).
+
+    ``truth``, a :class:`pneuid.config.PlantConfig`, adds the plant's true steady flow dashed.
+    """
+    from pneuid.models.plant import true_valve_flow
+
     plt = _pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(11, 7))
     u = np.linspace(0.0, 10.0, 201)
     for j, ax in enumerate(axes.ravel()):
         vm = model.valves[j]
         for p in np.linspace(vm.p_lo_Pa, vm.p_hi_Pa, n_pressures):
-            ax.plot(u, np.abs(model.valve_flow(j, u, np.full_like(u, p))) * 1e3, label=f"{p / 1e3:.0f} kPa")
+            line, = ax.plot(u, np.abs(model.valve_flow(j, u, np.full_like(u, p))) * 1e3, label=f"{p / 1e3:.0f} kPa")
+            if truth is not None:
+                ax.plot(u, np.abs(true_valve_flow(truth, j, u, p)) * 1e3, "--", color=line.get_color(), lw=0.8)
         ax.axvline(vm.u_crack_V, color="k", lw=0.6, ls=":")
         ax.axvline(vm.u_sat_V, color="k", lw=0.6, ls="--")
         ax.set_title(f"{VALVE_NAMES[j]} ({'supply' if vm.supply else 'exhaust'}): u_c {vm.u_crack_V:.2f} V, "
@@ -74,8 +81,8 @@ def plot_flow_map(model: Any, out_dir: str | Path, n_pressures: int = 5) -> Path
         ax.set_ylabel("|ṁ| [g/s] (isothermal equivalent)")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, title="chamber pressure", title_fontsize=7)
-    fig.suptitle(f"fitted valve map NL; delay τ {model.transport_delay_s * 1e3:.2f} ms + lag "
-                 f"{model.lag_s * 1e3:.2f} ms")
+    fig.suptitle(f"fitted valve map NL{' (true plant dashed)' if truth is not None else ''}; delay τ "
+                 f"{model.transport_delay_s * 1e3:.2f} ms + lag {model.lag_s * 1e3:.2f} ms")
     fig.tight_layout()
     path = _save(fig, Path(out_dir) / "flow_map.png")
     plt.close(fig)

@@ -4,7 +4,7 @@ Register it in the main group with ``main.add_command(freqresp_command)``.
 
 The linear overlay: :func:`run_freqresp` takes ``linear_models``, a mapping from a response name
 (``"pressure_loop"``, ``"position_open_loop"``, ``"position_closed_loop"``) to ``{label: callable}``
-with callables ω [rad/s] ↦ complex response; the command gets it from :func:`linear_models_for`,
+with callables ω [rad/s] ↦ complex response; the command gets it from :meth:`pneuid.tuning.model.DesignModel.predicted_responses`,
 which returns nothing yet (the hook for the linear design model).
 """
 
@@ -30,30 +30,6 @@ QUICK = {"n_lines": 25, "periods": 3, "settle_s": 4.0}
 
 FULL = {"n_lines": 50, "periods": 5, "settle_s": 5.0}
 """Measurement settings of a normal run."""
-
-
-def linear_models_for(spec: CascadeSpec, plant: PlantConfig, valve_timing: Any = None) -> LinearModels:
-    """The exact-delay design model's predictions (:class:`pneuid.tuning.model.DesignModel`) to overlay.
-
-    Parameters
-    ----------
-    spec : CascadeSpec
-        The controller whose loops are predicted.
-    plant : PlantConfig
-        Geometry, mass, structural mode, sensor lag and sample time of the design model.
-    valve_timing : optional
-        Valve delay and lag (a fitted valve model or ``ValveTiming``); default the plant's.
-    """
-    from pneuid.tuning.model import DesignModel
-
-    model = DesignModel.from_plant(plant, valve_timing)
-    loops = model.pressure_loops(spec.pressure, spec.predictor)
-    F = model.force_response(loops)
-    L = model.position_loop_gain(spec.position, loops)
-    T = model.position_closed_loop(spec.position, loops)
-    return {"pressure_loop": {"exact-delay design model": F.frequency_response},
-            "position_open_loop": {"exact-delay design model": L.frequency_response},
-            "position_closed_loop": {"exact-delay design model": T.frequency_response}}
 
 
 def run_freqresp(
@@ -100,8 +76,6 @@ def run_freqresp(
     -------
     (MeasuredFRF, dict of the written paths)
     """
-    if abs(spec.ts_s - plant.timing.ts_s) > 1e-12:
-        raise InputError(spec.name, "controller.ts_s", f"{spec.ts_s} s differs from the plant's sample time {plant.timing.ts_s} s")
     ctrl = controller or controller_for(spec, plant)
     settings = QUICK if quick else FULL
     try:
@@ -143,6 +117,7 @@ def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str,
     """Measure f̂/f_ref and the position loop L_x on the simulator; print bandwidths and margins."""
     from pneuid.config import load_plant
     from pneuid.control.cascade import load_controller
+    from pneuid.tuning.model import DesignModel
 
     bar: Any = None
     try:
@@ -157,7 +132,8 @@ def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str,
             bar = None
         frf, paths = run_freqresp(spec, plant, out_dir, quick=quick, method=method, amplitude_N=amplitude_N,
                                   seed=seed, compiled=not no_compile, controller=controller,
-                                  linear_models=linear_models_for(spec, plant, _valve_timing(controller)),
+                                  linear_models=DesignModel.from_plant(plant, _valve_timing(controller))
+                                  .predicted_responses(spec),
                                   progress=bar)
     except PneuidError as err:
         raise click.ClickException(str(err)) from None

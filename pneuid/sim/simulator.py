@@ -94,7 +94,8 @@ _RUNS: dict[tuple[Plant, str, bool, int], tuple[ca.Function, bool]] = {}
 
 def _chunk_function(plant_model: Plant, controller_key: str, controller: Controller, compiled: bool,
                     length: int = CHUNK) -> tuple[ca.Function, bool]:
-    # Keyed by the controller's structure, not the instance: its gains travel in theta.
+    # Keyed by Controller.structure_key, not the instance: everything compiled into the graph is in
+    # the key (gains passed as theta are not), so equal keys may share one compiled function.
     key = (plant_model, controller_key, compiled, length)
     if key not in _RUNS:
         _RUNS[key] = _build_chunk_function(plant_model, controller_key, controller, compiled, length)

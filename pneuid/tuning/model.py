@@ -315,6 +315,18 @@ class DesignModel:
         """x/x_ref = L_x/(1 + L_x); its denominator is the characteristic function of the whole cascade."""
         return self.position_loop_gain(gains, loops).feedback(1.0)
 
+    def predicted_responses(self, spec: Any) -> dict[str, dict[str, Any]]:
+        """What this model predicts for the controller ``spec`` (a CascadeSpec), to overlay on measurements.
+
+        Returns ``{"pressure_loop": {label: H}, "position_open_loop": {...}, "position_closed_loop": {...}}``
+        with H a callable ω [rad/s] ↦ complex response (f̂/f_ref, L_x, x/x_ref) with the exact delay.
+        """
+        loops = self.pressure_loops(spec.pressure, spec.predictor)
+        label = "exact-delay design model"
+        return {"pressure_loop": {label: self.force_response(loops).frequency_response},
+                "position_open_loop": {label: self.position_loop_gain(spec.position, loops).frequency_response},
+                "position_closed_loop": {label: self.position_closed_loop(spec.position, loops).frequency_response}}
+
 
 # ====================================================================== complex CasADi arithmetic
 class CX:

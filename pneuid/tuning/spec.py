@@ -246,6 +246,23 @@ def _check_keys(table: dict[str, Any], allowed: set[str], src: str, where: str) 
         raise InputError(src, key, f"unknown key (expected one of: {', '.join(sorted(allowed))})")
 
 
+_SHARED_KEYS = ("phase_margin_deg", "gain_margin_db", "max_sensitivity_db", "max_peak_db", "lead", "notch",
+                "integral_ratio", "lead_max_deg")
+"""Keys the [pressure] and [position] tables share, with the same meaning and range."""
+
+
+def _shared(key: str, v: Any, src: str, k: str) -> Any:
+    if key == "phase_margin_deg":
+        return _number(v, src, k, 0.0, 180.0)
+    if key in ("gain_margin_db", "max_sensitivity_db", "max_peak_db"):
+        return _optional_number(v, src, k, 0.0)
+    if key in ("lead", "notch"):
+        return _bool(v, src, k)
+    if key == "integral_ratio":
+        return _number(v, src, k, 1.0, open_lo=False)
+    return _number(v, src, k, 0.0, 90.0)  # lead_max_deg
+
+
 def _pressure(table: Any, base: PressureTargets, src: str) -> PressureTargets:
     if not isinstance(table, dict):
         raise InputError(src, "pressure", "must be a table")
@@ -255,10 +272,8 @@ def _pressure(table: Any, base: PressureTargets, src: str) -> PressureTargets:
     w = "pressure."
     for key, v in table.items():
         k = w + key
-        if key == "phase_margin_deg":
-            kw[key] = _number(v, src, k, 0.0, 180.0)
-        elif key in ("gain_margin_db", "max_sensitivity_db", "max_peak_db"):
-            kw[key] = _optional_number(v, src, k, 0.0)
+        if key in _SHARED_KEYS:
+            kw[key] = _shared(key, v, src, k)
         elif key == "predictor":
             if v not in PREDICTORS:
                 raise InputError(src, k, f"must be one of {', '.join(PREDICTORS)}, got {v!r}")
@@ -279,12 +294,6 @@ def _pressure(table: Any, base: PressureTargets, src: str) -> PressureTargets:
             kw[key] = None if v == "free" else _number(v, src, k, 0.0, open_lo=False)
         elif key == "tau_n_s":
             kw[key] = _number(v, src, k, 0.0)
-        elif key in ("lead", "notch"):
-            kw[key] = _bool(v, src, k)
-        elif key == "integral_ratio":
-            kw[key] = _number(v, src, k, 1.0, open_lo=False)
-        elif key == "lead_max_deg":
-            kw[key] = _number(v, src, k, 0.0, 90.0)
         elif key == "K_bounds":
             kw[key] = _pair(v, src, k)
         elif key == "eps_bounds_rad_s":
@@ -308,12 +317,8 @@ def _position(table: Any, base: PositionTargets, src: str) -> PositionTargets:
     w = "position."
     for key, v in table.items():
         k = w + key
-        if key == "phase_margin_deg":
-            kw[key] = _number(v, src, k, 0.0, 180.0)
-        elif key in ("gain_margin_db", "max_sensitivity_db", "max_peak_db"):
-            kw[key] = _optional_number(v, src, k, 0.0)
-        elif key in ("lead", "notch"):
-            kw[key] = _bool(v, src, k)
+        if key in _SHARED_KEYS:
+            kw[key] = _shared(key, v, src, k)
         elif key == "objective":
             if v not in OBJECTIVES:
                 raise InputError(src, k, f"must be one of {', '.join(OBJECTIVES)}, got {v!r}")
@@ -325,10 +330,6 @@ def _position(table: Any, base: PositionTargets, src: str) -> PositionTargets:
                 raise InputError(src, k, f"must be one of {', '.join(PRESETS)} or false, got {v!r}")
             else:
                 kw[key] = v
-        elif key == "integral_ratio":
-            kw[key] = _number(v, src, k, 1.0, open_lo=False)
-        elif key == "lead_max_deg":
-            kw[key] = _number(v, src, k, 0.0, 90.0)
     return replace(base, **kw)
 
 

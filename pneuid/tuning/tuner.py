@@ -1018,6 +1018,20 @@ def _run_start(problem: _Problem, x0: np.ndarray, evaluate: Callable[[Any], tupl
     return best
 
 
+def _best_compromise(elastic: Any, starts: Sequence[Any], evaluate: Any, cands: list[_Candidate],
+                     stage: str) -> _Candidate:
+    """No start was feasible: re-solve half of them with elastic (slacked) targets, keep the least violation."""
+    for st in starts[: max(2, (len(starts) + 1) // 2)]:
+        x0 = elastic.encode(st)
+        x0[[elastic.v.index(n) for n in elastic.v.names if n.startswith("s_")]] = 0.0
+        cand = _run_start(elastic, x0, evaluate)
+        if cand is not None:
+            cands.append(cand)
+    if not cands:
+        raise SolverError(f"{stage} NLP: no start could be solved ({len(starts)} tried)")
+    return min(cands, key=lambda c: (c.violation, -c.score))
+
+
 def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
                   starts: Sequence[PressureStart] | None = None,
                   progress: Callable[[int, int], None] | None = None
@@ -1060,16 +1074,7 @@ def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
     if best is not None:
         status, unmet = "ok", []
     else:
-        el = _PressureNLP(model, t, elastic=True)
-        for st in starts[: max(2, (len(starts) + 1) // 2)]:
-            x0 = el.encode(st)
-            x0[[el.v.index(n) for n in el.v.names if n.startswith("s_")]] = 0.0
-            cand = _run_start(el, x0, evaluate)
-            if cand is not None:
-                cands.append(cand)
-        if not cands:
-            raise SolverError(f"pressure NLP: no start could be solved ({len(starts)} tried)")
-        best = min(cands, key=lambda c: (c.violation, -c.score))
+        best = _best_compromise(_PressureNLP(model, t, elastic=True), starts, evaluate, cands, "pressure")
         for i in (0, 1):
             best.reached[f"pressure{i + 1}"]["discrete"] = _discrete_check(model, i, best.decoded[0][i], best.decoded[1][i])
         status = "infeasible"
@@ -1327,16 +1332,8 @@ def tune_position(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGa
         best = max(feasible, key=lambda c: c.score)
         status, unmet = "ok", []
     else:
-        el = _PositionNLP(model, t, gains, preds, elastic=True)
-        for st in starts[: max(2, (len(starts) + 1) // 2)]:
-            x0 = el.encode(st)
-            x0[[el.v.index(n) for n in el.v.names if n.startswith("s_")]] = 0.0
-            cand = _run_start(el, x0, evaluate)
-            if cand is not None:
-                cands.append(cand)
-        if not cands:
-            raise SolverError(f"position NLP: no start could be solved ({len(starts)} tried)")
-        best = min(cands, key=lambda c: (c.violation, -c.score))
+        best = _best_compromise(_PositionNLP(model, t, gains, preds, elastic=True), starts, evaluate, cands,
+                                "position")
         status = "infeasible"
         unmet = [f"position: {s}" for s in _shortfalls(best.reached, _position_targets(t), best.reached["peak_db"])]
     best.reached["at_bounds"] = best.at_bounds
