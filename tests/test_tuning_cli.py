@@ -70,4 +70,5 @@ def test_fitted_valve_model_sets_the_delay(tmp_path: Path) -> None:
     c = load_controller(out)
     assert (out.parent / c.valve_model).resolve() == path.resolve()  # relative to the controller file
     dm = c.achieved["design_model"]
-    assert dm["delay_s"][0] == pytest.approx(0.0075) and dm["valve_lag_s"][0] == pytest.approx(0.0015)
+    # transport 7 ms − the sensor lag 0.3 ms (the fit saw measured pressures) + Ts/2 of the hold
+    assert dm["delay_s"][0] == pytest.approx(0.0072) and dm["valve_lag_s"][0] == pytest.approx(0.0015)

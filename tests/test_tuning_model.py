@@ -78,6 +78,42 @@ def test_msp_loop_against_hand_formula_and_analysis() -> None:
         assert complex(loop.y_r().frequency_response(np.array([w]))[0]) == pytest.approx(T_hand, rel=1e-9)
 
 
+def test_held_predictor_matches_hand_formula_and_the_sampled_loop() -> None:
+    """The discrete MSP filters the held u, so its continuous equivalent carries the hold's T_s/2.
+
+    Against the exact sampled loop (ZOH plant, 8-sample delay, Tustin controller, ZOH-exact MSP)
+    the continuous loop with the held correction is within 0.6 dB / 3° up to 60 Hz; without the
+    hold on the correction it is off by more than 1.5 dB or 6° somewhere in 30–50 Hz (the pressure
+    loop's phase crossover), which is what made the sampled gain margin fall short of the design.
+    """
+    ts = 1e-3
+    m = PressureModel(0.0085, 0.002, 0.0003, hold_s=0.5 * ts)
+    g = LoopGains(400.0, 17000.0, 34.0, 60.0, ((41.0, 2.0, 0.1),))
+    p = PredictorSpec("msp", 0.3, 2 * math.pi, 0.010)
+    held = m.loop(g, p)
+    bare = PressureModel(0.0085, 0.002, 0.0003).loop(g, p)
+    for w in W:
+        s = 1j * w
+        M = 0.3 * (1 - np.exp(-0.010 * s)) / (s + 2 * math.pi) * np.exp(-0.5 * ts * s)
+        P = np.exp(-0.0085 * s) / (s * (1 + 0.002 * s) * (1 + 0.0003 * s))
+        C = _num(gains_cx(g, float(w)))
+        cx = pressure_loop_cx(m, gains_cx(g, float(w)), predictor_cx("msp", float(w), 0.3, 2 * math.pi, 0.010), float(w))
+        assert _num(cx["L"]) == pytest.approx(C * (P + M), rel=1e-10)
+        assert complex(held.loop_gain().frequency_response(np.array([w]))[0]) == pytest.approx(C * (P + M), rel=1e-9)
+    sampled = an.DelayLoop(g.block(), m.plant_tf(), 0.008, p.compensator()).discrete(ts)
+    w = 2 * math.pi * np.linspace(5.0, 60.0, 56)
+    Ld = sampled.loop_gain().at_omega(w)
+
+    def worst(loop: an.DelayLoop) -> tuple[float, float]:
+        Lc = loop.loop_gain().frequency_response(w)
+        return float(np.max(np.abs(20 * np.log10(np.abs(Lc / Ld))))), float(np.max(np.abs(np.degrees(np.angle(Lc / Ld)))))
+
+    db_h, deg_h = worst(held)
+    db_b, deg_b = worst(bare)
+    assert db_h < 0.6 and deg_h < 3.0
+    assert db_b > 1.5 or deg_b > 6.0
+
+
 def test_design_closed_form_of_the_msp_loop() -> None:
     """DESIGN §5: P = e^{−τs}/s, PI, MSP: y/r = (k_p s + k_i)(s + ε)e^{−τs}/Δ."""
     tau, kp, ki, K, eps = 0.01, 2 * 2 * math.pi * 20, (2 * math.pi * 20) ** 2, 0.3, 2 * math.pi
@@ -180,7 +216,11 @@ def test_valve_timing_sources() -> None:
         lag_s = 0.0025
         delay_s = 0.010
 
-    assert as_valve_timing(Fitted()) == ValveTiming(0.0075, 0.0025)
+    assert as_valve_timing(Fitted()) == ValveTiming(0.0075, 0.0025, measured=True)
+    # a fitted delay already holds the sensor lag (0.3 ms): it is not counted twice
+    dm_fit = DesignModel.from_plant(PlantConfig(), Fitted())
+    assert dm_fit.pressure[0].delay_s == pytest.approx(0.0075 - 0.0003 + 0.0005)
+    assert dm_fit.pressure[0].sensor_lag_s == pytest.approx(0.0003)
 
     class Plain:
         delay_s = 0.009

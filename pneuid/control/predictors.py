@@ -16,8 +16,10 @@ where u is the controller output (the plant input before the delay).  Every corr
   M = K s/(s+ε) · (1/s)(1 − e^{−τ_n s}), i.e. ẇ = −εw + K(u(t) − u(t − τ_n)).
 
 The discrete implementation (:class:`DiscreteCompensator`) is the ZOH-exact filter plus a shift
-register of past u, so another dead-time compensator of the same form (a filtered Smith predictor, a
-different nominal plant, several taps) only has to say what its filter and taps are.
+register of past u.  It filters the *held* u, so its continuous equivalent has the hold's T_s/2 delay
+on every tap, like the plant path; :class:`HeldCompensator` adds it for analysis.  The register
+is also why another dead-time compensator of the same form (a filtered Smith predictor, a different nominal
+plant, several taps) only has to say what its filter and taps are.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ __all__ = [
     "NoPredictor",
     "SmithPredictor",
     "ModifiedSmithPredictor",
+    "HeldCompensator",
     "delay_samples",
 ]
 
@@ -406,3 +409,49 @@ class ModifiedSmithPredictor(DelayCompensator):
         a, b = zoh_first_order(self.eps, ts)
         filt = DiscreteSS([[a]], [[self.K * b]], [[1.0]], [[0.0]], ts)
         return DiscreteCompensator(filt, ((0, 1.0), (n, -1.0)))
+
+
+@dataclass(frozen=True)
+class HeldCompensator(DelayCompensator):
+    """A compensator as the sampled controller runs it: the same correction behind a hold delay.
+
+    The discrete correction is the ZOH-exact filter of the held controller output, so in
+    continuous analysis it sees the hold's delay θ_h (≈ T_s/2) as the plant path does:
+    M_h(s) = M(s) e^{−θ_h s}.  Leaving θ_h off the predictor path while the plant has it makes
+    the continuous loop gain wrong by several dB and degrees near the pressure loop's phase
+    crossover (measured against the sampled loop at T_s = 1 ms).  The discrete implementation is
+    the inner compensator's.
+
+    Parameters
+    ----------
+    inner : DelayCompensator
+        The compensator.
+    hold_s : float
+        Hold delay θ_h [s], ≥ 0.
+    """
+
+    inner: DelayCompensator
+    hold_s: float
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.inner, DelayCompensator):
+            raise ValueError("inner must be a DelayCompensator")
+        object.__setattr__(self, "hold_s", _check_delay(self.hold_s, "hold_s"))
+
+    @property
+    def structure(self) -> str:  # type: ignore[override]
+        return self.inner.structure
+
+    @property
+    def tau_n(self) -> float:  # type: ignore[override]
+        return self.inner.tau_n
+
+    def continuous_filter(self) -> TappedFilter:
+        f = self.inner.continuous_filter()
+        return TappedFilter(f.A, f.B, f.C, tuple((t + self.hold_s, g) for t, g in f.taps))
+
+    def buffer_length(self, ts: float) -> int:
+        return self.inner.buffer_length(ts)
+
+    def discrete(self, ts: float) -> DiscreteCompensator:
+        return self.inner.discrete(ts)

@@ -30,7 +30,8 @@ pressure P_i,m [Pa]::
 * τ_i = valve transport delay + T_s/2.  The controller runs at T_s and its output is held for one
   sample (ZOH), which in a continuous design is an extra delay of T_s/2 on average.  The output of
   a sample reaches the valve in the same sample (the simulator's timing), so there is no further
-  computation delay.
+  computation delay.  A fitted valve delay was identified from the *measured* pressures and so
+  contains τ_m already: it enters as transport − τ_m (τ_m then comes back as the lag below).
 * τ_l,i: first-order valve lag after the delay (the mean of chamber i's supply and exhaust valve
   when taken from the plant configuration; the fitted model's lag otherwise; omitted if zero).
 * τ_m: pressure-sensor lag (omitted if zero).
@@ -38,9 +39,10 @@ pressure P_i,m [Pa]::
 Dead-time compensator M(s) (:mod:`pneuid.control.predictors`): none, the Smith predictor with
 P_n = 1/s, or the modified Smith predictor M = K·(1 − e^{−τ_n s})/(s + ε).  Its nominal plant
 P_n = 1/s knows neither the lags nor the exact delay, exactly as the discrete cascade implements it
-(:mod:`pneuid.control.cascade`).  The loop seen by C_fb^P is then analysis'
-``DelayLoop(C, P_i, τ_i, M)``: L_i = C(P_i e^{−τ_i s} + M), S_i = 1/(1 + L_i) and the closed
-pressure loop T_i = y/r = C P_i e^{−τ_i s}/(1 + L_i).
+(:mod:`pneuid.control.cascade`).  The discrete correction filters the held controller output, so it
+sees the hold's T_s/2 as the plant does: M_h = M e^{−sT_s/2}.  The loop seen by C_fb^P is then
+analysis' ``DelayLoop(C, P_i, τ_i, M_h)``: L_i = C(P_i e^{−τ_i s} + M_h), S_i = 1/(1 + L_i) and
+the closed pressure loop T_i = y/r = C P_i e^{−τ_i s}/(1 + L_i).
 
 Force response (10): with the force split (7), P_1,ref = P_set + f_ref/(2A) and
 P_2,ref = P_set − f_ref/(2A), so f̂ = A(P_1,m − P_2,m) gives f̂/f_ref = (T_1 + T_2)/2.
@@ -75,6 +77,7 @@ import numpy as np
 from pneuid.analysis import DelayLoop, DelayTF
 from pneuid.config import PlantConfig
 from pneuid.control.cascade import LoopGains, PredictorSpec
+from pneuid.control.predictors import HeldCompensator
 
 __all__ = [
     "ValveTiming",
@@ -111,10 +114,15 @@ class ValveTiming:
         Pure (transport) delay from command to valve opening [s], without the ZOH.
     lag_s : float
         First-order lag of the opening after the delay [s] (0: none).
+    measured : bool
+        The timing was identified from *measured* pressures (a fitted valve model), so ``delay_s``
+        already holds the pressure sensor's lag τ_m; the design model then takes τ_m out of the
+        delay instead of adding it a second time.
     """
 
     delay_s: float
     lag_s: float = 0.0
+    measured: bool = False
 
     def __post_init__(self) -> None:
         for name in ("delay_s", "lag_s"):
@@ -129,17 +137,19 @@ def as_valve_timing(obj: Any) -> ValveTiming:
 
     A fitted :class:`pneuid.identify.valve_model.ValveModel` has ``transport_delay_s`` (the pure
     delay) and ``lag_s``; its ``delay_s`` is the *effective* delay transport + lag, so
-    ``transport_delay_s`` is preferred when present (otherwise the lag would be counted twice).
+    ``transport_delay_s`` is preferred when present (otherwise the lag would be counted twice), and
+    the timing is marked ``measured`` (fitted to sensor readings, so it contains the sensor lag).
     Anything else needs ``delay_s`` and may have ``lag_s``.
     """
     if isinstance(obj, ValveTiming):
         return obj
     delay = getattr(obj, "transport_delay_s", None)
+    measured = delay is not None
     if delay is None:
         delay = getattr(obj, "delay_s", None)
     if delay is None:
         raise TypeError(f"{type(obj).__name__} has neither transport_delay_s nor delay_s")
-    return ValveTiming(float(delay), float(getattr(obj, "lag_s", 0.0) or 0.0))
+    return ValveTiming(float(delay), float(getattr(obj, "lag_s", 0.0) or 0.0), measured)
 
 
 def valve_timing_from_plant(plant: PlantConfig) -> tuple[ValveTiming, ValveTiming]:
@@ -182,11 +192,15 @@ class PressureModel:
         τ_l [s] (0: none).
     sensor_lag_s : float
         τ_m [s] (0: none).
+    hold_s : float
+        θ_h: the hold delay T_s/2 that the predictor's correction sees too [s] (it filters the held
+        controller output, see :class:`pneuid.control.predictors.HeldCompensator`).
     """
 
     delay_s: float
     valve_lag_s: float = 0.0
     sensor_lag_s: float = 0.0
+    hold_s: float = 0.0
 
     def plant_tf(self) -> control.TransferFunction:
         """Delay-free part 1/(s (1 + τ_l s)(1 + τ_m s)) as a python-control transfer function."""
@@ -198,7 +212,10 @@ class PressureModel:
 
     def loop(self, gains: LoopGains, predictor: PredictorSpec) -> DelayLoop:
         """The loop of C_fb^P = ``gains`` with the dead-time compensator of ``predictor``."""
-        return DelayLoop(gains.block(), self.plant_tf(), self.delay_s, predictor.compensator())
+        comp = predictor.compensator()
+        if self.hold_s > 0.0 and predictor.type != "none":
+            comp = HeldCompensator(comp, self.hold_s)
+        return DelayLoop(gains.block(), self.plant_tf(), self.delay_s, comp)
 
 
 @dataclass(frozen=True)
@@ -275,7 +292,10 @@ class DesignModel:
         ts = plant.timing.ts_s
         t1, t2 = _timings(valve_timing, plant)
         tm = plant.sensors.pressure_lag_s
-        pm = tuple(PressureModel(t.delay_s + 0.5 * ts, t.lag_s, tm) for t in (t1, t2))
+        # A fitted delay was identified from sensor readings and so already contains τ_m: the model
+        # keeps τ_m as a lag (its shape) and takes its low-frequency equivalent out of the delay.
+        pm = tuple(PressureModel(max(t.delay_s - (tm if t.measured else 0.0), 0.0) + 0.5 * ts, t.lag_s, tm, 0.5 * ts)
+                   for t in (t1, t2))
         st, g = plant.structure, plant.geometry
         mech = MechanicalModel(g.mass_kg, st.viscous_N_s_m, st.mode_enabled, st.mode_Hz, st.mode_zeta,
                                st.piston_fraction)
@@ -470,6 +490,8 @@ def pressure_plant_cx(m: PressureModel, w: Any) -> CX:
 def pressure_loop_cx(m: PressureModel, C: CX, M: CX | None, w: Any) -> dict[str, CX]:
     """L, T = y/r and S of one pressure loop at ω for controller value C and compensator value M."""
     Pd = pressure_plant_cx(m, w)
+    if M is not None and m.hold_s > 0.0:
+        M = M * CX.expj(-w * m.hold_s)
     L = C * (Pd if M is None else Pd + M)
     one_plus = L + 1.0
     return {"L": L, "T": (C * Pd) / one_plus, "S": 1.0 / one_plus}
