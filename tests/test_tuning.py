@@ -92,6 +92,10 @@ def test_presets_give_the_papers_ordering(presets: dict[str, tuner.TuneResult]) 
     assert bw["case2"] > 1.8 * bw["case1"]
     assert bw["case3"] == pytest.approx(bw["case2"])
     assert min(c2.pressure.reached[f"pressure{i}"]["phase_margin_deg"] for i in (1, 2)) >= 35.0 - 0.5
+    # issue target: ≥ 31 Hz at PM ≥ 35° with the paper's K1 = 0.3, K2 = 0.4, ε = 2π (31.5 Hz here)
+    assert bw["case2"] >= 31.0
+    for i in (1, 2):  # the sampled loop at T_s is stable too
+        assert c2.pressure.reached[f"pressure{i}"]["discrete"]["stable"]
     # case 2 keeps case 1's position gains; on the faster inner loops they have larger margins (Table II)
     assert c2.spec.position == c1.spec.position and c2.position.status == "kept"
     assert c2.position.reached["gain_margin_db"] > c1.position.reached["gain_margin_db"] + 3.0
@@ -101,7 +105,20 @@ def test_presets_give_the_papers_ordering(presets: dict[str, tuner.TuneResult]) 
         assert c3.position.reached[key] > c2.position.reached[key]
         assert c3.position.reached[key] > c1.position.reached[key]
     assert c3.position.reached["gain_margin_db"] >= 9.6 - 0.2 and c3.position.reached["phase_margin_deg"] >= 26.0 - 0.5
+    assert c3.position.reached["bandwidth_3db_hz"] >= 11.0  # issue target
     assert c1.position.reached["gain_margin_db"] >= 7.0 - 0.2 and c1.position.reached["phase_margin_deg"] >= 22.0 - 0.5
+
+
+def test_integral_objective_maximises_ki_at_the_same_margins(presets: dict[str, tuner.TuneResult]) -> None:
+    """objective = "integral" (MIGO) gives a larger k_i than the crossover objective, margins held."""
+    c3 = presets["case3"]
+    t = replace(preset("case3").position, objective="integral")
+    res, xg = tuner.tune_position(c3.model, t, c3.spec.pressure, c3.spec.predictor, n_starts=N)
+    assert res.status == "ok" and res.targets["objective"] == "integral gain"
+    assert xg.ki > 1.2 * c3.spec.position.ki
+    assert res.reached["gain_margin_db"] >= 9.6 - 0.2 and res.reached["phase_margin_deg"] >= 26.0 - 0.5
+    assert res.reached["stable"]
+    assert max(h["ki_N_m_s"] for h in res.history if "ki_N_m_s" in h) == pytest.approx(xg.ki)
 
 
 def test_controller_file_holds_gains_and_achieved(presets: dict[str, tuner.TuneResult], tmp_path: Path) -> None:

@@ -234,6 +234,17 @@ def _verdicts(df: pd.DataFrame) -> list[str]:
         x1, x3 = df.loc["case1", "position_bandwidth_hz_sim"], df.loc["case3", "position_bandwidth_hz_sim"]
         out.append(f"- Retuning the position loop on the faster inner loops raises its bandwidth (case 3 vs case 1): "
                    f"{'yes' if x3 > x1 else 'no'} ({x1:.1f} → {x3:.1f} Hz measured; paper 5.3 → 11 Hz).")
+    if has("case2"):
+        m, s = df.loc["case2", "pressure_bandwidth_hz_model"], df.loc["case2", "pressure_bandwidth_hz_sim"]
+        pm = df.loc["case2", "pressure_pm_deg_model"]
+        ok = m >= 31.0 and pm >= 35.0 - 0.5 and abs(s / m - 1) <= 0.15
+        out.append(f"- Target: case 2 reaches a pressure bandwidth ≥ 31 Hz at PM ≥ 35°, confirmed on the simulator "
+                   f"within 15 %: {'yes' if ok else 'no'} ({m:.1f} Hz model at PM {pm:.1f}°, {s:.1f} Hz measured).")
+    if has("case3"):
+        m, s = df.loc["case3", "position_bandwidth_hz_model"], df.loc["case3", "position_bandwidth_hz_sim"]
+        ok = m >= 11.0 and abs(s / m - 1) <= 0.15
+        out.append(f"- Target: case 3 reaches a position bandwidth ≥ 11 Hz, confirmed on the simulator within 15 %: "
+                   f"{'yes' if ok else 'no'} ({m:.1f} Hz model, {s:.1f} Hz measured).")
     for case in df.index:
         m, s = df.loc[case, "pressure_bandwidth_hz_model"], df.loc[case, "pressure_bandwidth_hz_sim"]
         if m and s and math.isfinite(m) and math.isfinite(s):

@@ -16,7 +16,7 @@ A spec file is TOML::
     eps_rad_s = 6.283         # MSP HPF cut-off ε [rad/s], or "free"
     tau_n_s = 0.010           # predictor delay τ_n [s] (a whole number of samples)
     lead = true               # a phase lead in C_fb^P
-    notch = false             # a notch in C_fb^P (the pressure model has no resonance: rarely useful)
+    notch = true              # a notch in C_fb^P (no resonance to cancel: it shapes |L| near the phase crossover)
     integral_ratio = 5.0      # the PI zero k_i/k_p is at least ω_c / integral_ratio
     lead_max_deg = 60.0       # upper bound of the lead's phase
     K_bounds = [0.1, 1.0]     # range of a free K
@@ -32,20 +32,42 @@ A spec file is TOML::
     keep_from = "case1"       # keep that preset's position gains instead of tuning (false: tune)
     integral_ratio = 5.0
     lead_max_deg = 80.0
-    objective = "crossover"   # maximise the gain crossover ("crossover") or the −3 dB bandwidth ("bandwidth")
+    objective = "crossover"   # maximise the gain crossover ("crossover"), the −3 dB bandwidth ("bandwidth")
+                              # or the integral gain k_i ("integral": least error to load disturbances)
 
 Presets (DESIGN §8, Sec. VI):
 
 * ``case1`` — conventional system (Fig. 10, no predictor); pressure PI at PM ≥ 35° (and GM ≥ 6 dB);
   position PI + lead tuned for the paper's case-1 margins, GM ≥ 7.0 dB and PM ≥ 22°.
 * ``case2`` — proposed system (Fig. 11), MSP with τ_n = 10 ms, K1 = 0.3, K2 = 0.4, ε = 2π rad/s;
-  pressure PI + lead (the paper's C_fb^P is "PI, phase lead and notch filters") retuned at
+  pressure PI + lead + notch (the paper's C_fb^P is "PI, phase lead and notch filters") retuned at
   PM ≥ 35°, GM ≥ 6 dB; position gains *the same as case 1* (``keep_from = "case1"``), not retuned:
   the report gives the margins they have on the faster inner loops.
 * ``case3`` — pressure as case 2; position retuned for bandwidth at GM ≥ 9.6 dB, PM ≥ 26°.
-* ``beyond`` — K1, K2 and ε free (tuned jointly with the PI + lead of the pressure loops) with the
-  peak of |f̂/f_ref| held to 6 dB (the MSP at high gain otherwise makes a 10–15 dB force resonance),
-  position PI + lead + notch at margins no worse than case 3.
+* ``beyond`` — K1, K2 and ε free (tuned jointly with the PI + lead + notch of the pressure loops),
+  ε ≥ 2π rad/s and the peak of |f̂/f_ref| ≤ 14 dB; position PI + lead + notch at the margins of
+  case 3, tuned for the largest integral gain k_i (``objective = "integral"``) instead of the
+  largest crossover.
+
+Why beyond is set up so (each measured on the scan of the default plant, max position error):
+
+* ``objective = "integral"`` is the MIGO rule (Åström and Hägglund): under a robustness constraint,
+  the largest k_i gives the least integrated error to a load disturbance, and the scan's error at
+  constant velocity is a load-disturbance error (the air-spring residual of the polytropic chambers,
+  friction, the force the delayed pressures owe the feedforward).  On case 3's inner loops it takes
+  the error from 289 to 195 µm, at the same PM 26° and GM 9.6 dB;
+* ε ≥ 2π rad/s (the paper's value as the floor): a free ε runs to its lower bound for bandwidth,
+  and a small ε slows the convergence after a disturbance (Sec. III of the paper: at ε = 1 rad/s
+  the predictor's correction decays with a 1 s time constant, longer than a scan stroke);
+* the peak bound of 14 dB is what case 2 and 3 have anyway (13.4–13.7 dB).  A bound of 6 dB
+  flattens |f̂/f_ref| but left 290–300 µm (the smoother force loop comes with a lower position k_i);
+  no bound at all gave, with the fitted valve model, pressure loops whose sampled loop could not be
+  proven stable.
+
+The pressure notch has no resonance to cancel: with the MSP, |L| stays close to 1 over a wide band
+above the crossover, and a shallow notch at the phase crossover buys the gain margin that a higher
+crossover needs (on the default plant, with the valve model fitted to ``bench_01``, it raises the
+case-2 bandwidth from 29.3 to 31.8 Hz).
 
 Case 1 has no pressure lead: it is the paper's "low gain" configuration.  (``lead = true`` is one
 line in a spec file; on the default plant it roughly doubles the conventional loop's −90° bandwidth,
@@ -78,7 +100,7 @@ __all__ = ["PRESETS", "PressureTargets", "PositionTargets", "TuneSpec", "preset"
 
 PRESETS = ("case1", "case2", "case3", "beyond")
 PREDICTORS = ("none", "msp", "smith")
-OBJECTIVES = ("crossover", "bandwidth")
+OBJECTIVES = ("crossover", "bandwidth", "integral")
 DEFAULT_PRESET = "case3"
 
 
@@ -178,7 +200,7 @@ class TuneSpec:
 
 def preset(name: str) -> TuneSpec:
     """The spec of preset ``name`` (case1, case2, case3, beyond)."""
-    paper_msp = dict(predictor="msp", K=(0.3, 0.4), eps_rad_s=2.0 * math.pi, tau_n_s=0.010, lead=True)
+    paper_msp = dict(predictor="msp", K=(0.3, 0.4), eps_rad_s=2.0 * math.pi, tau_n_s=0.010, lead=True, notch=True)
     if name == "case1":
         return TuneSpec("case1", "case1", PressureTargets(phase_margin_deg=35.0, gain_margin_db=6.0, predictor="none"),
                         PositionTargets(phase_margin_deg=22.0, gain_margin_db=7.0))
@@ -193,10 +215,9 @@ def preset(name: str) -> TuneSpec:
     if name == "beyond":
         return TuneSpec("beyond", "beyond",
                         PressureTargets(phase_margin_deg=35.0, gain_margin_db=6.0, predictor="msp", K=None,
-                                        eps_rad_s=None, tau_n_s=0.010, lead=True, max_peak_db=6.0),
-                        # A lead of at most 70° (not 80°) keeps more low-frequency stiffness for the
-                        # scan at the same margins: measured 267 µm against case 3's 368 µm.
-                        PositionTargets(phase_margin_deg=26.0, gain_margin_db=9.6, notch=True, lead_max_deg=70.0))
+                                        eps_rad_s=None, eps_bounds_rad_s=(2.0 * math.pi, 30.0), tau_n_s=0.010,
+                                        lead=True, notch=True, max_peak_db=14.0),
+                        PositionTargets(phase_margin_deg=26.0, gain_margin_db=9.6, notch=True, objective="integral"))
     raise ValueError(f"unknown preset {name!r} (expected one of {', '.join(PRESETS)})")
 
 

@@ -32,8 +32,9 @@ The inner loops first, then the outer loop (DESIGN §6).  The design model is
 2. **Position loop**, on the closed inner loops just designed (G_x at the fixed grid frequencies
    is computed once, numerically): k_p, ω_i, lead (centre, phase), optionally a notch whose centre,
    depth and width are all variables, a crossover ω_c.  Objective: maximise the gain crossover
-   ω_c (``objective = "crossover"``, the default) or the closed-loop −3 dB bandwidth ω_b of x/x_ref
-   (``"bandwidth"``: then |x/x_ref(jω_b)|² = 1/2 and ≥ 1/2 below).  The crossover is the default
+   ω_c (``objective = "crossover"``, the default), the closed-loop −3 dB bandwidth ω_b of x/x_ref
+   (``"bandwidth"``: then |x/x_ref(jω_b)|² = 1/2 and ≥ 1/2 below) or the integral gain k_i
+   (``"integral"``, the MIGO rule: least integrated error to a load disturbance).  The crossover is the default
    because the −3 dB frequency of a loop with a small gain margin jumps to the phase crossover
    (|x/x_ref| = 1/(GM − 1) there stays above −3 dB for GM < 7.7 dB), which an optimiser exploits.
    Constraints: crossover, PM, single crossover, integral action, lead pole as above; GM ellipse, M_s and
@@ -507,20 +508,18 @@ def verify_pressure(model: DesignModel, gains: Sequence[LoopGains], predictors: 
 
 
 def _discrete_check(model: DesignModel, i: int, g: LoopGains, p: PredictorSpec) -> dict[str, Any]:
-    """The loop at T_s: ZOH plant, delay N = τ_valve/T_s samples, discrete controller and predictor."""
+    """The loop at T_s: ZOH plant, delay τ_valve/T_s rounded to whole samples, discrete controller and predictor."""
     ts = model.ts_s
-    tau = model.timing[i].delay_s
-    n = tau / ts
-    if abs(n - round(n)) > 1e-6:
-        return {"checked": False, "why": f"valve delay {tau} s is not a whole number of samples"}
+    m = model.pressure[i]
+    # The sampled loop needs a whole number of samples: a fitted delay goes to the nearest one.
+    n = max(round((m.delay_s - 0.5 * ts) / ts), 0)
     try:
-        m = model.pressure[i]
-        lp = an.DelayLoop(g.block(), m.plant_tf(), round(n) * ts, p.compensator()).discrete(ts)
+        lp = an.DelayLoop(g.block(), m.plant_tf(), n * ts, p.compensator()).discrete(ts)
         st = an.is_stable(lp)
         mg = an.margins(lp, omega_limits=(0.1, math.pi / ts))
     except (ValueError, SolverError) as exc:
         return {"checked": False, "why": str(exc)}
-    return {"checked": True, "stable": bool(st.stable), "phase_margin_deg": float(mg.phase_margin_deg),
+    return {"checked": True, "delay_samples": int(n), "stable": bool(st.stable), "phase_margin_deg": float(mg.phase_margin_deg),
             "gain_crossover_hz": _hz(mg.gain_crossover_omega), "gain_margin_db": float(mg.gain_margin_db)}
 
 
@@ -1189,7 +1188,8 @@ class _PositionNLP(_Problem):
         s_ms = self.slack("s_ms", 10.0) if t.max_sensitivity_db is not None else 0.0
         s_pk = self.slack("s_pk", 10.0) if t.max_peak_db is not None else 0.0
         pm = math.radians(t.phase_margin_deg) - math.radians(10.0) * s_pm
-        kp = ca.exp(v.add("lkp", math.log(1.0), math.log(1e8)))
+        lkp = v.add("lkp", math.log(1.0), math.log(1e8))
+        kp = ca.exp(lkp)
         lwi = v.add("lwi", math.log(0.01), math.log(1e3))
         ki = kp * ca.exp(lwi)
         lead = None
@@ -1244,7 +1244,8 @@ class _PositionNLP(_Problem):
             c.eq(bw_expr(wb), "bandwidth_3db")
             for cj in BW_GRID:
                 c.ge(bw_expr(wb * float(cj)), "bandwidth_3db_first")
-        self.build(-lwc if lwb is None else -lwb)
+        objective = {"crossover": -lwc, "integral": -(lkp + lwi)}.get(t.objective, -lwb if lwb is not None else -lwc)
+        self.build(objective)
 
     def decode(self, x: np.ndarray) -> LoopGains:
         val = self.v.values(x)
@@ -1285,11 +1286,15 @@ class _PositionNLP(_Problem):
         return self.v.vector(val)
 
 
+_OBJECTIVE_NAMES = {"crossover": "gain crossover", "bandwidth": "-3 dB bandwidth", "integral": "integral gain"}
+_OBJECTIVE_KEYS = {"crossover": "gain_crossover_hz", "bandwidth": "bandwidth_3db_hz", "integral": "ki_N_m_s"}
+
+
 def _position_targets_dict(t: PositionTargets) -> dict[str, Any]:
     return {"phase_margin_deg": t.phase_margin_deg, "gain_margin_db": t.gain_margin_db,
             "max_sensitivity_db": t.max_sensitivity_db, "max_peak_db": t.max_peak_db, "lead": t.lead,
             "notch": t.notch, "keep_from": t.keep_from, "integral_ratio": t.integral_ratio,
-            "objective": "gain crossover" if t.objective == "crossover" else "-3 dB bandwidth"}
+            "objective": _OBJECTIVE_NAMES[t.objective]}
 
 
 def _position_eval(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGains], preds: Sequence[PredictorSpec],
@@ -1298,7 +1303,7 @@ def _position_eval(model: DesignModel, t: PositionTargets, gains: Sequence[LoopG
     tg = _position_targets(t)
     viol = _violation(reached, tg, reached["peak_db"])
     off = {"x": _offending(reached, tg, reached["peak_db"], reached["peak_hz"])}
-    score = reached["gain_crossover_hz"] if t.objective == "crossover" else reached["bandwidth_3db_hz"]
+    score = xg.ki if t.objective == "integral" else reached[_OBJECTIVE_KEYS[t.objective]]
     return reached, viol, score if math.isfinite(score) else -math.inf, off
 
 
@@ -1313,7 +1318,7 @@ def tune_position(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGa
     def evaluate(xg: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
         return _position_eval(model, t, gains, preds, xg)
 
-    key = "gain_crossover_hz" if t.objective == "crossover" else "bandwidth_3db_hz"
+    key = _OBJECTIVE_KEYS[t.objective]
     cands: list[_Candidate] = []
     history: list[dict[str, Any]] = []
     for k, st in enumerate(starts):
