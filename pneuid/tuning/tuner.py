@@ -1073,7 +1073,9 @@ def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
     if best is not None:
         status, unmet = "ok", []
     else:
-        best = _best_compromise(_PressureNLP(model, t, elastic=True), starts, evaluate, cands, "pressure")
+        # designs that already failed the sampled-loop check do not compete as the compromise
+        passed = [c for c in cands if all(c is not f for f in feasible)]
+        best = _best_compromise(_PressureNLP(model, t, elastic=True), starts, evaluate, passed, "pressure")
         for i in (0, 1):
             best.reached[f"pressure{i + 1}"]["discrete"] = _discrete_check(model, i, best.decoded[0][i], best.decoded[1][i])
         status = "infeasible"
@@ -1083,6 +1085,10 @@ def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
                                                         _Targets(0.0, None, None, t.max_peak_db), best.reached["peak_db"])]
         unmet += [f"pressure{i}: sampled loop at Ts unstable" for i in (1, 2)
                   if not best.reached[f"pressure{i}"]["discrete"].get("stable", True)]
+        if not unmet and best.violation == 0.0:
+            # the elastic re-solve found what no plain start did: a design that meets every target,
+            # verified like the others (exact-delay margins and stability, the sampled loop)
+            status, n_feasible = "ok", 1
     best.reached["at_bounds"] = best.at_bounds
     best.reached["active_constraints"] = best.active
     best.reached["exchange_rounds"] = best.rounds
@@ -1341,6 +1347,8 @@ def tune_position(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGa
                                 "position")
         status = "infeasible"
         unmet = [f"position: {s}" for s in _shortfalls(best.reached, _position_targets(t), best.reached["peak_db"])]
+        if not unmet and best.violation == 0.0:  # the elastic re-solve met every target (verified)
+            status, feasible = "ok", [best]
     best.reached["at_bounds"] = best.at_bounds
     best.reached["active_constraints"] = best.active
     best.reached["exchange_rounds"] = best.rounds
