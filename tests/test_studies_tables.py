@@ -30,7 +30,9 @@ def test_table_study_quick(name: str, out: Path) -> None:
     t = pd.read_csv(out / short / f"{name}.csv", index_col="case")
     assert list(t.index) == ["case1", "case2", "case3", "beyond"]
     assert (out / short / f"{name}.png").stat().st_size > 10_000
-    assert (out / "REPORT.md").read_text().startswith("# pneuid against the paper")
+    report = (out / "REPORT.md").read_text()
+    assert report.startswith("# pneuid against the paper")
+    assert "## Where pneuid and the paper differ, and why" in report and "- Target: case 2 reaches" in report
     meta = json.loads((out / "paper" / "paper_tables.json").read_text())["meta"]
     assert meta["frf"] == "quick"
     if name == "table1_pressure":

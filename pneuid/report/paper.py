@@ -65,6 +65,7 @@ class CaseResult:
             "pressure_pm_deg_model": min(pr["pressure1"]["phase_margin_deg"], pr["pressure2"]["phase_margin_deg"]),
             "pressure_bandwidth_hz_model": pr["bandwidth_90_hz"],
             "pressure_bandwidth_hz_sim": bw.pressure_hz,
+            "pressure_peak_db_model": pr.get("peak_db"),
             "position_gm_db_model": xr.get("gain_margin_db"),
             "position_gm_hz_model": xr.get("phase_crossover_hz"),
             "position_pm_deg_model": xr.get("phase_margin_deg"),
@@ -211,17 +212,58 @@ def report_markdown(res: PaperResult) -> str:
                      f"{_ratio(get(tab, a, mc), get(tab, b, mc)) if mc else '–'} |")
     lines += ["", "## Verdicts", ""]
     lines += _verdicts(df)
+    diff = _differences(df)
+    if diff:
+        lines += ["", "## Where pneuid and the paper differ, and why", ""] + diff
     lines += ["", "## Controllers", ""]
     for c in res.cases:
         lines += [f"### {c.name}", "", "```", c.tune.report(), "```", ""]
     return "\n".join(lines) + "\n"
 
 
+def _differences(df: pd.DataFrame) -> list[str]:
+    """Where the numbers part from the paper's, each with the reason the data give."""
+    out = []
+    if "case1" in df.index:
+        r = df.loc["case1"]
+        if abs(r.pressure_bandwidth_hz_sim / 9.4 - 1) > 0.1:
+            out.append(f"- Case 1's pressure bandwidth is {r.pressure_bandwidth_hz_sim:.1f} Hz, not 9.4 Hz: pneuid tunes the "
+                       f"conventional loop to its phase margin (PM {r.pressure_pm_deg_model:.1f}°) where the paper's "
+                       "\"low gain\" was set by hand, so the case 2 / case 1 ratio is smaller than the paper's.")
+        gm = r.position_gm_db_model
+        if gm < 7.7:
+            out.append(f"- Case 1's position bandwidth ({r.position_bandwidth_hz_sim:.1f} Hz) is not comparable with the "
+                       f"paper's 5.3 Hz: at a gain margin of {gm:.1f} dB (< 7.7 dB) |x/x_ref| stays above −3 dB up to near "
+                       f"the phase crossover ({r.position_gm_hz_model:.1f} Hz), so the −3 dB frequency measures the resonance, "
+                       f"not the loop's speed (gain crossover {r.position_pm_hz_model:.1f} Hz). The paper's 5.3 Hz lies "
+                       "below its crossover (5.9 Hz), so it was read another way; the ratios with case 1 inherit this.")
+    if "case2" in df.index:
+        r = df.loc["case2"]
+        out.append(f"- Case 2 keeps case 1's position gains; on the faster inner loops their phase margin is "
+                   f"{r.position_pm_deg_model:.0f}° (paper 53°) and their gain margin {r.position_gm_db_model:.1f} dB "
+                   f"(paper 17 dB). pneuid's case-2 force loop reaches its bandwidth with a resonance (|f̂/f_ref| peaks "
+                   f"at {r.pressure_peak_db_model:.1f} dB in the model) that the outer loop sees in its plant G_x; the "
+                   "paper gives no peak to compare.")
+    if has_all(df, "case3", "beyond"):
+        e3, eb = df.loc["case3", "max_position_error_um"], df.loc["beyond", "max_position_error_um"]
+        if e3 > 135.3:
+            out.append(f"- Case 3's scan error ({e3:.1f} µm) is larger than the paper's 135.3 µm. The simulated stage has "
+                       "the part of a polytropic air spring that (8) does not cancel, friction and sensor noise, and case 3 "
+                       "maximises the position crossover, not the rejection of those load disturbances; beyond, tuned for "
+                       f"the largest integral gain at the same margins, reaches {eb:.1f} µm.")
+    return out
+
+
+def has_all(df: pd.DataFrame, *cases: str) -> bool:
+    """Every one of ``cases`` is a row of ``df``."""
+    return all(c in df.index for c in cases)
+
+
 def _verdicts(df: pd.DataFrame) -> list[str]:
     out = []
 
     def has(*cs: str) -> bool:
-        return all(c in df.index for c in cs)
+        return has_all(df, *cs)
 
     if has("case1", "case2", "case3"):
         e = [df.loc[c, "max_position_error_um"] for c in ("case1", "case2", "case3")]
