@@ -73,6 +73,31 @@ def test_impossible_target_is_reported_not_raised(model: DesignModel) -> None:
     assert res.reached["pressure1"]["stable"]
 
 
+def test_elastic_resolve_that_meets_every_target_is_ok(model: DesignModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every plain start fails the sampled-loop check (forced here); the elastic re-solve meets every
+    target and passes it: the stage is ok, not a compromise, and the failed designs do not compete."""
+    t = preset("case1").pressure
+    real_check, real_compromise = tuner._discrete_check, tuner._best_compromise
+    state = {"elastic": False, "pool": None}
+
+    def check(*args: object) -> dict:
+        out = real_check(*args)
+        return out if state["elastic"] else {**out, "stable": False}
+
+    def compromise(elastic: object, starts: object, evaluate: object, cands: list, stage: str) -> object:
+        state["elastic"], state["pool"] = True, list(cands)
+        return real_compromise(elastic, starts, evaluate, cands, stage)
+
+    monkeypatch.setattr(tuner, "_discrete_check", check)
+    monkeypatch.setattr(tuner, "_best_compromise", compromise)
+    res, gains, preds = tuner.tune_pressure(model, t, n_starts=2)
+    assert state["pool"] == []  # both plain starts were feasible, failed the sampled check, and were left out
+    assert res.status == "ok" and res.unmet == [] and res.starts_feasible == 1
+    for i in (1, 2):
+        assert res.reached[f"pressure{i}"]["discrete"]["stable"]
+        assert res.reached[f"pressure{i}"]["phase_margin_deg"] >= 35.0 - 0.5
+
+
 def test_infeasible_tune_result(model: DesignModel) -> None:
     spec = replace(preset("case1"), n_starts=2, position=PositionTargets(phase_margin_deg=170.0, gain_margin_db=9.6))
     res = tuner.tune(model, spec=spec)
