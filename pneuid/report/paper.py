@@ -34,6 +34,9 @@ PAPER: dict[str, dict[str, Any]] = {
 }
 """Tables I–III of the paper (Table I's bandwidths as quoted in its text)."""
 
+CONFIRM_REL = 0.15
+"""A measured bandwidth confirms the design model when within this fraction of it."""
+
 QUICK_FRF = {"n_lines": 25, "periods": 3, "settle_s": 4.0}
 FULL_FRF = {"n_lines": 50, "periods": 5, "settle_s": 5.0}
 
@@ -222,50 +225,49 @@ def report_markdown(res: PaperResult) -> str:
 
 
 def _differences(df: pd.DataFrame) -> list[str]:
-    """Where the numbers part from the paper's, each with the reason the data give."""
+    """Where the numbers part from the paper's (:data:`PAPER`), each with the reason the data give."""
     out = []
+    p1, p2, p3 = PAPER["case1"], PAPER["case2"], PAPER["case3"]
     if "case1" in df.index:
         r = df.loc["case1"]
-        if abs(r.pressure_bandwidth_hz_sim / 9.4 - 1) > 0.1:
-            out.append(f"- Case 1's pressure bandwidth is {r.pressure_bandwidth_hz_sim:.1f} Hz, not 9.4 Hz: pneuid tunes the "
-                       f"conventional loop to its phase margin (PM {r.pressure_pm_deg_model:.1f}°) where the paper's "
-                       "\"low gain\" was set by hand, so the case 2 / case 1 ratio is smaller than the paper's.")
+        if abs(r.pressure_bandwidth_hz_sim / p1["pressure_bandwidth_hz"] - 1) > 0.1:
+            out.append(f"- Case 1's pressure bandwidth is {r.pressure_bandwidth_hz_sim:.1f} Hz, not "
+                       f"{p1['pressure_bandwidth_hz']:g} Hz: pneuid tunes the conventional loop to its phase margin "
+                       f"(PM {r.pressure_pm_deg_model:.1f}°) where the paper's \"low gain\" was set by hand, so the "
+                       "case 2 / case 1 ratio is smaller than the paper's.")
         gm = r.position_gm_db_model
         if gm < 7.7:
             out.append(f"- Case 1's position bandwidth ({r.position_bandwidth_hz_sim:.1f} Hz) is not comparable with the "
-                       f"paper's 5.3 Hz: at a gain margin of {gm:.1f} dB (< 7.7 dB) |x/x_ref| stays above −3 dB up to near "
-                       f"the phase crossover ({r.position_gm_hz_model:.1f} Hz), so the −3 dB frequency measures the resonance, "
-                       f"not the loop's speed (gain crossover {r.position_pm_hz_model:.1f} Hz). The paper's 5.3 Hz lies "
-                       "below its crossover (5.9 Hz), so it was read another way; the ratios with case 1 inherit this.")
+                       f"paper's {p1['position_bandwidth_hz']:g} Hz: at a gain margin of {gm:.1f} dB (< 7.7 dB) |x/x_ref| "
+                       f"stays above −3 dB up to near the phase crossover ({r.position_gm_hz_model:.1f} Hz), so the −3 dB "
+                       f"frequency measures the resonance, not the loop's speed (gain crossover {r.position_pm_hz_model:.1f} "
+                       f"Hz). The paper's {p1['position_bandwidth_hz']:g} Hz lies below its crossover "
+                       f"({p1['position_pm_hz']:g} Hz), so it was read another way; the ratios with case 1 inherit this.")
     if "case2" in df.index:
         r = df.loc["case2"]
         out.append(f"- Case 2 keeps case 1's position gains; on the faster inner loops their phase margin is "
-                   f"{r.position_pm_deg_model:.0f}° (paper 53°) and their gain margin {r.position_gm_db_model:.1f} dB "
-                   f"(paper 17 dB). pneuid's case-2 force loop reaches its bandwidth with a resonance (|f̂/f_ref| peaks "
-                   f"at {r.pressure_peak_db_model:.1f} dB in the model) that the outer loop sees in its plant G_x; the "
-                   "paper gives no peak to compare.")
-    if has_all(df, "case3", "beyond"):
+                   f"{r.position_pm_deg_model:.0f}° (paper {p2['position_pm_deg']:g}°) and their gain margin "
+                   f"{r.position_gm_db_model:.1f} dB (paper {p2['position_gm_db']:g} dB). pneuid's case-2 force loop "
+                   f"reaches its bandwidth with a resonance (|f̂/f_ref| peaks at {r.pressure_peak_db_model:.1f} dB in the "
+                   "model) that the outer loop sees in its plant G_x; the paper gives no peak to compare.")
+    if _has_all(df, "case3", "beyond"):
         e3, eb = df.loc["case3", "max_position_error_um"], df.loc["beyond", "max_position_error_um"]
-        if e3 > 135.3:
-            out.append(f"- Case 3's scan error ({e3:.1f} µm) is larger than the paper's 135.3 µm. The simulated stage has "
-                       "the part of a polytropic air spring that (8) does not cancel, friction and sensor noise, and case 3 "
-                       "maximises the position crossover, not the rejection of those load disturbances; beyond, tuned for "
-                       f"the largest integral gain at the same margins, reaches {eb:.1f} µm.")
+        if e3 > p3["max_position_error_um"]:
+            out.append(f"- Case 3's scan error ({e3:.1f} µm) is larger than the paper's {p3['max_position_error_um']:g} µm. "
+                       "The simulated stage has the part of a polytropic air spring that (8) does not cancel, friction "
+                       "and sensor noise, and case 3 maximises the position crossover, not the rejection of those load "
+                       f"disturbances; beyond, tuned for the largest integral gain at the same margins, reaches {eb:.1f} µm.")
     return out
 
 
-def has_all(df: pd.DataFrame, *cases: str) -> bool:
-    """Every one of ``cases`` is a row of ``df``."""
+def _has_all(df: pd.DataFrame, *cases: str) -> bool:
     return all(c in df.index for c in cases)
 
 
 def _verdicts(df: pd.DataFrame) -> list[str]:
     out = []
 
-    def has(*cs: str) -> bool:
-        return has_all(df, *cs)
-
-    if has("case1", "case2", "case3"):
+    if _has_all(df, "case1", "case2", "case3"):
         e = [df.loc[c, "max_position_error_um"] for c in ("case1", "case2", "case3")]
         order = e[0] > e[1] > e[2]
         out.append(f"- Scan errors fall in the paper's order (case 1 > case 2 > case 3): "
@@ -276,22 +278,25 @@ def _verdicts(df: pd.DataFrame) -> list[str]:
         x1, x3 = df.loc["case1", "position_bandwidth_hz_sim"], df.loc["case3", "position_bandwidth_hz_sim"]
         out.append(f"- Retuning the position loop on the faster inner loops raises its bandwidth (case 3 vs case 1): "
                    f"{'yes' if x3 > x1 else 'no'} ({x1:.1f} → {x3:.1f} Hz measured; paper 5.3 → 11 Hz).")
-    if has("case2"):
+    # the issue's targets: the paper's case-2 pressure and case-3 position bandwidths, at the preset's PM,
+    # confirmed on the simulator within CONFIRM_REL of the design model
+    if _has_all(df, "case2"):
         m, s = df.loc["case2", "pressure_bandwidth_hz_model"], df.loc["case2", "pressure_bandwidth_hz_sim"]
-        pm = df.loc["case2", "pressure_pm_deg_model"]
-        ok = m >= 31.0 and pm >= 35.0 - 0.5 and abs(s / m - 1) <= 0.15
-        out.append(f"- Target: case 2 reaches a pressure bandwidth ≥ 31 Hz at PM ≥ 35°, confirmed on the simulator "
-                   f"within 15 %: {'yes' if ok else 'no'} ({m:.1f} Hz model at PM {pm:.1f}°, {s:.1f} Hz measured).")
-    if has("case3"):
+        pm, goal = df.loc["case2", "pressure_pm_deg_model"], PAPER["case2"]["pressure_bandwidth_hz"]
+        ok = m >= goal and pm >= 35.0 - 0.5 and abs(s / m - 1) <= CONFIRM_REL
+        out.append(f"- Target: case 2 reaches a pressure bandwidth ≥ {goal:g} Hz at PM ≥ 35°, confirmed on the simulator "
+                   f"within {CONFIRM_REL * 100:.0f} %: {'yes' if ok else 'no'} ({m:.1f} Hz model at PM {pm:.1f}°, {s:.1f} Hz measured).")
+    if _has_all(df, "case3"):
         m, s = df.loc["case3", "position_bandwidth_hz_model"], df.loc["case3", "position_bandwidth_hz_sim"]
-        ok = m >= 11.0 and abs(s / m - 1) <= 0.15
-        out.append(f"- Target: case 3 reaches a position bandwidth ≥ 11 Hz, confirmed on the simulator within 15 %: "
-                   f"{'yes' if ok else 'no'} ({m:.1f} Hz model, {s:.1f} Hz measured).")
+        goal = PAPER["case3"]["position_bandwidth_hz"]
+        ok = m >= goal and abs(s / m - 1) <= CONFIRM_REL
+        out.append(f"- Target: case 3 reaches a position bandwidth ≥ {goal:g} Hz, confirmed on the simulator within "
+                   f"{CONFIRM_REL * 100:.0f} %: {'yes' if ok else 'no'} ({m:.1f} Hz model, {s:.1f} Hz measured).")
     for case in df.index:
         m, s = df.loc[case, "pressure_bandwidth_hz_model"], df.loc[case, "pressure_bandwidth_hz_sim"]
         if m and s and math.isfinite(m) and math.isfinite(s):
             out.append(f"- {case}: measured pressure bandwidth within {abs(s / m - 1) * 100:.1f} % of the design model.")
-    if has("case3", "beyond"):
+    if _has_all(df, "case3", "beyond"):
         e3, eb = df.loc["case3", "max_position_error_um"], df.loc["beyond", "max_position_error_um"]
         out.append(f"- Beyond the paper: max position error {eb:.1f} µm against case 3's {e3:.1f} µm "
                    f"({(1 - eb / e3) * 100:+.1f} % better), pressure bandwidth {df.loc['beyond', 'pressure_bandwidth_hz_sim']:.1f} "

@@ -60,7 +60,7 @@ Why beyond is set up so (each measured on the scan of the default plant, max pos
   and a small ε slows the convergence after a disturbance (Sec. III of the paper: at ε = 1 rad/s
   the predictor's correction decays with a 1 s time constant, longer than a scan stroke);
 * the peak bound of 14 dB is what case 2 and 3 have anyway (13.4–13.7 dB).  A bound of 6 dB
-  flattens |f̂/f_ref| but left 290–300 µm (the smoother force loop comes with a lower position k_i);
+  flattens |f̂/f_ref| but left 290–302 µm (the smoother force loop comes with a lower position k_i);
   no bound at all gave, with the fitted valve model, pressure loops whose sampled loop could not be
   proven stable.
 

@@ -512,7 +512,7 @@ def _discrete_check(model: DesignModel, i: int, g: LoopGains, p: PredictorSpec) 
     ts = model.ts_s
     m = model.pressure[i]
     # The sampled loop needs a whole number of samples: a fitted delay goes to the nearest one.
-    n = max(round((m.delay_s - 0.5 * ts) / ts), 0)
+    n = max(round((m.delay_s - m.hold_s) / ts), 0)
     try:
         lp = an.DelayLoop(g.block(), m.plant_tf(), n * ts, p.compensator()).discrete(ts)
         st = an.is_stable(lp)
@@ -1017,6 +1017,25 @@ def _run_start(problem: _Problem, x0: np.ndarray, evaluate: Callable[[Any], tupl
     return best
 
 
+def _multistart(nlp: Any, starts: Sequence[Any], evaluate: Any, key: str,
+                progress: Callable[[int, int], None] | None) -> tuple[list[_Candidate], list[dict[str, Any]]]:
+    """Solve and verify from every start: the candidates that came back and one history entry per start."""
+    cands: list[_Candidate] = []
+    history: list[dict[str, Any]] = []
+    for k, st in enumerate(starts):
+        try:
+            x0 = nlp.encode(st)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            x0 = None
+        cand = _run_start(nlp, x0, evaluate) if x0 is not None else None
+        history.append(_history_entry(k, cand, key))
+        if cand is not None:
+            cands.append(cand)
+        if progress:
+            progress(k + 1, len(starts))
+    return cands, history
+
+
 def _best_compromise(elastic: Any, starts: Sequence[Any], evaluate: Any, cands: list[_Candidate],
                      stage: str) -> _Candidate:
     """No start was feasible: re-solve half of them with elastic (slacked) targets, keep the least violation."""
@@ -1046,19 +1065,7 @@ def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
     def evaluate(decoded: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
         return _pressure_eval(model, t, decoded)
 
-    cands: list[_Candidate] = []
-    history: list[dict[str, Any]] = []
-    for k, st in enumerate(starts):
-        try:
-            x0 = nlp.encode(st)
-        except (ValueError, ZeroDivisionError, OverflowError):
-            x0 = None
-        cand = _run_start(nlp, x0, evaluate) if x0 is not None else None
-        history.append(_history_entry(k, cand, "bandwidth_90_hz"))
-        if cand is not None:
-            cands.append(cand)
-        if progress:
-            progress(k + 1, len(starts))
+    cands, history = _multistart(nlp, starts, evaluate, "bandwidth_90_hz", progress)
     feasible = sorted((c for c in cands if c.violation == 0.0 and math.isfinite(c.score)), key=lambda c: -c.score)
     best = None
     for c in feasible:  # the sampled-loop cross-check: a continuous design that fails at T_s is discarded
@@ -1250,8 +1257,12 @@ class _PositionNLP(_Problem):
             c.eq(bw_expr(wb), "bandwidth_3db")
             for cj in BW_GRID:
                 c.ge(bw_expr(wb * float(cj)), "bandwidth_3db_first")
-        objective = {"crossover": -lwc, "integral": -(lkp + lwi)}.get(t.objective, -lwb if lwb is not None else -lwc)
-        self.build(objective)
+        if t.objective == "bandwidth":
+            self.build(-lwb)
+        elif t.objective == "integral":
+            self.build(-(lkp + lwi))  # ln k_i
+        else:
+            self.build(-lwc)
 
     def decode(self, x: np.ndarray) -> LoopGains:
         val = self.v.values(x)
@@ -1324,20 +1335,7 @@ def tune_position(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGa
     def evaluate(xg: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
         return _position_eval(model, t, gains, preds, xg)
 
-    key = _OBJECTIVE_KEYS[t.objective]
-    cands: list[_Candidate] = []
-    history: list[dict[str, Any]] = []
-    for k, st in enumerate(starts):
-        try:
-            x0 = nlp.encode(st)
-        except (ValueError, ZeroDivisionError, OverflowError):
-            x0 = None
-        cand = _run_start(nlp, x0, evaluate) if x0 is not None else None
-        history.append(_history_entry(k, cand, key))
-        if cand is not None:
-            cands.append(cand)
-        if progress:
-            progress(k + 1, len(starts))
+    cands, history = _multistart(nlp, starts, evaluate, _OBJECTIVE_KEYS[t.objective], progress)
     feasible = [c for c in cands if c.violation == 0.0 and math.isfinite(c.score)]
     if feasible:
         best = max(feasible, key=lambda c: c.score)
