@@ -78,18 +78,18 @@ from pneuid import analysis as an
 from pneuid.config import PlantConfig
 from pneuid.control.cascade import CascadeSpec, LoopGains, PredictorSpec
 from pneuid.errors import SolverError
-from pneuid.tuning.model import (
-    CX,
-    DesignModel,
-    controller_cx,
-    force_response_cx,
-    pressure_loop_cx,
-    position_loop_cx,
-    position_plant_cx,
-    predictor_cx,
+from pneuid.tuning.model import CX, DesignModel, force_response_cx, position_loop_cx
+from pneuid.tuning.sampled import (
+    cascade_state_matrix,
+    controller_dcx,
+    position_plant_dcx,
+    predictor_dcx,
+    pressure_loop_dcx,
+    pressure_plant,
+    sampled_loops,
+    spectral_radius,
 )
 from pneuid.tuning.spec import PositionTargets, PressureTargets, TuneSpec, preset
-from pneuid.tuning.stability import count_rhp_roots
 
 __all__ = ["StageResult", "TuneResult", "tune", "clear_cache", "tune_pressure", "tune_position", "verify_pressure",
            "verify_position", "PressureStart", "PositionStart", "pressure_starts", "position_starts"]
@@ -113,8 +113,12 @@ IPOPT_OPTIONS = {
 GRID_PER_DECADE = 60
 BW_GRID = np.concatenate([np.geomspace(0.02, 0.5, 24, endpoint=False), np.linspace(0.5, 0.99, 25)])
 """Relative frequencies c_j below a bandwidth variable where the bandwidth condition must not yet hold."""
-ABOVE_GRID = np.geomspace(1.15, 40.0, 60)
-"""Relative frequencies c_j above a gain crossover ω_c where |L(jω_c c_j)| < 1 must hold (a single crossover)."""
+ABOVE_POINTS = np.linspace(0.0, 1.0, 40)
+"""Positions u_j of the frequencies between 1.15·ω_c and the top of the grid (log-spaced) where
+|L| < 1 must hold (a single crossover); they move with the crossover variable ω_c."""
+NYQUIST_FRACTION = 0.995
+"""The design grid ends this close below the Nyquist frequency π/T_s (at π/T_s a prewarped Tustin
+block's tan(ωT_s/2) is infinite)."""
 SLACK_WEIGHT = 1.0e3
 LEAD_POLE_MAX = 0.5
 """A lead's pole stays below this fraction of the Nyquist frequency (the continuous design must survive Tustin at T_s)."""
@@ -230,6 +234,16 @@ def _lead_pole_log(ln_f: Any, phase: Any) -> Any:
 def _scaled(expr: Any, L: CX) -> Any:
     """expr/(1 + |L|²): the same sign, O(1) even where |L| is huge (low frequencies)."""
     return expr / (1.0 + L.abs2())
+
+
+def _above(lwc: Any, w_top: float) -> list[Any]:
+    """Frequencies log-spaced from 1.15·ω_c to ``w_top`` (ω_c = e^{lwc} symbolic): the single-crossover points.
+
+    On the unit circle the response above the Nyquist frequency folds back, so fixed multiples of
+    ω_c would land below it; these points stay between the crossover and ``w_top``.
+    """
+    lo = lwc + math.log(1.15)
+    return [ca.exp(lo + float(u) * (math.log(w_top) - lo)) for u in ABOVE_POINTS]
 
 
 def _design_grid(lo: float, hi: float) -> np.ndarray:
@@ -393,7 +407,7 @@ def _rows(res: TuneResult) -> list[tuple[str, str, Any, Any, str, bool | None]]:
         ms = pt.get("max_sensitivity_db")
         rows.append((f"pressure{i}", "max sensitivity", ms, r.get("max_sensitivity_db"), "dB",
                      None if ms is None else (r.get("max_sensitivity_db", math.inf) <= ms + DB_TOL)))
-        rows.append((f"pressure{i}", "stable (exact delay)", None, r.get("stable"), "", r.get("stable")))
+        rows.append((f"pressure{i}", "stable (sampled loop)", None, r.get("stable"), "", r.get("stable")))
     rows.append(("f/f_ref", "-90 deg bandwidth (max)", None, pr.get("bandwidth_90_hz"), "Hz", None))
     rows.append(("f/f_ref", "-3 dB bandwidth", None, pr.get("bandwidth_3db_hz"), "Hz", None))
     rows.append(("f/f_ref", "peak gain", None, pr.get("peak_db"), "dB", None))
@@ -409,7 +423,7 @@ def _rows(res: TuneResult) -> list[tuple[str, str, Any, Any, str, bool | None]]:
     rows.append(("position", "max sensitivity", ms, xr.get("max_sensitivity_db"), "dB",
                  None if ms is None else (xr.get("max_sensitivity_db", math.inf) <= ms + DB_TOL)))
     rows.append(("position", "-3 dB bandwidth (max)", None, xr.get("bandwidth_3db_hz"), "Hz", None))
-    rows.append(("position", "stable (exact delay)", None, xr.get("stable"), "", xr.get("stable")))
+    rows.append(("position", "stable (sampled cascade)", None, xr.get("stable"), "", xr.get("stable")))
     return rows
 
 
@@ -446,57 +460,44 @@ def _margin_summary(Lf: Any, lim: tuple[float, float]) -> dict[str, Any]:
     }
 
 
-def _stability_dict(st: an.StabilityResult) -> dict[str, Any]:
-    return {"stable": bool(st.stable), "n_unstable": int(st.n_unstable), "method": st.method,
-            "winding": None if st.winding is None else round(float(st.winding), 6),
-            "contour_radius_rad_s": None if st.radius is None else float(st.radius),
-            "hidden_modes": [[z.real, z.imag] for z in st.hidden_modes]}
+def _ff(fn: Callable[[np.ndarray], np.ndarray], model: DesignModel, label: str) -> an.FrequencyFunction:
+    """A discrete frequency function z ↦ H(z) of the sampled design model."""
+    return an.FrequencyFunction(fn, model.ts_s, _limits(model), label)
 
 
-def _verdict(q: an.QuasiPolynomial, indent_zero: bool, analysis_result: an.StabilityResult | None,
-             what: str) -> dict[str, Any]:
-    """Stability verdict from :func:`pneuid.tuning.stability.count_rhp_roots`, with analysis' verdict beside it."""
-    r = count_rhp_roots(q, indent_zero=indent_zero)
-    d: dict[str, Any] = {
-        "stable": bool(r.stable), "n_unstable": int(r.count), "winding": round(float(r.winding), 6),
-        "contour_radius_rad_s": float(r.radius), "min_relative_axis_value": float(r.min_relative_axis_value),
-        "method": f"argument principle on {what} (D contour, log + uniform axis grid"
-                  + (", indented at the hidden mode s = 0)" if indent_zero else ")"),
-    }
-    if analysis_result is not None:
-        d["analysis_is_stable"] = bool(analysis_result.stable)
-        d["analysis_n_unstable"] = int(analysis_result.n_unstable)
-        if bool(analysis_result.stable) != bool(r.stable):
-            d["note"] = ("pneuid.analysis.is_stable disagrees with the independent count of "
-                         "pneuid.tuning.stability; the verdict above is the independent count's")
-    return d
+def _stability_entry(A: np.ndarray, what: str) -> dict[str, Any]:
+    rho = spectral_radius(A)
+    return {"stable": bool(rho < 1.0), "spectral_radius": rho, "n_states": int(A.shape[0]),
+            "method": f"eigenvalues of the sampled {what}'s closed-loop state matrix"}
 
 
 def verify_pressure(model: DesignModel, gains: Sequence[LoopGains], predictors: Sequence[PredictorSpec],
-                    discrete: bool = True) -> dict[str, Any]:
-    """Margins, bandwidths and stability of both pressure loops and of f̂/f_ref on the exact delay model.
+                    cross_check: bool = False) -> dict[str, Any]:
+    """Margins, bandwidths and stability of both pressure loops and of f̂/f_ref as they run at T_s.
+
+    Every number is of the implemented sampled loop (:mod:`pneuid.tuning.sampled`: the discrete
+    controller and predictor, the ZOH plant with its delay in whole and fractional samples),
+    evaluated at z = e^{jωT_s} up to the Nyquist frequency; stability is the spectral radius of
+    each loop's closed-loop state matrix.  With ``cross_check`` each loop also gets the
+    continuous exact-delay model's margins (``continuous``: the paper's analysis, which no longer
+    decides).
 
     Returns a dict with ``pressure1``/``pressure2`` (margins with crossover frequencies, stability
-    verdict and its evidence; with ``discrete`` also the same loop at the controller rate with the
-    ZOH plant and the delay in samples, when the delay is a whole number of samples) and the −90°
-    and −3 dB bandwidths and the peak of f̂/f_ref.
+    verdict and its evidence, the −90° bandwidth of the loop) and the −90° and −3 dB bandwidths and
+    the peak of f̂/f_ref.
     """
     lim = _limits(model)
-    loops = model.pressure_loops(gains, predictors)
+    sl = sampled_loops(model, gains, predictors)
     out: dict[str, Any] = {}
-    for i, lp in enumerate(loops, 1):
-        d = _margin_summary(lp, lim)
-        try:
-            ref = an.is_stable(lp)
-        except SolverError:
-            ref = None
-        d.update(_verdict(lp.characteristic, predictors[i - 1].type == "smith", ref,
-                          "the loop's characteristic quasi-polynomial"))
-        d["bandwidth_90_hz"] = _hz(an.phase_crossover_bandwidth(lp.y_r(), omega_limits=lim))
-        if discrete:
-            d["discrete"] = _discrete_check(model, i - 1, gains[i - 1], predictors[i - 1])
-        out[f"pressure{i}"] = d
-    F = model.force_response(loops)
+    for i in (0, 1):
+        d = _margin_summary(_ff(lambda z, i=i: sl.loop_gain(i, z), model, f"L_P{i + 1}"), lim)
+        d.update(_stability_entry(sl.pressure_state_matrix(i), f"pressure loop {i + 1}"))
+        d["bandwidth_90_hz"] = _hz(an.phase_crossover_bandwidth(_ff(lambda z, i=i: sl.closed(i, z), model, "T"),
+                                                                omega_limits=lim))
+        if cross_check:
+            d["continuous"] = _continuous_pressure(model, i, gains[i], predictors[i])
+        out[f"pressure{i + 1}"] = d
+    F = _ff(sl.force, model, "f/f_ref")
     out["bandwidth_90_hz"] = _hz(an.phase_crossover_bandwidth(F, omega_limits=lim))
     try:
         out["bandwidth_3db_hz"] = _hz(an.bandwidth(F, omega_limits=lim))
@@ -507,62 +508,49 @@ def verify_pressure(model: DesignModel, gains: Sequence[LoopGains], predictors: 
     return out
 
 
-def _discrete_check(model: DesignModel, i: int, g: LoopGains, p: PredictorSpec) -> dict[str, Any]:
-    """The loop at T_s: ZOH plant, delay τ_valve/T_s rounded to whole samples, discrete controller and predictor."""
-    ts = model.ts_s
-    m = model.pressure[i]
-    # The sampled loop needs a whole number of samples: a fitted delay goes to the nearest one.
-    n = max(round((m.delay_s - m.hold_s) / ts), 0)
+def _continuous_pressure(model: DesignModel, i: int, g: LoopGains, p: PredictorSpec) -> dict[str, Any]:
+    """Margins of the continuous exact-delay model of loop i (a cross-check; the sampled loop decides)."""
+    lp = model.pressure[i].loop(g, p)
     try:
-        lp = an.DelayLoop(g.block(), m.plant_tf(), n * ts, p.compensator()).discrete(ts)
-        st = an.is_stable(lp)
-        mg = an.margins(lp, omega_limits=(0.1, math.pi / ts))
+        mg = an.margins(lp, omega_limits=_limits(model))
     except (ValueError, SolverError) as exc:
         return {"checked": False, "why": str(exc)}
-    return {"checked": True, "delay_samples": int(n), "stable": bool(st.stable), "phase_margin_deg": float(mg.phase_margin_deg),
-            "gain_crossover_hz": _hz(mg.gain_crossover_omega), "gain_margin_db": float(mg.gain_margin_db)}
-
-
-def _cascade_stability(Tx: an.DelayTF, predictors: Sequence[PredictorSpec]) -> dict[str, Any]:
-    """Argument principle on the characteristic function of the whole cascade (denominator of x/x_ref).
-
-    With a Smith predictor (P_n = 1/s) the inner characteristic functions have a root at s = 0 that
-    every map cancels (analysis' hidden mode); the contour is then indented around s = 0.
-    """
-    smith = any(p.type == "smith" for p in predictors)
-    try:
-        ref = None if smith else an.is_stable(Tx)
-    except SolverError:
-        ref = None
-    return _verdict(Tx.den, smith, ref, "the cascade's characteristic quasi-polynomial")
+    return {"phase_margin_deg": float(mg.phase_margin_deg), "gain_margin_db": float(mg.gain_margin_db),
+            "gain_crossover_hz": _hz(mg.gain_crossover_omega),
+            "note": "continuous exact-delay model (delay + Ts/2 for the hold): a cross-check, not the verdict"}
 
 
 def verify_position(model: DesignModel, xgains: LoopGains, gains: Sequence[LoopGains],
                     predictors: Sequence[PredictorSpec]) -> dict[str, Any]:
-    """Margins (with crossover frequencies), −3 dB bandwidth and cascade stability of the position loop."""
+    """Margins (with crossover frequencies), −3 dB bandwidth and cascade stability of the sampled position loop."""
     lim = _limits(model)
-    loops = model.pressure_loops(gains, predictors)
-    Lx = model.position_loop_gain(xgains, loops)
-    Tx = Lx.feedback(1.0)
+    sl = sampled_loops(model, gains, predictors)
+    Cx = xgains.block().discrete(model.ts_s)
+
+    def L(z: np.ndarray) -> np.ndarray:
+        return Cx(z) * sl.position_plant(z)
+
+    Lx = _ff(L, model, "L_x")
+    Tx = _ff(lambda z: L(z) / (1.0 + L(z)), model, "x/x_ref")
     d = _margin_summary(Lx, lim)
     try:
         d["bandwidth_3db_hz"] = _hz(an.bandwidth(Tx, omega_limits=lim))
     except ValueError:
         d["bandwidth_3db_hz"] = math.nan
     d["peak_db"], d["peak_hz"] = _peak(Tx, lim, model)
-    d.update(_cascade_stability(Tx, predictors))
+    d.update(_stability_entry(cascade_state_matrix(model, xgains, gains, predictors), "cascade"))
     return d
 
 
-def _peak(H: Any, lim: tuple[float, float], model: DesignModel) -> tuple[float, float]:
-    """max |H(jω)| [dB] and its frequency [Hz]: dense log grid plus the structural-mode band, refined locally."""
+def _peak(H: an.FrequencyFunction, lim: tuple[float, float], model: DesignModel) -> tuple[float, float]:
+    """max |H| [dB] and its frequency [Hz]: dense log grid plus the structural-mode band, refined locally."""
     w = np.unique(np.concatenate([np.geomspace(lim[0], lim[1], 4000), _mode_band(model)]))
-    fr = an.frequency_response(H, w)
-    k = int(np.argmax(fr.magnitude))
+    mag = np.abs(H.at_omega(w))
+    k = int(np.argmax(mag))
     a, b = w[max(k - 1, 0)], w[min(k + 1, len(w) - 1)]
-    best_w, best = float(w[k]), float(fr.magnitude[k])
+    best_w, best = float(w[k]), float(mag[k])
     if b > a:
-        res = scipy.optimize.minimize_scalar(lambda x: -abs(complex(H.frequency_response(np.array([x]))[0])),
+        res = scipy.optimize.minimize_scalar(lambda x: -abs(complex(H.at_omega(np.array([x]))[0])),
                                              bounds=(a, b), method="bounded", options={"xatol": 1e-9 * b})
         if -res.fun > best:
             best_w, best = float(res.x), float(-res.fun)
@@ -829,10 +817,11 @@ class _PressureNLP(_Problem):
         tg = _pressure_targets(t)
         ts = model.ts_s
         w_hi = math.pi / ts
-        self.w_default = w_hi
-        grid = _design_grid(1.0, w_hi)
+        w_top = NYQUIST_FRACTION * w_hi
+        self.w_default = w_top
+        grid = _design_grid(1.0, w_top)
         v, c = self.v, self.c
-        lnw = (math.log(0.5), math.log(w_hi))
+        lnw = (math.log(0.5), math.log(w_top))
         s_pm = self.slack("s_pm", max(t.phase_margin_deg - 1.0, 0.0) / 10.0)
         s_gm = self.slack("s_gm", t.gain_margin_db / 3.0) if t.gain_margin_db is not None else 0.0
         s_ms = self.slack("s_ms", 10.0) if t.max_sensitivity_db is not None else 0.0
@@ -859,12 +848,12 @@ class _PressureNLP(_Problem):
                 eps = ca.exp(v.add(f"leps{i}", *(math.log(b) for b in t.eps_bounds_rad_s))) if t.eps_free \
                     else t.eps_rad_s
             lwc = v.add(f"lwc{i}", *lnw)
-            m = model.pressure[i]
+            G = pressure_plant(model.pressure[i], ts)
 
             def fn(w: Any, kp: Any = kp, ki: Any = ki, lead: Any = lead, notches: Any = notches, K: Any = K,
-                   eps: Any = eps, m: Any = m) -> dict[str, CX]:
-                C = controller_cx(w, kp, ki, lead, notches)
-                return pressure_loop_cx(m, C, predictor_cx(t.predictor, w, K, eps, t.tau_n_s), w)
+                   eps: Any = eps, G: Any = G) -> dict[str, CX]:
+                C = controller_dcx(w, ts, kp, ki, lead, notches)
+                return pressure_loop_dcx(G, C, predictor_dcx(t.predictor, w, ts, K, eps, t.tau_n_s), w)
 
             self.loop_fns.append(fn)
             wc = ca.exp(lwc)
@@ -872,8 +861,8 @@ class _PressureNLP(_Problem):
             c.eq(Lc.abs2() - 1.0, f"crossover{i + 1}")
             c.ge(Lc.re + ca.cos(pm), f"phase_margin{i + 1}")
             c.ge(lwi - lwc + math.log(t.integral_ratio), f"integral{i + 1}")
-            for cj in ABOVE_GRID:
-                c.le(fn(wc * float(cj))["L"].abs2() - 1.0, f"single_crossover{i + 1}")
+            for wj in _above(lwc, w_top):
+                c.le(fn(wj)["L"].abs2() - 1.0, f"single_crossover{i + 1}")
             for wk in grid:
                 self.nyquist(fn(float(wk))["L"], tg, str(i + 1), s_gm, s_ms)
             for wp in self.params(f"p{i + 1}", N_EXCHANGE):
@@ -945,7 +934,8 @@ class _PressureNLP(_Problem):
             lead_f = start.wc / TAU if (t.lead and start.lead_deg > 0) else None
             notches = ((0.3 / model.ts_s, 3.0, 0.3),) if t.notch else ()
             g1 = LoopGains(1.0, wi, lead_f, start.lead_deg if lead_f else 0.0, notches)
-            L1 = complex(model.pressure[i].loop(g1, pred).loop_gain().frequency_response(np.array([start.wc]))[0])
+            sl = sampled_loops(model, (g1, g1), (pred, pred))
+            L1 = complex(sl.loop_gain(i, np.exp(1j * np.array([start.wc]) * model.ts_s))[0])
             kp = 1.0 / max(abs(L1), 1e-12)
             gains.append(LoopGains(kp, kp * wi, lead_f, g1.lead_phase_deg, notches))
             preds.append(pred)
@@ -959,9 +949,10 @@ class _PressureNLP(_Problem):
                 val[f"K{i}"] = pred.K
             if t.eps_free:
                 val[f"leps{i}"] = math.log(pred.eps_rad_s)
-        loops = model.pressure_loops(gains, preds)
-        w90 = an.phase_crossover_bandwidth(model.force_response(loops), omega_limits=_limits(model))
-        val["lw90"] = math.log(w90 if math.isfinite(w90) else 1.2 * start.wc)
+        sl = sampled_loops(model, gains, preds)
+        w90 = an.phase_crossover_bandwidth(_ff(sl.force, model, "f/f_ref"), omega_limits=_limits(model))
+        val["lw90"] = math.log(min(w90, 0.99 * NYQUIST_FRACTION * math.pi / model.ts_s) if math.isfinite(w90)
+                               else 1.2 * start.wc)
         return self.v.vector(val)
 
 
@@ -976,7 +967,7 @@ def _pressure_targets_dict(t: PressureTargets) -> dict[str, Any]:
 
 def _pressure_eval(model: DesignModel, t: PressureTargets, decoded: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
     gains, preds = decoded
-    reached = verify_pressure(model, gains, preds, discrete=False)
+    reached = verify_pressure(model, gains, preds)
     tg = _pressure_targets(t)
     viol = sum(_violation(reached[f"pressure{i}"], tg) for i in (1, 2))
     viol += _violation({"stable": True, "phase_margin_deg": math.inf}, _Targets(0.0, None, None, t.max_peak_db),
@@ -1067,50 +1058,35 @@ def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
 
     cands, history = _multistart(nlp, starts, evaluate, "bandwidth_90_hz", progress)
     feasible = sorted((c for c in cands if c.violation == 0.0 and math.isfinite(c.score)), key=lambda c: -c.score)
-    best = None
-    for c in feasible:  # the sampled-loop cross-check: a continuous design that fails at T_s is discarded
-        disc = [_discrete_check(model, i, c.decoded[0][i], c.decoded[1][i]) for i in (0, 1)]
-        for i in (0, 1):
-            c.reached[f"pressure{i + 1}"]["discrete"] = disc[i]
-        if all(d.get("stable", True) for d in disc):
-            best = c
-            break
-    n_feasible = sum(1 for c in feasible if all(c.reached[f"pressure{i}"].get("discrete", {}).get("stable", True)
-                                                 for i in (1, 2)))
-    if best is not None:
+    n_feasible = len(feasible)
+    if feasible:
+        best = feasible[0]
         status, unmet = "ok", []
     else:
-        # designs that already failed the sampled-loop check do not compete as the compromise
-        passed = [c for c in cands if all(c is not f for f in feasible)]
-        best = _best_compromise(_PressureNLP(model, t, elastic=True), starts, evaluate, passed, "pressure")
-        for i in (0, 1):
-            best.reached[f"pressure{i + 1}"]["discrete"] = _discrete_check(model, i, best.decoded[0][i], best.decoded[1][i])
+        best = _best_compromise(_PressureNLP(model, t, elastic=True), starts, evaluate, cands, "pressure")
         status = "infeasible"
-        tg = _pressure_targets(t)
-        unmet = [f"pressure{i}: {s}" for i in (1, 2) for s in _shortfalls(best.reached[f"pressure{i}"], tg)]
-        unmet += [f"f/f_ref: {s}" for s in _shortfalls({"stable": True, "phase_margin_deg": math.inf},
-                                                        _Targets(0.0, None, None, t.max_peak_db), best.reached["peak_db"])]
-        unmet += [f"pressure{i}: sampled loop at Ts unstable" for i in (1, 2)
-                  if not best.reached[f"pressure{i}"]["discrete"].get("stable", True)]
+        unmet = _pressure_unmet(best.reached, t)
         if not unmet and best.violation == 0.0:
             # the elastic re-solve found what no plain start did: a design that meets every target,
-            # verified like the others (exact-delay margins and stability, the sampled loop)
+            # verified like the others on the sampled loop
             status, n_feasible = "ok", 1
+    gains, preds = best.decoded
+    best.reached.update(verify_pressure(model, gains, preds, cross_check=True))
     best.reached["at_bounds"] = best.at_bounds
     best.reached["active_constraints"] = best.active
     best.reached["exchange_rounds"] = best.rounds
     res = StageResult("pressure", status, _pressure_targets_dict(t), best.reached, unmet, len(starts), n_feasible,
                       best.status, time.perf_counter() - t0, history, _limit_notes(best))
-    for i in (1, 2):  # the sampled loop is the truth at high frequency: say where it is short of a target
-        d = best.reached[f"pressure{i}"].get("discrete", {})
-        if d.get("checked"):
-            short = _shortfalls({"stable": d["stable"], "phase_margin_deg": d["phase_margin_deg"],
-                                 "gain_margin_db": d["gain_margin_db"]}, _Targets(t.phase_margin_deg, t.gain_margin_db, None))
-            if short:
-                res.notes.append(f"sampled loop at Ts (chamber {i}): " + "; ".join(short)
-                                 + " (the continuous model's T_s/2 delay is optimistic near Nyquist)")
-    gains, preds = best.decoded
     return res, gains, preds
+
+
+def _pressure_unmet(reached: dict[str, Any], t: PressureTargets) -> list[str]:
+    """The pressure targets ``reached`` misses, in words (empty when every one is met)."""
+    tg = _pressure_targets(t)
+    unmet = [f"pressure{i}: {s}" for i in (1, 2) for s in _shortfalls(reached[f"pressure{i}"], tg)]
+    unmet += [f"f/f_ref: {s}" for s in _shortfalls({"stable": True, "phase_margin_deg": math.inf},
+                                                    _Targets(0.0, None, None, t.max_peak_db), reached["peak_db"])]
+    return unmet
 
 
 _VAR_WORDS = {"ph": "lead phase", "lkp": "k_p", "lwi": "PI zero", "llead": "lead centre", "K": "predictor K",
@@ -1149,9 +1125,9 @@ class PositionStart:
     lead_deg: float
 
 
-def _position_phase_frequency(Gx: an.DelayTF, lim: tuple[float, float], phase_deg: float) -> float:
+def _position_phase_frequency(Gx: Any, lim: tuple[float, float], phase_deg: float) -> float:
     """First frequency where the unwrapped phase of G_x drops below ``phase_deg``."""
-    w = np.geomspace(1.0, lim[1], 3000)
+    w = np.geomspace(1.0, NYQUIST_FRACTION * lim[1], 3000)
     ph = an.frequency_response(Gx, w).phase_deg
     ph = ph - 360.0 * round((ph[0] + 180.0) / 360.0)  # G_x starts near −180° (double integrator)
     idx = np.nonzero(ph < phase_deg)[0]
@@ -1163,7 +1139,7 @@ def position_starts(model: DesignModel, t: PositionTargets, gains: Sequence[Loop
     """``n`` deterministic starting points; the centre crossover is where ∠G_x = −180° − φ_lead + PM + PI lag."""
     lead0 = 0.6 * t.lead_max_deg if t.lead else 0.0
     pi_lag = math.degrees(math.atan(1.0 / t.integral_ratio))
-    Gx = model.position_plant(model.pressure_loops(gains, preds))
+    Gx = _ff(sampled_loops(model, gains, preds).position_plant, model, "G_x")
     wc0 = _position_phase_frequency(Gx, _limits(model), -180.0 - lead0 + t.phase_margin_deg + pi_lag)
     out = []
     for i in range(n):
@@ -1188,14 +1164,14 @@ class _PositionNLP(_Problem):
         self.model, self.t, self.gains, self.preds = model, t, tuple(gains), tuple(preds)
         tg = _position_targets(t)
         ts = model.ts_s
-        w_hi = math.pi / ts
-        self.w_default = w_hi
+        w_top = NYQUIST_FRACTION * math.pi / ts
+        self.w_default = w_top
         band = _mode_band(model)
-        grid = np.unique(np.concatenate([_design_grid(0.5, w_hi), band]))
+        grid = np.unique(np.concatenate([_design_grid(0.5, w_top), band]))
         # the inner loops are fixed numbers: G_x at the fixed frequencies is computed once, exactly
-        Gx_num = model.position_plant(model.pressure_loops(gains, preds)).frequency_response(grid)
+        Gx_num = sampled_loops(model, gains, preds).position_plant(np.exp(1j * grid * ts))
         v, c = self.v, self.c
-        lnw = (math.log(0.2), math.log(w_hi))
+        lnw = (math.log(0.2), math.log(w_top))
         s_pm = self.slack("s_pm", max(t.phase_margin_deg - 1.0, 0.0) / 10.0)
         s_gm = self.slack("s_gm", t.gain_margin_db / 3.0) if t.gain_margin_db is not None else 0.0
         s_ms = self.slack("s_ms", 10.0) if t.max_sensitivity_db is not None else 0.0
@@ -1221,16 +1197,16 @@ class _PositionNLP(_Problem):
         lwb = v.add("lwb", *lnw) if t.objective == "bandwidth" else None
 
         def fn(w: Any, Gx: CX | None = None) -> dict[str, CX]:
-            C = controller_cx(w, kp, ki, lead, notches)
-            return position_loop_cx(C, Gx if Gx is not None else position_plant_cx(model, self.gains, self.preds, w))
+            C = controller_dcx(w, ts, kp, ki, lead, notches)
+            return position_loop_cx(C, Gx if Gx is not None else position_plant_dcx(model, self.gains, self.preds, w))
 
         wc = ca.exp(lwc)
         Lc = fn(wc)["L"]
         c.eq(Lc.abs2() - 1.0, "crossover")
         c.ge(Lc.re + ca.cos(pm), "phase_margin")
         c.ge(lwi - lwc + math.log(t.integral_ratio), "integral")
-        for cj in ABOVE_GRID:
-            c.le(_scaled(fn(wc * float(cj))["L"].abs2() - 1.0, CX(0.0)), "single_crossover")
+        for wj in _above(lwc, w_top):
+            c.le(_scaled(fn(wj)["L"].abs2() - 1.0, CX(0.0)), "single_crossover")
         pk = 10.0 ** (t.max_peak_db / 10.0) if t.max_peak_db is not None else None
         if pk is not None and elastic:
             pk = ca.exp((t.max_peak_db + 3.0 * s_pk) * (math.log(10.0) / 10.0))
@@ -1284,14 +1260,21 @@ class _PositionNLP(_Problem):
         lead_ph = st.lead_deg if t.lead else 0.0
         notches = ((model.mech.mode_hz, 6.0, 0.3),) if t.notch else ()
         g1 = LoopGains(1.0, wi, lead_f, lead_ph, notches)
-        loops = model.pressure_loops(self.gains, self.preds)
-        L1 = complex(model.position_loop_gain(g1, loops).frequency_response(np.array([st.wc]))[0])
+        sl = sampled_loops(model, self.gains, self.preds)
+        z1 = np.exp(1j * np.array([st.wc]) * model.ts_s)
+        L1 = complex((g1.block().discrete(model.ts_s)(z1) * sl.position_plant(z1))[0])
         kp = 1.0 / max(abs(L1), 1e-300)
         g = LoopGains(kp, kp * wi, lead_f, lead_ph, notches)
         val = {"lkp": math.log(kp), "lwi": math.log(wi), "lwc": math.log(st.wc)}
         if t.objective == "bandwidth":
+            Cd = g.block().discrete(model.ts_s)
+
+            def T(z: np.ndarray) -> np.ndarray:
+                L = Cd(z) * sl.position_plant(z)
+                return L / (1.0 + L)
+
             try:
-                wb = an.bandwidth(model.position_closed_loop(g, loops), omega_limits=_limits(model))
+                wb = an.bandwidth(_ff(T, model, "x/x_ref"), omega_limits=_limits(model))
             except ValueError:
                 wb = math.nan
             val["lwb"] = math.log(wb if math.isfinite(wb) else 1.3 * st.wc)
@@ -1472,14 +1455,16 @@ def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callab
                         spec, model, pres, xres, wall)
     achieved = {
         "status": result.status,
-        "tuner": "pneuid.tuning: CasADi/IPOPT on the exact-delay design model, verified by pneuid.analysis",
+        "tuner": "pneuid.tuning: CasADi/IPOPT on the sampled design model (the implemented 1 kHz loop), verified on it",
         "preset": spec.preset,
         "design_model": {
             "delay_s": [m.delay_s for m in model.pressure], "valve_lag_s": [m.valve_lag_s for m in model.pressure],
             "sensor_lag_s": model.sensor_lag_s, "mass_kg": model.mech.mass_kg,
             "viscous_N_s_m": model.mech.viscous_N_s_m, "mode_enabled": model.mech.mode_enabled,
             "mode_hz": model.mech.mode_hz,
-            "note": "delay = valve transport delay + Ts/2 (ZOH); P_i = exp(-delay s) / (s (1 + lag s)(1 + sensor s))",
+            "note": ("margins and bandwidths are those of the implemented sampled loop at ts_s: discrete controller "
+                     "and predictor, ZOH plant exp(-D s) / (s (1 + lag s)(1 + sensor s)) with D = delay_s - ts_s/2 "
+                     "in whole and fractional samples"),
         },
         "pressure": pres.as_dict(),
         "position": xres.as_dict(),
