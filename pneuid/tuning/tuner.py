@@ -62,8 +62,11 @@ Tolerances of the verification: phase margins 0.5°, gain margins, sensitivity a
 
 from __future__ import annotations
 
+import concurrent.futures
 import copy
 import math
+import multiprocessing
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -100,20 +103,21 @@ PM_TOL_DEG = 0.5
 DB_TOL = 0.2
 """A verified gain margin / sensitivity peak may miss its target by this much [dB] (grid between samples)."""
 IPOPT_OPTIONS = {
+    "expand": True,  # the NLP is built in MX from mapped SX functions (fast to build), then expanded to SX (fast to evaluate)
     "ipopt.print_level": 0,
     "print_time": False,
     "ipopt.sb": "yes",
     "ipopt.max_iter": 250,
     "ipopt.max_cpu_time": 20.0,
-    "ipopt.tol": 1e-9,
+    "ipopt.tol": 1e-7,
     "ipopt.acceptable_tol": 1e-6,
     "ipopt.constr_viol_tol": 1e-8,
     "ipopt.mu_strategy": "adaptive",
 }
-GRID_PER_DECADE = 60
-BW_GRID = np.concatenate([np.geomspace(0.02, 0.5, 24, endpoint=False), np.linspace(0.5, 0.99, 25)])
+GRID_PER_DECADE = 40
+BW_GRID = np.concatenate([np.geomspace(0.02, 0.5, 12, endpoint=False), np.linspace(0.5, 0.99, 13)])
 """Relative frequencies c_j below a bandwidth variable where the bandwidth condition must not yet hold."""
-ABOVE_POINTS = np.linspace(0.0, 1.0, 40)
+ABOVE_POINTS = np.linspace(0.0, 1.0, 24)
 """Positions u_j of the frequencies between 1.15·ω_c and the top of the grid (log-spaced) where
 |L| < 1 must hold (a single crossover); they move with the crossover variable ω_c."""
 NYQUIST_FRACTION = 0.995
@@ -129,6 +133,12 @@ N_EXCHANGE = 3
 """Parametric frequencies per loop where the verification's worst points are added (exchange method)."""
 MAX_EXCHANGE = 2
 """Re-solves per start with new exchange points."""
+EXCHANGE_STARTS = 3
+"""Starts whose exchange rounds go on after the first solve (the best distinct first-round optima)."""
+PROMISING_VIOLATION = 5.0
+"""A first-round result with a larger normalised shortfall (see ``_violation``) is not worth exchange rounds."""
+SAME_OPTIMUM_REL = 0.003
+"""Two first-round scores closer than this (relative) are taken as the same local optimum."""
 EXCHANGE_DB = 0.05
 """A margin short of its target by more than this [dB] adds its frequency as an exchange point."""
 
@@ -164,12 +174,12 @@ class _Vars:
 
     def __init__(self) -> None:
         self.names: list[str] = []
-        self.syms: list[ca.SX] = []
+        self.syms: list[ca.MX] = []
         self.lb: list[float] = []
         self.ub: list[float] = []
 
-    def add(self, name: str, lb: float, ub: float) -> ca.SX:
-        s = ca.SX.sym(name)
+    def add(self, name: str, lb: float, ub: float) -> ca.MX:
+        s = ca.MX.sym(name)
         self.names.append(name)
         self.syms.append(s)
         self.lb.append(float(lb))
@@ -177,7 +187,7 @@ class _Vars:
         return s
 
     @property
-    def x(self) -> ca.SX:
+    def x(self) -> ca.MX:
         return ca.vertcat(*self.syms)
 
     def index(self, name: str) -> int:
@@ -201,23 +211,21 @@ class _Cons:
         self.ub: list[float] = []
         self.family: list[str] = []
 
-    def eq(self, e: Any, fam: str) -> None:
+    def _add(self, e: Any, lo: float, hi: float, fam: str) -> None:
+        n = int(e.numel()) if hasattr(e, "numel") else 1
         self.g.append(e)
-        self.lb.append(0.0)
-        self.ub.append(0.0)
-        self.family.append(fam)
+        self.lb += [lo] * n
+        self.ub += [hi] * n
+        self.family += [fam] * n
+
+    def eq(self, e: Any, fam: str) -> None:
+        self._add(e, 0.0, 0.0, fam)
 
     def ge(self, e: Any, fam: str, lo: float = 0.0) -> None:
-        self.g.append(e)
-        self.lb.append(lo)
-        self.ub.append(math.inf)
-        self.family.append(fam)
+        self._add(e, lo, math.inf, fam)
 
     def le(self, e: Any, fam: str, hi: float = 0.0) -> None:
-        self.g.append(e)
-        self.lb.append(-math.inf)
-        self.ub.append(hi)
-        self.family.append(fam)
+        self._add(e, -math.inf, hi, fam)
 
 
 def _gm_disc(gm_db: Any) -> tuple[Any, Any]:
@@ -236,14 +244,14 @@ def _scaled(expr: Any, L: CX) -> Any:
     return expr / (1.0 + L.abs2())
 
 
-def _above(lwc: Any, w_top: float) -> list[Any]:
-    """Frequencies log-spaced from 1.15·ω_c to ``w_top`` (ω_c = e^{lwc} symbolic): the single-crossover points.
+def _above(lwc: Any, w_top: float) -> Any:
+    """Row of frequencies log-spaced from 1.15·ω_c to ``w_top`` (ω_c = e^{lwc} symbolic): the single-crossover points.
 
     On the unit circle the response above the Nyquist frequency folds back, so fixed multiples of
     ω_c would land below it; these points stay between the crossover and ``w_top``.
     """
     lo = lwc + math.log(1.15)
-    return [ca.exp(lo + float(u) * (math.log(w_top) - lo)) for u in ABOVE_POINTS]
+    return ca.exp(lo + ca.DM(ABOVE_POINTS).T * (math.log(w_top) - lo))
 
 
 def _design_grid(lo: float, hi: float) -> np.ndarray:
@@ -642,7 +650,7 @@ class _Problem:
         self.elastic = elastic
         self.v = _Vars()
         self.c = _Cons()
-        self.p_syms: list[ca.SX] = []
+        self.p_syms: list[ca.MX] = []
         self.p_groups: dict[str, list[int]] = {}
         self.slacks: list[Any] = []
 
@@ -654,9 +662,9 @@ class _Problem:
         self.slacks.append(s)
         return s
 
-    def params(self, group: str, n: int) -> list[ca.SX]:
+    def params(self, group: str, n: int) -> list[ca.MX]:
         """``n`` parametric frequencies [rad/s] (exchange points) of ``group``."""
-        syms = [ca.SX.sym(f"{group}_w{k}") for k in range(n)]
+        syms = [ca.MX.sym(f"{group}_w{k}") for k in range(n)]
         self.p_groups[group] = list(range(len(self.p_syms), len(self.p_syms) + n))
         self.p_syms += syms
         return syms
@@ -808,6 +816,49 @@ def _pressure_targets(t: PressureTargets) -> _Targets:
     return _Targets(t.phase_margin_deg, t.gain_margin_db, t.max_sensitivity_db, t.max_peak_db)
 
 
+def _pressure_function(G: Any, ts: float, t: PressureTargets) -> ca.Function:
+    """(q, ω) ↦ (Re L, Im L, Re T, Im T) of one sampled pressure loop, q = [k_p, k_i, (lead f, φ), (notch f, depth, ζ), (K, ε)].
+
+    Built once in SX from the sampled design model; the NLP evaluates it at many frequencies through
+    :func:`_mapped`, so its derivatives are generated once, not once per frequency.
+    """
+    nq = 2 + (2 if t.lead else 0) + (3 if t.notch else 0) + (2 if t.predictor == "msp" else 0)
+    q = ca.SX.sym("q", nq)
+    w = ca.SX.sym("w")
+    k = 2
+    lead = None
+    if t.lead:
+        lead = (q[k], q[k + 1])
+        k += 2
+    notches = []
+    if t.notch:
+        notches = [(q[k], q[k + 1], q[k + 2])]
+        k += 3
+    K: Any = 1.0
+    eps: Any = 0.0
+    if t.predictor == "msp":
+        K, eps = q[k], q[k + 1]
+    C = controller_dcx(w, ts, q[0], q[1], lead, notches)
+    r = pressure_loop_dcx(G, C, predictor_dcx(t.predictor, w, ts, K, eps, t.tau_n_s), w)
+    return ca.Function("pressure_loop", [q, w], [r["L"].re, r["L"].im, r["T"].re, r["T"].im])
+
+
+def _mapped(f: ca.Function, q: Any) -> Callable[[Any], dict[str, CX]]:
+    """ω (a number, an array, or a CasADi row/scalar) ↦ {"L": CX, "T": CX} of column vectors, by ``f.map``."""
+
+    def fn(w: Any) -> dict[str, CX]:
+        if isinstance(w, (list, tuple)):
+            w = ca.horzcat(*w)
+        elif isinstance(w, np.ndarray):
+            w = ca.DM(w.reshape(1, -1))
+        n = int(w.numel()) if hasattr(w, "numel") else 1
+        w = ca.reshape(w, 1, n)
+        out = f.map(n)(ca.repmat(q, 1, n), w)
+        return {"L": CX(out[0].T, out[1].T), "T": CX(out[2].T, out[3].T)}
+
+    return fn
+
+
 class _PressureNLP(_Problem):
     """The pressure NLP (both chambers jointly, one ω_90 for f̂/f_ref)."""
 
@@ -829,67 +880,54 @@ class _PressureNLP(_Problem):
         pm = math.radians(t.phase_margin_deg) - math.radians(10.0) * s_pm
         self.loop_fns: list[Callable[[Any], dict[str, CX]]] = []
         for i in (0, 1):
-            kp = ca.exp(v.add(f"lkp{i}", math.log(0.5), math.log(5e3)))
+            lkp = v.add(f"lkp{i}", math.log(0.5), math.log(5e3))
             lwi = v.add(f"lwi{i}", math.log(0.05), math.log(1e3))
-            ki = kp * ca.exp(lwi)
-            lead = None
+            kp = ca.exp(lkp)
+            q = [kp, kp * ca.exp(lwi)]
             if t.lead:
                 lf = v.add(f"llead{i}", math.log(0.5), math.log(0.45 / ts))
-                lead = (ca.exp(lf), v.add(f"ph{i}", 0.0, math.radians(t.lead_max_deg)))
-                c.le(_lead_pole_log(lf, lead[1]) - math.log(LEAD_POLE_MAX * 0.5 / ts), f"lead_pole{i + 1}")
-            notches: list[tuple[Any, Any, Any]] = []
+                ph = v.add(f"ph{i}", 0.0, math.radians(t.lead_max_deg))
+                q += [ca.exp(lf), ph]
+                c.le(_lead_pole_log(lf, ph) - math.log(LEAD_POLE_MAX * 0.5 / ts), f"lead_pole{i + 1}")
             if t.notch:
                 lnf = v.add(f"lnotch{i}", math.log(1.0), math.log(0.45 / ts))
-                notches = [(ca.exp(lnf), 20.0 * v.add(f"depth{i}", 0.0, 2.0), v.add(f"zeta{i}", 0.05, 1.0))]
-            K: Any = 1.0
-            eps: Any = 0.0
+                q += [ca.exp(lnf), 20.0 * v.add(f"depth{i}", 0.0, 2.0), v.add(f"zeta{i}", 0.05, 1.0)]
             if t.predictor == "msp":
-                K = v.add(f"K{i}", *t.K_bounds) if t.K_free else t.K[i]  # type: ignore[index]
-                eps = ca.exp(v.add(f"leps{i}", *(math.log(b) for b in t.eps_bounds_rad_s))) if t.eps_free \
-                    else t.eps_rad_s
+                q.append(v.add(f"K{i}", *t.K_bounds) if t.K_free else ca.MX(t.K[i]))  # type: ignore[index]
+                q.append(ca.exp(v.add(f"leps{i}", *(math.log(b) for b in t.eps_bounds_rad_s))) if t.eps_free
+                         else ca.MX(t.eps_rad_s))
             lwc = v.add(f"lwc{i}", *lnw)
-            G = pressure_plant(model.pressure[i], ts)
-
-            def fn(w: Any, kp: Any = kp, ki: Any = ki, lead: Any = lead, notches: Any = notches, K: Any = K,
-                   eps: Any = eps, G: Any = G) -> dict[str, CX]:
-                C = controller_dcx(w, ts, kp, ki, lead, notches)
-                return pressure_loop_dcx(G, C, predictor_dcx(t.predictor, w, ts, K, eps, t.tau_n_s), w)
-
+            fn = _mapped(_pressure_function(pressure_plant(model.pressure[i], ts), ts, t), ca.vertcat(*q))
             self.loop_fns.append(fn)
-            wc = ca.exp(lwc)
-            Lc = fn(wc)["L"]
+            Lc = fn(ca.exp(lwc))["L"]
             c.eq(Lc.abs2() - 1.0, f"crossover{i + 1}")
             c.ge(Lc.re + ca.cos(pm), f"phase_margin{i + 1}")
             c.ge(lwi - lwc + math.log(t.integral_ratio), f"integral{i + 1}")
-            for wj in _above(lwc, w_top):
-                c.le(fn(wj)["L"].abs2() - 1.0, f"single_crossover{i + 1}")
-            for wk in grid:
-                self.nyquist(fn(float(wk))["L"], tg, str(i + 1), s_gm, s_ms)
-            for wp in self.params(f"p{i + 1}", N_EXCHANGE):
-                self.nyquist(fn(wp)["L"], tg, str(i + 1), s_gm, s_ms, aspect=1.0)
+            c.le(fn(_above(lwc, w_top))["L"].abs2() - 1.0, f"single_crossover{i + 1}")
+            self.nyquist(fn(grid)["L"], tg, str(i + 1), s_gm, s_ms)
+            self.nyquist(fn(ca.horzcat(*self.params(f"p{i + 1}", N_EXCHANGE)))["L"], tg, str(i + 1), s_gm, s_ms,
+                         aspect=1.0)
         lw90 = v.add("lw90", *lnw)
         w90 = ca.exp(lw90)
 
-        def F(w: Any) -> CX:
-            return force_response_cx(self.loop_fns[0](w)["T"], self.loop_fns[1](w)["T"])
+        def F(w: Any) -> tuple[CX, CX, CX]:
+            T1, T2 = self.loop_fns[0](w)["T"], self.loop_fns[1](w)["T"]
+            return force_response_cx(T1, T2), T1, T2
 
-        F90 = F(w90)
+        F90 = F(w90)[0]
         c.eq(F90.re, "bandwidth_90")
         c.le(F90.im, "bandwidth_90_sign", -1e-3)
-        for cj in BW_GRID:
-            wj = w90 * float(cj)
-            T1, T2 = self.loop_fns[0](wj)["T"], self.loop_fns[1](wj)["T"]
-            Fj = force_response_cx(T1, T2)
-            c.ge(Fj.re, "bandwidth_90_first")
-            c.ge(Fj.abs2() - 0.5, "bandwidth_90_passband")
-            for k, Tk in ((1, T1), (2, T2)):
-                c.ge(Tk.re, f"bandwidth_90_first_chamber{k}")
-                c.ge(Tk.abs2() - 0.5, f"bandwidth_90_passband_chamber{k}")
+        Fj, T1, T2 = F(w90 * ca.DM(BW_GRID).T)
+        c.ge(Fj.re, "bandwidth_90_first")
+        c.ge(Fj.abs2() - 0.5, "bandwidth_90_passband")
+        for k, Tk in ((1, T1), (2, T2)):
+            c.ge(Tk.re, f"bandwidth_90_first_chamber{k}")
+            c.ge(Tk.abs2() - 0.5, f"bandwidth_90_passband_chamber{k}")
         if t.max_peak_db is not None:
             pk_db = t.max_peak_db + 3.0 * s_pk
             peak2 = ca.exp(pk_db * (math.log(10.0) / 10.0)) if elastic else 10.0 ** (t.max_peak_db / 10.0)
-            for w in list(grid) + self.params("F", N_EXCHANGE):
-                c.le(F(float(w) if not isinstance(w, ca.SX) else w).abs2() - peak2, "peak")
+            c.le(F(grid)[0].abs2() - peak2, "peak")
+            c.le(F(ca.horzcat(*self.params("F", N_EXCHANGE)))[0].abs2() - peak2, "peak")
         self.build(-lw90)
 
     def decode(self, x: np.ndarray) -> tuple[tuple[LoopGains, LoopGains], tuple[PredictorSpec, PredictorSpec]]:
@@ -978,14 +1016,29 @@ def _pressure_eval(model: DesignModel, t: PressureTargets, decoded: Any) -> tupl
     return reached, viol, score if math.isfinite(score) else -math.inf, off
 
 
-def _run_start(problem: _Problem, x0: np.ndarray, evaluate: Callable[[Any], tuple[dict[str, Any], float, float, dict[str, list[float]]]]) -> _Candidate | None:
-    """Solve from x0, verify, and re-solve with the verification's offending frequencies added (exchange)."""
-    p = problem.p_default(problem.w_default)  # type: ignore[attr-defined]
-    cursor: dict[str, int] = {}
-    best: _Candidate | None = None
-    x_start = x0
-    for rnd in range(MAX_EXCHANGE + 1):
-        x, status = problem.solve(x_start, p)
+@dataclass
+class _Track:
+    """The state of one start between exchange rounds."""
+
+    best: _Candidate | None
+    x: np.ndarray | None
+    p: np.ndarray
+    cursor: dict[str, int]
+    rounds: int = 0
+    open: bool = True
+    """The last round found offending frequencies not yet in the NLP (another round may help)."""
+
+
+def _run_start(problem: _Problem, x0: np.ndarray | None, evaluate: Callable[[Any], tuple[dict[str, Any], float, float, dict[str, list[float]]]],
+               rounds: int = MAX_EXCHANGE + 1, track: _Track | None = None) -> _Track:
+    """Solve from x0 (or go on with ``track``), verify, and re-solve with the verification's offending frequencies added (exchange)."""
+    if track is None:
+        track = _Track(None, x0, problem.p_default(problem.w_default), {})  # type: ignore[attr-defined]
+    for _ in range(rounds):
+        if not track.open or track.x is None:
+            break
+        x, status = problem.solve(track.x, track.p)
+        track.open = False
         if x is None:
             break
         try:
@@ -993,49 +1046,117 @@ def _run_start(problem: _Problem, x0: np.ndarray, evaluate: Callable[[Any], tupl
             reached, viol, score, off = evaluate(decoded)
         except (ValueError, ZeroDivisionError, OverflowError, SolverError):
             break
-        cand = _Candidate(decoded, reached, status, score, viol, problem.at_bounds(x), rnd, problem.active())
+        cand = _Candidate(decoded, reached, status, score, viol, problem.at_bounds(x), track.rounds, problem.active())
+        track.rounds += 1
+        best = track.best
         # a later round saw more exchange points: among results within tolerance it is the better verified
         if best is None or cand.violation == 0.0 or cand.violation < best.violation:
             if not (best is not None and best.violation == 0.0 and cand.violation > 0.0):
-                best = cand
+                track.best = cand
         changed = False
         for group, ws in off.items():
             if ws and group in problem.p_groups:
-                changed |= _update_params(p, problem.p_groups[group], ws, cursor, group)
-        if not changed:
+                changed |= _update_params(track.p, problem.p_groups[group], ws, cursor=track.cursor, group=group)
+        track.x, track.open = x, changed
+    return track
+
+
+_FORK_TASK: Callable[[int], Any] | None = None
+
+
+def _fork_call(i: int) -> Any:
+    return _FORK_TASK(i)  # type: ignore[misc]
+
+
+def _jobs(n: int) -> int:
+    """Worker processes for ``n`` independent solves: ``PNEUID_JOBS`` if set, else the usable cores."""
+    env = os.environ.get("PNEUID_JOBS", "").strip()
+    try:
+        want = int(env) if env else len(os.sched_getaffinity(0))
+    except (ValueError, AttributeError):
+        want = os.cpu_count() or 1
+    return max(1, min(want, n))
+
+
+def _map_starts(task: Callable[[int], Any], n: int, progress: Callable[[int, int], None] | None) -> list[Any]:
+    """[task(0), ..., task(n−1)], on forked worker processes when more than one core is usable.
+
+    The starts are independent and deterministic, so the result does not depend on the number of
+    workers; the NLP solver and the verification are inherited by ``fork`` (never pickled).
+    """
+    global _FORK_TASK
+    jobs = _jobs(n)
+    out: list[Any] = [None] * n
+    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        for i in range(n):
+            out[i] = task(i)
+            if progress:
+                progress(i + 1, n)
+        return out
+    _FORK_TASK = task
+    try:
+        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork")) as pool:
+            futures = {pool.submit(_fork_call, i): i for i in range(n)}
+            for done, fut in enumerate(concurrent.futures.as_completed(futures), 1):
+                out[futures[fut]] = fut.result()
+                if progress:
+                    progress(done, n)
+    finally:
+        _FORK_TASK = None
+    return out
+
+
+def _promising(tracks: Sequence[_Track], n: int) -> list[int]:
+    """Indices of the (at most) ``n`` open tracks with the best first-round scores, one per distinct local optimum."""
+    order = sorted((k for k, t in enumerate(tracks) if t.open and t.best is not None and math.isfinite(t.best.score)
+                    and t.best.violation < PROMISING_VIOLATION), key=lambda k: -tracks[k].best.score)  # type: ignore[union-attr]
+    out: list[int] = []
+    for k in order:
+        sc = tracks[k].best.score  # type: ignore[union-attr]
+        if all(abs(sc - tracks[j].best.score) > SAME_OPTIMUM_REL * abs(sc) for j in out):  # type: ignore[union-attr]
+            out.append(k)
+        if len(out) == n:
             break
-        x_start = x
-    return best
+    return out
 
 
 def _multistart(nlp: Any, starts: Sequence[Any], evaluate: Any, key: str,
                 progress: Callable[[int, int], None] | None) -> tuple[list[_Candidate], list[dict[str, Any]]]:
-    """Solve and verify from every start: the candidates that came back and one history entry per start."""
-    cands: list[_Candidate] = []
-    history: list[dict[str, Any]] = []
-    for k, st in enumerate(starts):
+    """Solve and verify from every start: the candidates that came back and one history entry per start.
+
+    Every start is solved once; the exchange rounds (re-solves with the verification's offending
+    frequencies) go on only for the :data:`EXCHANGE_STARTS` best distinct first-round optima that
+    still miss a target: the others are either verified already or behind them.
+    """
+
+    def first(k: int) -> _Track:
         try:
-            x0 = nlp.encode(st)
+            x0 = nlp.encode(starts[k])
         except (ValueError, ZeroDivisionError, OverflowError):
             x0 = None
-        cand = _run_start(nlp, x0, evaluate) if x0 is not None else None
-        history.append(_history_entry(k, cand, key))
-        if cand is not None:
-            cands.append(cand)
-        if progress:
-            progress(k + 1, len(starts))
-    return cands, history
+        return _run_start(nlp, x0, evaluate, rounds=1)
+
+    tracks = _map_starts(first, len(starts), progress)
+    more = _promising(tracks, EXCHANGE_STARTS)
+    for k, t in zip(more, _map_starts(lambda j: _run_start(nlp, None, evaluate, MAX_EXCHANGE, tracks[more[j]]),
+                                       len(more), None)):
+        tracks[k] = t
+    results = [t.best for t in tracks]
+    history = [_history_entry(k, c, key) for k, c in enumerate(results)]
+    return [c for c in results if c is not None], history
 
 
 def _best_compromise(elastic: Any, starts: Sequence[Any], evaluate: Any, cands: list[_Candidate],
                      stage: str) -> _Candidate:
     """No start was feasible: re-solve half of them with elastic (slacked) targets, keep the least violation."""
-    for st in starts[: max(2, (len(starts) + 1) // 2)]:
-        x0 = elastic.encode(st)
+    chosen = list(starts[: max(2, (len(starts) + 1) // 2)])
+
+    def task(k: int) -> _Candidate | None:
+        x0 = elastic.encode(chosen[k])
         x0[[elastic.v.index(n) for n in elastic.v.names if n.startswith("s_")]] = 0.0
-        cand = _run_start(elastic, x0, evaluate)
-        if cand is not None:
-            cands.append(cand)
+        return _run_start(elastic, x0, evaluate).best
+
+    cands = cands + [c for c in _map_starts(task, len(chosen), None) if c is not None]
     if not cands:
         raise SolverError(f"{stage} NLP: no start could be solved ({len(starts)} tried)")
     return min(cands, key=lambda c: (c.violation, -c.score))
@@ -1155,6 +1276,28 @@ def _position_targets(t: PositionTargets) -> _Targets:
     return _Targets(t.phase_margin_deg, t.gain_margin_db, t.max_sensitivity_db, t.max_peak_db)
 
 
+def _controller_function(ts: float, lead: bool, notch: bool) -> ca.Function:
+    """(q, ω) ↦ (Re C_d, Im C_d, 0, 0) of PI · (lead) · (notch), q = [k_p, k_i, (lead f, φ), (notch f, depth, ζ)]."""
+    q = ca.SX.sym("q", 2 + (2 if lead else 0) + (3 if notch else 0))
+    w = ca.SX.sym("w")
+    k = 2
+    ld = None
+    if lead:
+        ld = (q[k], q[k + 1])
+        k += 2
+    nt = [(q[k], q[k + 1], q[k + 2])] if notch else []
+    C = controller_dcx(w, ts, q[0], q[1], ld, nt)
+    return ca.Function("controller", [q, w], [C.re, C.im, ca.SX(0.0), ca.SX(0.0)])
+
+
+def _position_plant_function(model: DesignModel, gains: Sequence[LoopGains], preds: Sequence[PredictorSpec]) -> ca.Function:
+    """(·, ω) ↦ (Re G_x, Im G_x, 0, 0) of the sampled position plant on fixed inner loops."""
+    q = ca.SX.sym("q", 0)
+    w = ca.SX.sym("w")
+    G = position_plant_dcx(model, gains, preds, w)
+    return ca.Function("position_plant", [q, w], [G.re, G.im, ca.SX(0.0), ca.SX(0.0)])
+
+
 class _PositionNLP(_Problem):
     """The position NLP on fixed inner loops."""
 
@@ -1178,51 +1321,49 @@ class _PositionNLP(_Problem):
         s_pk = self.slack("s_pk", 10.0) if t.max_peak_db is not None else 0.0
         pm = math.radians(t.phase_margin_deg) - math.radians(10.0) * s_pm
         lkp = v.add("lkp", math.log(1.0), math.log(1e8))
-        kp = ca.exp(lkp)
         lwi = v.add("lwi", math.log(0.01), math.log(1e3))
-        ki = kp * ca.exp(lwi)
-        lead = None
+        kp = ca.exp(lkp)
+        q = [kp, kp * ca.exp(lwi)]
         if t.lead:
             lf = v.add("llead", math.log(0.1), math.log(0.45 / ts))
-            lead = (ca.exp(lf), v.add("ph", 0.0, math.radians(t.lead_max_deg)))
-            c.le(_lead_pole_log(lf, lead[1]) - math.log(LEAD_POLE_MAX * 0.5 / ts), "lead_pole")
-        notches: list[tuple[Any, Any, Any]] = []
+            ph = v.add("ph", 0.0, math.radians(t.lead_max_deg))
+            q += [ca.exp(lf), ph]
+            c.le(_lead_pole_log(lf, ph) - math.log(LEAD_POLE_MAX * 0.5 / ts), "lead_pole")
         if t.notch:
             fm = model.mech.mode_hz
             lnf = v.add("lnotch", math.log(0.5 * fm), math.log(min(2.0 * fm, 0.45 / ts)))
-            notches = [(ca.exp(lnf), 20.0 * v.add("depth", 0.0, 2.0), v.add("zeta", 0.05, 1.0))]
+            q += [ca.exp(lnf), 20.0 * v.add("depth", 0.0, 2.0), v.add("zeta", 0.05, 1.0)]
         lwc = v.add("lwc", *lnw)
         # ω_b (the −3 dB bandwidth) is a variable only when it is the objective: as a by-stander its
         # "first −3 dB crossing" conditions would pin the design to whichever crossing it started at
         lwb = v.add("lwb", *lnw) if t.objective == "bandwidth" else None
+        Cfn = _mapped(_controller_function(ts, t.lead, t.notch), ca.vertcat(*q))
+        Gfn = _mapped(_position_plant_function(model, self.gains, self.preds), ca.MX(0, 1))
 
         def fn(w: Any, Gx: CX | None = None) -> dict[str, CX]:
-            C = controller_dcx(w, ts, kp, ki, lead, notches)
-            return position_loop_cx(C, Gx if Gx is not None else position_plant_dcx(model, self.gains, self.preds, w))
+            C = Cfn(w)["L"]
+            return position_loop_cx(C, Gx if Gx is not None else Gfn(w)["L"])
 
-        wc = ca.exp(lwc)
-        Lc = fn(wc)["L"]
+        Lc = fn(ca.exp(lwc))["L"]
         c.eq(Lc.abs2() - 1.0, "crossover")
         c.ge(Lc.re + ca.cos(pm), "phase_margin")
         c.ge(lwi - lwc + math.log(t.integral_ratio), "integral")
-        for wj in _above(lwc, w_top):
-            c.le(_scaled(fn(wj)["L"].abs2() - 1.0, CX(0.0)), "single_crossover")
+        c.le(_scaled(fn(_above(lwc, w_top))["L"].abs2() - 1.0, CX(0.0)), "single_crossover")
         pk = 10.0 ** (t.max_peak_db / 10.0) if t.max_peak_db is not None else None
         if pk is not None and elastic:
             pk = ca.exp((t.max_peak_db + 3.0 * s_pk) * (math.log(10.0) / 10.0))
-        band_set = set(band.tolist())
-        for wk, g in zip(grid, Gx_num):
-            L = fn(float(wk), CX(float(g.real), float(g.imag)))["L"]
-            self.nyquist(L, tg, "", s_gm, s_ms)
-            if pk is not None:
-                c.le(_scaled(L.abs2() - pk * (L + 1.0).abs2(), L), "peak")  # |x/x_ref|² ≤ pk
-            if float(wk) in band_set:  # gain-stabilise the structural mode: |L| < 1 across its band
-                c.le(_scaled(L.abs2() - 1.0, CX(0.0)), "mode_gain")
-        for wp in self.params("x", N_EXCHANGE):
-            L = fn(wp)["L"]
-            self.nyquist(L, tg, "", s_gm, s_ms, aspect=1.0)
-            if pk is not None:
-                c.le(_scaled(L.abs2() - pk * (L + 1.0).abs2(), L), "peak")
+        L = fn(grid, CX(ca.DM(Gx_num.real), ca.DM(Gx_num.imag)))["L"]
+        self.nyquist(L, tg, "", s_gm, s_ms)
+        if pk is not None:
+            c.le(_scaled(L.abs2() - pk * (L + 1.0).abs2(), L), "peak")  # |x/x_ref|² ≤ pk
+        in_band = np.isin(grid, band)
+        if in_band.any():  # gain-stabilise the structural mode: |L| < 1 across its band
+            Lb = fn(grid[in_band], CX(ca.DM(Gx_num[in_band].real), ca.DM(Gx_num[in_band].imag)))["L"]
+            c.le(_scaled(Lb.abs2() - 1.0, CX(0.0)), "mode_gain")
+        L = fn(ca.horzcat(*self.params("x", N_EXCHANGE)))["L"]
+        self.nyquist(L, tg, "", s_gm, s_ms, aspect=1.0)
+        if pk is not None:
+            c.le(_scaled(L.abs2() - pk * (L + 1.0).abs2(), L), "peak")
         if lwb is not None:
             wb = ca.exp(lwb)
 
@@ -1231,8 +1372,7 @@ class _PositionNLP(_Problem):
                 return _scaled(2.0 * L.abs2() - (L + 1.0).abs2(), L)  # ≥ 0 ⇔ |x/x_ref|² ≥ 1/2
 
             c.eq(bw_expr(wb), "bandwidth_3db")
-            for cj in BW_GRID:
-                c.ge(bw_expr(wb * float(cj)), "bandwidth_3db_first")
+            c.ge(bw_expr(wb * ca.DM(BW_GRID).T), "bandwidth_3db_first")
         if t.objective == "bandwidth":
             self.build(-lwb)
         elif t.objective == "integral":
