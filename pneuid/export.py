@@ -418,9 +418,10 @@ def generate_c(controller: CascadeController, plant: PlantConfig) -> dict[str, A
     step = controller.step_function(plant)
     nx = int(controller.n_state(ts))
     n_ext, n_log = controller.n_ext, len(controller.log_names)
-    # The same graph, renamed (a target links it with other code) and without the empty theta.
+    # The same graph, renamed (a target links it with other code), with theta's values built in
+    # so that the exported step is self-contained.
     xc, y, ext = ca.SX.sym("xc", nx), ca.SX.sym("y", 3), ca.SX.sym("ext", n_ext)
-    xn, u, log = step(xc, y, ext, ca.SX(0, 1))
+    xn, u, log = step(xc, y, ext, ca.DM(controller.parameters(plant)))
     fun = ca.Function(C_FUNCTION, [xc, y, ext], [xn, u, log], ["xc", "y", "ext"], ["xc_next", "u", "log"])
     work = {"sz_arg": int(fun.sz_arg()), "sz_res": int(fun.sz_res()), "sz_iw": int(fun.sz_iw()),
             "sz_w": int(fun.sz_w())}

@@ -111,10 +111,11 @@ def _python_replay(spec: CascadeSpec, y: np.ndarray, ext: np.ndarray, source: Pa
     """The Python controller, one step_function call per sample; u clipped to 0–10 V as the simulator does."""
     ctrl = controller_for(spec, CFG, source)
     step = ctrl.step_function(CFG)
+    theta = ctrl.parameters(CFG)
     x = np.asarray(ctrl.initial_state(CFG, y[0]), dtype=float)
     us, logs = [], []
     for yk, ek in zip(y, ext):
-        xn, u, lg = step(x, yk, ek, np.zeros(0))
+        xn, u, lg = step(x, yk, ek, theta)
         x = np.asarray(xn, dtype=float).ravel()
         us.append(np.clip(np.asarray(u, dtype=float).ravel(), 0.0, 10.0))
         logs.append(np.asarray(lg, dtype=float).ravel())

@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from pneuid.config import R_AIR, PlantConfig
-from pneuid.control.blocks import PI, Block, Lead, Notch, Series
+from pneuid.control.blocks import PI, Block, DiscreteSS, Lead, Notch, Series
 from pneuid.control.inverse import PlantValveInverse, ValveInverse, as_valve_inverse
 from pneuid.control.predictors import DelayCompensator, ModifiedSmithPredictor, NoPredictor, SmithPredictor
 from pneuid.errors import InputError
@@ -298,14 +298,128 @@ def load_controller(path: str | Path) -> CascadeSpec:
 
 
 # --------------------------------------------------------------------------- the simulator's controller
+LAYOUT_VERSION = 2
+"""Version of the run-time parameter layout of :class:`CascadeController` (part of its structure key)."""
+
+
+@dataclass(frozen=True)
+class _Params:
+    """Builds θ: numeric values in order, each slot later read back symbolically by the same name."""
+
+    slots: list[tuple[str, np.ndarray]] = field(default_factory=list)
+
+    def add(self, name: str, value: Any) -> None:
+        self.slots.append((name, np.atleast_1d(np.asarray(value, dtype=float)).ravel(order="F")))
+
+    def values(self) -> np.ndarray:
+        return np.concatenate([v for _, v in self.slots]) if self.slots else np.zeros(0)
+
+
+class _Reader:
+    """Reads consecutive slices of the symbolic θ in the order :class:`_Params` wrote them."""
+
+    def __init__(self, theta: Any) -> None:
+        self.theta, self.at = theta, 0
+
+    def take(self, rows: int, cols: int = 1) -> Any:
+        n = rows * cols
+        part = self.theta[self.at:self.at + n]
+        self.at += n
+        return ca.reshape(part, rows, cols) if n else ca.SX(rows, cols)
+
+
+def _ss_theta(params: _Params, name: str, sys: DiscreteSS) -> None:
+    for m, mat in zip("ABCD", (sys.A, sys.B, sys.C, sys.D)):
+        params.add(f"{name}.{m}", mat)
+
+
+def _ss_symbols(r: _Reader, n: int) -> tuple[Any, Any, Any, Any]:
+    return r.take(n, n), r.take(n, 1), r.take(1, n), r.take(1, 1)
+
+
+def _ss_step(mats: tuple[Any, Any, Any, Any], x: Any, u: Any) -> tuple[Any, Any]:
+    A, B, C, D = mats
+    return ca.mtimes(A, x) + ca.mtimes(B, u), ca.mtimes(C, x) + ca.mtimes(D, u)
+
+
+class _SymbolicValveMap:
+    """A :class:`~pneuid.identify.valve_model.ValveMap` whose numbers are CasADi symbols.
+
+    It borrows the map's own ``command`` code (so NL⁻¹ stays the identified model's formula) while
+    the coefficients, voltages and pressure range are read from θ at run time.
+    """
+
+    def __init__(self, template: Any, r: _Reader) -> None:
+        from pneuid.identify.valve_model import ValveMap
+
+        d, m = template.degree
+        self.name, self.variable = template.name, template.variable
+        a = r.take(d + 1, m + 1)
+        self.coefficients = _SymbolicArray([[a[i, k] for k in range(m + 1)] for i in range(d + 1)])
+        (self.u_crack_V, self.u_sat_V, self.x_lo, self.x_hi, self.p_supply_Pa,
+         self.p_ambient_Pa) = ca.vertsplit(r.take(6))
+        self._command = ValveMap.command
+        self._at_pressure_fn = ValveMap._at_pressure
+
+    supply = property(lambda self: self.name.endswith("_in"))
+    degree = property(lambda self: (self.coefficients.shape[0] - 1, self.coefficients.shape[1] - 1))
+
+    def _at_pressure(self, p: Any, ops: Any) -> list[Any]:
+        return self._at_pressure_fn(self, p, ops)
+
+    def command(self, q: Any, p: Any, ops: Any, bisections: int, newton: int) -> tuple[Any, Any]:
+        return self._command(self, q, p, ops, bisections, newton)
+
+
+class _SymbolicArray:
+    """Nested list of symbols with the ``shape``/``tolist`` a ValveMap reads from its coefficients."""
+
+    def __init__(self, rows: list[list[Any]]) -> None:
+        self.rows = rows
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return len(self.rows), len(self.rows[0])
+
+    def tolist(self) -> list[list[Any]]:
+        return self.rows
+
+
+def _valve_map_theta(params: _Params, name: str, vm: Any) -> None:
+    params.add(f"{name}.coefficients", vm.coefficients)
+    params.add(f"{name}.scalars", [vm.u_crack_V, vm.u_sat_V, vm.x_lo, vm.x_hi, vm.p_supply_Pa, vm.p_ambient_Pa])
+
+
+def _inverse_iterations(model: Any) -> tuple[int, int]:
+    # NL⁻¹ as the fitted model builds it with its defaults (export reads the same defaults).
+    import inspect
+
+    sig = inspect.signature(model.commands_function).parameters
+    return int(sig["bisections"].default), int(sig["newton"].default)
+
+
+def _is_fitted(inv: Any) -> bool:
+    from pneuid.identify.valve_model import ValveModel
+
+    return isinstance(inv, ValveModel)
+
+
 class CascadeController(Controller):
     """The cascade of :class:`CascadeSpec` as a :class:`~pneuid.sim.interface.Controller`.
+
+    The compiled step depends only on the controller's *structure* (which blocks exist, so the
+    number of states of each loop; the predictors' buffer lengths; the fitted valve polynomial's
+    degree and pressure variable). The gains, the predictors' K and ε, the velocity filter, the
+    feedforward switch and the fitted valve coefficients are the run-time parameters θ
+    (:meth:`parameters`), so one compiled simulator serves every controller of one structure.
 
     Parameters
     ----------
     spec : CascadeSpec
     valve_inverse : ValveInverse, optional
-        NL⁻¹; default: the simulation plant's own law (:class:`PlantValveInverse`).
+        NL⁻¹; default: the simulation plant's own law (:class:`PlantValveInverse`). A fitted
+        :class:`~pneuid.identify.valve_model.ValveModel` enters θ; any other inverse is built
+        into the graph with its constants.
     """
 
     ext_names = (*TRAJECTORY_COLUMNS, "f_exc_N")
@@ -327,59 +441,137 @@ class CascadeController(Controller):
         cx, cp, pr = self._parts(ts)
         return cx.n_states + sum(c.n_states for c in cp) + sum(p.n_states for p in pr) + 2
 
+    def _inverse(self, plant: PlantConfig) -> Any:
+        return self.valve_inverse or PlantValveInverse(plant)
+
+    def _structure(self, plant: PlantConfig) -> dict[str, Any]:
+        """Everything that shapes the compiled graph (and nothing that θ carries)."""
+        ts = plant.timing.ts_s
+        cx, cp, pr = self._parts(ts)
+        inv = self._inverse(plant)
+        if _is_fitted(inv):
+            valve: Any = {"fitted": [(v.name, v.variable, *v.degree) for v in inv.valves],
+                          "iterations": _inverse_iterations(inv)}
+        elif isinstance(inv, PlantValveInverse):
+            # The plant's law is built in with its constants: the plant is compiled in anyway.
+            valve = {"plant": hashlib.sha256(repr(inv).encode()).hexdigest()[:16]}
+        else:
+            valve = {"custom": f"{type(inv).__module__}.{type(inv).__qualname__}",
+                     "instance": repr(inv) if _hashable(inv) else str(id(inv))}
+        return {"layout": LAYOUT_VERSION, "ts_s": ts,
+                "loops": [cx.n_states, cp[0].n_states, cp[1].n_states],
+                "predictors": [(p.filter.n_states, [n for n, _ in p.taps]) for p in pr],
+                "valve": valve}
+
     def structure_key(self, plant: PlantConfig) -> str:
-        inv = self.valve_inverse
-        tag = "plant" if inv is None else f"{type(inv).__name__}_{abs(hash(inv)) if _hashable(inv) else id(inv)}"
-        return f"cascade_{self.spec.key()}_{hashlib.sha256(tag.encode()).hexdigest()[:8]}"
+        d = json.dumps(self._structure(plant), sort_keys=True, default=str)
+        return f"cascade_{hashlib.sha256(d.encode()).hexdigest()[:16]}"
+
+    def _theta(self, plant: PlantConfig) -> _Params:
+        ts = plant.timing.ts_s
+        cx, cp, pr = self._parts(ts)
+        params = _Params()
+        _ss_theta(params, "position", cx)
+        for i in (0, 1):
+            _ss_theta(params, f"pressure{i + 1}", cp[i])
+        for i in (0, 1):
+            f = pr[i].filter
+            params.add(f"predictor{i + 1}.A", f.A)
+            params.add(f"predictor{i + 1}.B", f.B)
+            params.add(f"predictor{i + 1}.C", f.C)
+            params.add(f"predictor{i + 1}.taps", [g for _, g in pr[i].taps])
+        params.add("feedforward", 1.0 if self.spec.feedforward else 0.0)
+        params.add("velocity_filter", math.exp(-2 * math.pi * self.spec.velocity_filter_hz * ts))
+        inv = self._inverse(plant)
+        if _is_fitted(inv):
+            for j, vm in enumerate(inv.valves):
+                _valve_map_theta(params, vm.name, vm)
+                params.add(f"{vm.name}.parked", inv.parked_command(j))
+        return params
 
     def parameters(self, plant: PlantConfig) -> np.ndarray:
-        return np.zeros(0)
+        return self._theta(plant).values()
 
     def initial_state(self, plant: PlantConfig, y0: np.ndarray) -> np.ndarray:
         x = np.zeros(self.n_state(plant.timing.ts_s))
         x[-2] = y0[2]  # previous encoder reading for the velocity estimate
         return x
 
+    def _nl_inverse(self, plant: PlantConfig, r: _Reader) -> list[Any]:
+        """Per chamber ``(mdot, p) -> (u_in, u_out)`` as Python callables on SX."""
+        inv = self._inverse(plant)
+        if not _is_fitted(inv):
+            return [inv.commands_function(1), inv.commands_function(2)]
+        from pneuid.models.ops import CASADI
+
+        bisections, newton = _inverse_iterations(inv)
+        maps, parked = [], []
+        for vm in inv.valves:
+            maps.append(_SymbolicValveMap(vm, r))
+            parked.append(r.take(1))
+
+        def chamber(i: int) -> Any:
+            fill_map, vent_map = maps[2 * i], maps[2 * i + 1]
+
+            # The same rules as ValveModel.commands_function: the idle valve is parked.
+            def nl_inv(mdot: Any, p: Any) -> tuple[Any, Any]:
+                u_fill, _ = fill_map.command(ca.fmax(mdot, 0.0), p, CASADI, bisections, newton)
+                u_vent, _ = vent_map.command(ca.fmax(-mdot, 0.0), p, CASADI, bisections, newton)
+                return (ca.if_else(mdot > 0, u_fill, parked[2 * i]),
+                        ca.if_else(mdot < 0, u_vent, parked[2 * i + 1]))
+
+            return nl_inv
+
+        return [chamber(0), chamber(1)]
+
     def step_function(self, plant: PlantConfig) -> ca.Function:
         ts = plant.timing.ts_s
         if abs(ts - self.spec.ts_s) > 1e-12:
             raise ValueError(f"controller sample time {self.spec.ts_s} s differs from the plant's {ts} s")
         cx, cp, pr = self._parts(ts)
-        inv = self.valve_inverse or PlantValveInverse(plant)
-        nl_inv = [inv.commands_function(1), inv.commands_function(2)]
         g, c = plant.geometry, plant.conditions
         A, M, pset, RT = g.area_m2, g.mass_kg, plant.p_set, R_AIR * c.temperature_K
 
         nx = self.n_state(ts)
+        n_theta = self.parameters(plant).size
         xc = ca.SX.sym("xc", nx)
         y = ca.SX.sym("y", 3)
         ext = ca.SX.sym("ext", len(self.ext_names))
-        theta = ca.SX.sym("theta", 0)
+        theta = ca.SX.sym("theta", n_theta)
+        r = _Reader(theta)
+        # θ is read in the order _theta wrote it.
+        sx_mats = _ss_symbols(r, cx.n_states)
+        sp_mats = [_ss_symbols(r, cp[i].n_states) for i in (0, 1)]
+        pr_mats = []
+        for i in (0, 1):
+            nf = pr[i].filter.n_states
+            pr_mats.append((r.take(nf, nf), r.take(nf, 1), r.take(1, nf), r.take(len(pr[i].taps))))
+        ff, a_v = r.take(1), r.take(1)
+        nl_inv = self._nl_inverse(plant, r)
+        if r.at != n_theta:  # pragma: no cover - a programming error, not a user's
+            raise RuntimeError(f"theta layout mismatch: read {r.at} of {n_theta}")
+
         x_ref, _v_ref, a_ref, j_ref, f_exc = ca.vertsplit(ext)
         sizes = [cx.n_states, cp[0].n_states, cp[1].n_states, pr[0].n_states, pr[1].n_states, 1, 1]
         offs = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         part = [xc[offs[i]:offs[i + 1]] for i in range(len(sizes))]
-        ff = 1.0 if self.spec.feedforward else 0.0
 
         # 1–2: position loop and force split (7)
-        sx_next, f_fb = cx.step(part[0], x_ref - y[2])
+        sx_next, f_fb = _ss_step(sx_mats, part[0], x_ref - y[2])
         f_ref = f_fb + ff * M * a_ref + f_exc
         p_ref = [pset + f_ref / (2 * A), pset - f_ref / (2 * A)]
         pdot_ff = [ff * M * j_ref / (2 * A), -ff * M * j_ref / (2 * A)]
 
         # velocity estimate for V̇ in (8): backward difference through a first-order low-pass
         x_prev, v_f = part[5], part[6]
-        a_v = math.exp(-2 * math.pi * self.spec.velocity_filter_hz * ts)
         v_est = a_v * v_f + (1 - a_v) * (y[2] - x_prev) / ts
         V = g.volumes(y[2])
         dV = (A * v_est, -A * v_est)
 
         nexts, u_out, logs = [sx_next], [], {}
         for i in (0, 1):
-            w = pr[i].output(part[3 + i]) if pr[i].n_states else ca.SX(0)
-            sp_next, pdot_fb = cp[i].step(part[1 + i], p_ref[i] - (y[i] + w))
-            pdot_cmd = pdot_fb + pdot_ff[i]
-            spr_next, _ = pr[i].step(part[3 + i], pdot_cmd) if pr[i].n_states else (ca.SX(0, 1), None)
+            sp_next, w, spr_next, pdot_cmd = self._pressure_loop(
+                pr[i], pr_mats[i], sp_mats[i], part[1 + i], part[3 + i], p_ref[i], y[i], pdot_ff[i])
             mdot_ref = (pdot_cmd * V[i] + y[i] * dV[i]) / RT  # (8)
             u_in_i, u_out_i = nl_inv[i](mdot_ref, y[i])
             nexts += [sp_next]
@@ -389,6 +581,28 @@ class CascadeController(Controller):
         log = ca.vertcat(f_ref, p_ref[0], p_ref[1], logs[0][0], logs[1][0], logs[0][1], logs[1][1],
                          logs[0][2], logs[1][2], v_est)
         return ca.Function("cascade", [xc, y, ext, theta], [xc_next, ca.vertcat(*u_out), log])
+
+    @staticmethod
+    def _pressure_loop(pr: Any, pr_mats: tuple[Any, ...], sp_mats: tuple[Any, ...], xs: Any, xp: Any,
+                       p_ref: Any, p_m: Any, pdot_ff: Any) -> tuple[Any, Any, Any, Any]:
+        """One pressure loop with its dead-time compensator (the taps' delays are structure, weights θ)."""
+        Af, Bf, Cf, gains = pr_mats
+        nf, nb = pr.filter.n_states, pr.buffer_length
+        if pr.n_states:
+            xf, buf = xp[:nf], xp[nf:]
+            w = ca.mtimes(Cf, xf)
+        else:
+            xf, buf, w = xp, xp, ca.SX(0)
+        sp_next, pdot_fb = _ss_step(sp_mats, xs, p_ref - (p_m + w))
+        pdot_cmd = pdot_fb + pdot_ff
+        if not pr.n_states:
+            return sp_next, w, ca.SX(0, 1), pdot_cmd
+        v = 0
+        for j, (n, _) in enumerate(pr.taps):
+            v = v + gains[j] * (pdot_cmd if n == 0 else buf[n - 1])
+        xf_next = ca.mtimes(Af, xf) + ca.mtimes(Bf, v)
+        buf_next = ca.vertcat(pdot_cmd, buf[: nb - 1]) if nb else buf
+        return sp_next, w, ca.vertcat(xf_next, buf_next), pdot_cmd
 
 
 def _hashable(obj: Any) -> bool:
