@@ -47,7 +47,60 @@ class Progress:
         self.bar.close()
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+LAZY_COMMANDS: dict[str, tuple[str, str, str]] = {
+    "fit-valve": ("pneuid.identify.cli", "fit_valve_command",
+                  "Fit the valve polynomial NL, cracking voltages and delay to logged RUNS (CSV + TOML sidecar)."),
+    "tune": ("pneuid.tuning.cli", "tune_command",
+             "Tune pressure loops (PI, lead, MSP K and ε) and the position loop for target margins, "
+             "maximising bandwidth."),
+    "freqresp": ("pneuid.sim.freqresp_cli", "freqresp_command",
+                 "Measure f̂/f_ref and the position loop L_x on the simulator; print bandwidths and margins."),
+    "export": ("pneuid.export_cli", "export_command",
+               "Export the tuned discrete controller for a real-time target (JSON coefficients and C)."),
+}
+"""Commands that live beside the library code they call: (module, attribute, short help).
+
+They are imported only when they run (or when their own ``--help`` is asked for), because their
+modules pull in CasADi, python-control and SciPy, which take seconds to import; the short help
+shown by ``pneuid --help`` is kept here (a test checks it against each command's docstring).
+"""
+
+
+class LazyGroup(click.Group):
+    """A click group whose :data:`LAZY_COMMANDS` are imported on first use."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*super().list_commands(ctx), *LAZY_COMMANDS})
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name in LAZY_COMMANDS and cmd_name not in self.commands:
+            import importlib
+
+            module, attr, _ = LAZY_COMMANDS[cmd_name]
+            self.add_command(getattr(importlib.import_module(module), attr), cmd_name)
+        return super().get_command(ctx, cmd_name)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        # As click's own listing, but a lazy command's short help comes from LAZY_COMMANDS, so
+        # listing the commands imports none of them.
+        names = self.list_commands(ctx)
+        if not names:
+            return
+        limit = formatter.width - 6 - max(len(n) for n in names)
+        rows = []
+        for name in names:
+            if name in LAZY_COMMANDS and name not in self.commands:
+                rows.append((name, click.Command(name, help=LAZY_COMMANDS[name][2]).get_short_help_str(limit)))
+                continue
+            cmd = self.get_command(ctx, name)
+            if cmd is not None and not cmd.hidden:
+                rows.append((name, cmd.get_short_help_str(limit)))
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="pneuid")
 def main() -> None:
     """pneuid: identify, tune and validate a pneumatic scan stage with time-delay compensation.
@@ -153,20 +206,34 @@ def _summary(out: Path) -> str:
     return "\n".join(lines)
 
 
-def _register() -> None:
-    # Each command lives beside the library code it calls; the group only collects them.
-    from pneuid.export_cli import export_command
-    from pneuid.identify.cli import fit_valve_command
-    from pneuid.sim.freqresp_cli import freqresp_command
-    from pneuid.tuning.cli import tune_command
-
-    main.add_command(fit_valve_command)
-    main.add_command(tune_command)
-    main.add_command(freqresp_command)
-    main.add_command(export_command)
+@main.group("cache")
+def cache_group() -> None:
+    """The compiled-simulator cache ($PNEUID_CACHE or ~/.cache/pneuid)."""
 
 
-_register()
+@cache_group.command("clear")
+@reports_errors
+def cache_clear_command() -> None:
+    """Remove every compiled library from the cache (they are rebuilt when next needed)."""
+    from pneuid.sim.compile import cache_dir, clear_cache
+
+    try:
+        n = clear_cache()
+    except OSError as exc:
+        raise click.ClickException(f"{cache_dir()}: cannot clear the cache: {exc.strerror or exc}") from None
+    click.echo(f"removed {n} compiled librar{'y' if n == 1 else 'ies'} from {cache_dir()}")
+
+
+@cache_group.command("info")
+@reports_errors
+def cache_info_command() -> None:
+    """Print the cache folder, its number of entries, their size and the bound on their number."""
+    from pneuid.sim.compile import cache_dir, cache_entries, max_entries
+
+    libs = cache_entries()
+    size = sum(p.stat().st_size for p in libs)
+    click.echo(f"{cache_dir()}: {len(libs)} compiled libraries, {size / 1e6:.1f} MB (keeps at most {max_entries()})")
+
 
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -1,6 +1,6 @@
 """``pneuid export``: write a controller file as coefficients (JSON) and C for a real-time target.
 
-Registered in :mod:`pneuid.cli` with ``main.add_command(export_command)``.
+Registered in :mod:`pneuid.cli` (``LAZY_COMMANDS``), which imports this module only when the command runs.
 """
 
 from __future__ import annotations

@@ -94,3 +94,38 @@ def test_tune_then_simulate_with_a_fitted_valve_file_in_another_folder(tmp_path:
     r = CliRunner().invoke(main, ["simulate", "--controller", "c1.toml"])
     assert r.exit_code == 0, r.output
     assert "max position error" in r.output
+
+
+def test_importing_the_cli_loads_neither_casadi_nor_python_control() -> None:
+    # `pneuid --help` must stay fast: the heavy libraries load only when a command runs.
+    import subprocess
+    import sys
+
+    code = ("import sys, pneuid.cli; "
+            "print(' '.join(m for m in ('casadi', 'control', 'scipy', 'pandas') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == []
+    r = subprocess.run([sys.executable, "-c", "import sys; from pneuid.cli import main; "
+                        "main(['--help'], standalone_mode=False); "
+                        "print('LOADED', 'casadi' in sys.modules, 'control' in sys.modules)"],
+                       capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0 and "LOADED False False" in r.stdout
+
+
+def test_lazy_commands_short_help_matches_their_docstrings() -> None:
+    import click
+
+    from pneuid.cli import LAZY_COMMANDS
+
+    ctx = click.Context(main)
+    for name, (_, _, text) in LAZY_COMMANDS.items():
+        cmd = main.get_command(ctx, name)
+        assert cmd is not None and cmd.name == name
+        stub = click.Command(name, help=text)
+        for limit in (45, 80, 300):
+            assert stub.get_short_help_str(limit) == cmd.get_short_help_str(limit), name
+    r = CliRunner().invoke(main, ["--help"])
+    for name in (*LAZY_COMMANDS, "cache"):
+        assert name in r.output

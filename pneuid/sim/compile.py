@@ -4,20 +4,36 @@ A run of the closed loop is one ``casadi.Function`` (the step ``mapaccum``-ed ov
 samples). Generated C compiled with the system C compiler runs it several times faster than
 CasADi's virtual machine; without a compiler the virtual machine is used and the result is the
 same to rounding.
+
+The cache (:func:`cache_dir`) holds one entry per generated source: the library ``NAME_KEY.so``
+and its sidecar ``NAME_KEY.json`` (size and SHA-256 of the library), written after the library
+and each moved into place atomically, under a lock file when the platform has one. An entry whose
+sidecar is missing, does not match the library, or whose library does not load is rebuilt. The
+cache keeps the :func:`max_entries` most recently used entries; :func:`clear_cache` empties it
+(``pneuid cache clear``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import json
 import os
 import platform
 import shutil
 import subprocess
+import sys
 import tempfile
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import casadi as ca
+
+try:  # POSIX: processes that share the cache take turns at building and evicting
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: atomic renames alone keep entries whole
+    fcntl = None  # type: ignore[assignment]
 
 _FLAGS = ("-O2", "-ffast-math", "-fPIC")
 # Compiled with -ffast-math but linked without it: linking with it would pull in crtfastmath,
@@ -26,11 +42,27 @@ _LINK = ("-shared",)
 _LOCK = threading.Lock()
 _LOADED: dict[str, ca.Function] = {}
 
+MAX_ENTRIES = 64
+"""Default bound on the number of cached libraries (``$PNEUID_CACHE_MAX_ENTRIES`` overrides it)."""
+SIDECAR_FORMAT = "pneuid.compiled"
+"""Value of the ``format`` key of a sidecar."""
+_BUILD_PREFIX = ".build-"
+_LOCK_NAME = ".lock"
+
 
 def cache_dir() -> Path:
     """Folder of compiled models: ``$PNEUID_CACHE`` or ``~/.cache/pneuid``."""
     root = os.environ.get("PNEUID_CACHE")
     return Path(root) if root else Path.home() / ".cache" / "pneuid"
+
+
+def max_entries() -> int:
+    """Most libraries the cache keeps: ``$PNEUID_CACHE_MAX_ENTRIES`` (≥ 1) or :data:`MAX_ENTRIES`."""
+    raw = os.environ.get("PNEUID_CACHE_MAX_ENTRIES", "")
+    try:
+        return max(1, int(raw)) if raw else MAX_ENTRIES
+    except ValueError:
+        return MAX_ENTRIES
 
 
 def compiler() -> str | None:
@@ -41,11 +73,125 @@ def compiler() -> str | None:
     return None
 
 
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 16), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _sidecar(lib: Path) -> Path:
+    return lib.with_suffix(".json")
+
+
+def entry_is_valid(lib: Path) -> bool:
+    """True if ``lib`` and its sidecar exist and the sidecar's size and SHA-256 match the library."""
+    try:
+        meta = json.loads(_sidecar(lib).read_text())
+        return (isinstance(meta, dict) and meta.get("format") == SIDECAR_FORMAT
+                and meta.get("size") == lib.stat().st_size and meta.get("sha256") == _sha256(lib))
+    except (OSError, ValueError):
+        return False
+
+
+@contextlib.contextmanager
+def _cache_lock(d: Path) -> Iterator[None]:
+    if fcntl is None:  # pragma: no cover
+        yield
+        return
+    with open(d / _LOCK_NAME, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _remove_entry(lib: Path) -> None:
+    # Sidecar first: a library without one is never trusted, so a crash in between is harmless.
+    for p in (_sidecar(lib), lib):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+
+
+def _build(d: Path, src: str, cc: str, lib: Path) -> None:
+    """Compile ``src`` into ``lib`` and write its sidecar, each by temporary file and rename."""
+    with tempfile.TemporaryDirectory(dir=d, prefix=_BUILD_PREFIX) as build:
+        c_file = Path(build, "f.c")
+        c_file.write_text(src)
+        obj, out = Path(build, "f.o"), Path(build, "f.so")
+        subprocess.run([cc, *_FLAGS, "-c", str(c_file), "-o", str(obj)], check=True,
+                       capture_output=True, timeout=300)
+        subprocess.run([cc, *_LINK, str(obj), "-o", str(out), "-lm"], check=True,
+                       capture_output=True, timeout=300)
+        meta = {"format": SIDECAR_FORMAT, "size": out.stat().st_size, "sha256": _sha256(out),
+                "compiler": cc, "casadi": ca.__version__}
+        side = Path(build, "f.json")
+        side.write_text(json.dumps(meta))
+        os.replace(out, lib)  # atomic: a concurrent reader never sees half a library
+        os.replace(side, _sidecar(lib))  # after the library: the sidecar vouches for a whole one
+
+
+def _evict(d: Path, keep: Path) -> None:
+    """Drop the least recently used entries beyond :func:`max_entries` (never ``keep``)."""
+    libs = []
+    for lib in d.glob("*.so"):
+        try:
+            libs.append((_sidecar(lib).stat().st_mtime if _sidecar(lib).exists() else lib.stat().st_mtime, lib))
+        except FileNotFoundError:
+            continue
+    libs.sort(reverse=True)
+    for _, lib in libs[max_entries():]:
+        if lib != keep:
+            _remove_entry(lib)
+
+
+def cache_entries(directory: str | Path | None = None) -> list[Path]:
+    """The cached libraries, newest first."""
+    d = Path(directory) if directory is not None else cache_dir()
+    if not d.is_dir():
+        return []
+    return sorted(d.glob("*.so"), key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def clear_cache(directory: str | Path | None = None) -> int:
+    """Remove every cached library, sidecar and left-over build folder; return how many entries went.
+
+    Only pneuid's own files are removed (``*.so``, their ``*.json`` sidecars, ``.build-*``
+    folders), so a ``$PNEUID_CACHE`` that points at a shared folder loses nothing else.
+    """
+    d = Path(directory) if directory is not None else cache_dir()
+    with _LOCK:
+        _LOADED.clear()
+        if not d.is_dir():
+            return 0
+        with _cache_lock(d):
+            n = 0
+            for lib in d.glob("*.so"):
+                _remove_entry(lib)
+                n += 1
+            for side in d.glob("*.json"):
+                with contextlib.suppress(OSError, ValueError):
+                    if json.loads(side.read_text()).get("format") == SIDECAR_FORMAT:
+                        side.unlink()
+            for build in d.glob(f"{_BUILD_PREFIX}*"):
+                shutil.rmtree(build, ignore_errors=True)
+        return n
+
+
+def _load(name: str, lib: Path) -> ca.Function | None:
+    try:
+        return ca.external(name, str(lib))
+    except RuntimeError:  # a library that passed its check but does not load: treat as corrupt
+        return None
+
+
 def compile_function(fun: ca.Function, enabled: bool = True) -> tuple[ca.Function, bool]:
     """Return ``(native_fun, True)`` for a compiled copy of ``fun``, or ``(fun, False)``.
 
     Falls back to ``fun`` itself when ``enabled`` is False, no compiler is found or compilation
-    fails; the second element says which happened.
+    fails; the second element says which happened. A corrupt or partial cache entry is rebuilt.
     """
     cc = compiler()
     if not enabled or cc is None:
@@ -64,20 +210,23 @@ def compile_function(fun: ca.Function, enabled: bool = True) -> tuple[ca.Functio
             return _LOADED[key], True
         d = cache_dir()
         lib = d / f"{fun.name()}_{key}.so"
-        if not lib.exists():
-            try:
-                d.mkdir(parents=True, exist_ok=True)
-                with tempfile.TemporaryDirectory(dir=d) as build:
-                    c_file = Path(build, "f.c")
-                    c_file.write_text(src)
-                    obj, out = Path(build, "f.o"), Path(build, "f.so")
-                    subprocess.run([cc, *_FLAGS, "-c", str(c_file), "-o", str(obj)], check=True,
-                                   capture_output=True, timeout=300)
-                    subprocess.run([cc, *_LINK, str(obj), "-o", str(out), "-lm"], check=True,
-                                   capture_output=True, timeout=300)
-                    os.replace(out, lib)  # atomic: a concurrent reader never sees half a library
-            except (OSError, subprocess.SubprocessError):
-                return fun, False
-        native = ca.external(fun.name(), str(lib))
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            with _cache_lock(d):
+                native = _load(fun.name(), lib) if entry_is_valid(lib) else None
+                if native is None:
+                    if lib.exists() or _sidecar(lib).exists():
+                        print(f"pneuid: rebuilding the corrupt or partial cache entry {lib.name}", file=sys.stderr)
+                    _remove_entry(lib)
+                    _build(d, src, cc, lib)
+                    native = _load(fun.name(), lib)
+                    if native is None:
+                        _remove_entry(lib)
+                        return fun, False
+                    _evict(d, keep=lib)
+                else:
+                    os.utime(_sidecar(lib))  # most recently used: the last to be evicted
+        except (OSError, subprocess.SubprocessError):
+            return fun, False
         _LOADED[key] = native
         return native, True
