@@ -96,6 +96,10 @@ def read_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(path, None, f"not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:  # tomllib decodes the bytes itself; TOML must be UTF-8
+        raise InputError(path, None, f"not valid TOML (not UTF-8 text at byte {exc.start})") from None
+    except OSError as exc:
+        raise InputError(path, None, f"cannot be read ({exc.strerror or exc})") from None
 
 
 def write_with(path: str | Path, writer: Callable[[IO[Any]], None], binary: bool = False) -> Path:

@@ -194,24 +194,71 @@ class CascadeSpec:
 
 
 # --------------------------------------------------------------------------- file reading
+TAU_N_MAX_S = 1.0
+"""Largest predictor delay τ_n [s] a controller file may give. Valve dead times are milliseconds
+to tens of milliseconds; a τ_n of seconds is a value meant in ms, and its buffer (τ_n/T_s states)
+would take minutes to compile."""
+BUFFER_MAX_SAMPLES = 2000
+"""Largest predictor buffer τ_n/T_s [samples] (the compiled step grows with it)."""
+TS_RANGE_S = (1.0e-5, 0.1)
+"""Sample times T_s [s] a controller file may give (10 µs to 100 ms)."""
+K_MAX = 10.0
+"""Largest predictor gain K [-]; K = 1 is the full Smith correction, the tuner uses 0.1–1."""
+GAIN_LIMITS = {
+    "position": (1.0e9, 1.0e12),
+    "pressure": (1.0e5, 1.0e9),
+}
+"""Upper bounds of (k_p, k_i) per loop, beyond which a gain is refused as absurd.
+
+Position loop, k_p [N/m] and k_i [N/(m·s)]: at 1e9 N/m a 1 µm error already asks for 1 kN, more
+than a pneumatic cylinder of this kind delivers (A·(P_s − P_a) is a few hundred N), and the
+1e12 bound puts the PI zero k_i/k_p at 1000 rad/s. Pressure loop, k_p [1/s] and k_i [1/s²]: the
+loop around the integrating chamber crosses over near k_p rad/s, so 1e5 1/s is thirty times the
+Nyquist rate of a 1 kHz controller, and 1e9 1/s² puts the PI zero at 1e4 rad/s."""
+
+
+def _number(v: Any) -> float | None:
+    """``v`` as a finite float, or None (booleans, strings, NaN, ±inf and ints too large for a float)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:
+        return None
+    return f if math.isfinite(f) else None
+
+
 def _take(table: dict[str, Any], key: str, source: str, where: str, kind: type | tuple[type, ...] = float,
-          default: Any = ..., positive: bool = False, non_negative: bool = False) -> Any:
+          default: Any = ..., positive: bool = False, non_negative: bool = False,
+          at_most: float | None = None) -> Any:
     if key not in table:
         if default is ...:
             raise InputError(source, f"{where}.{key}", "missing")
         return default
     v = table[key]
     if kind is float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InputError(source, f"{where}.{key}", f"must be a finite number, got {v!r}")
-        v = float(v)
-        if positive and v <= 0:
-            raise InputError(source, f"{where}.{key}", "must be positive")
-        if non_negative and v < 0:
-            raise InputError(source, f"{where}.{key}", "must not be negative")
-    elif not isinstance(v, kind):
-        raise InputError(source, f"{where}.{key}", f"must be a {getattr(kind, '__name__', 'value')}")
+        f = _number(v)
+        if f is None:
+            raise InputError(source, f"{where}.{key}", f"must be a finite number, got {_shown(v)}")
+        if positive and f <= 0:
+            raise InputError(source, f"{where}.{key}", f"must be positive, got {f:g}")
+        if non_negative and f < 0:
+            raise InputError(source, f"{where}.{key}", f"must not be negative, got {f:g}")
+        if at_most is not None and f > at_most:
+            raise InputError(source, f"{where}.{key}", f"{f:g} is beyond the plausible limit {at_most:g}")
+        return f
+    if not isinstance(v, kind) or (kind is str and not v.strip()):
+        raise InputError(source, f"{where}.{key}",
+                         f"must be a {'non-empty ' if kind is str else ''}{getattr(kind, '__name__', 'value')}, "
+                         f"got {_shown(v)}")
     return v
+
+
+def _shown(v: Any) -> str:
+    """A short, one-line rendering of a bad value for an error message."""
+    text = repr(v) if not isinstance(v, (dict, list)) else f"a {'table' if isinstance(v, dict) else 'list'}"
+    text = " ".join(text.split())
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def _check_keys(table: dict[str, Any], allowed: set[str], source: str, where: str) -> None:
@@ -220,76 +267,125 @@ def _check_keys(table: dict[str, Any], allowed: set[str], source: str, where: st
         raise InputError(source, f"{where}.{extra[0]}", f"unknown key (expected: {', '.join(sorted(allowed))})")
 
 
-def _loop(table: Any, source: str, where: str, unit_p: str, unit_i: str) -> LoopGains:
+def _loop(table: Any, source: str, where: str, unit_p: str, unit_i: str, ts: float, kind: str) -> LoopGains:
     if not isinstance(table, dict):
         raise InputError(source, where, "missing table" if table is None else "must be a table")
     allowed = {f"kp_{unit_p}", f"ki_{unit_i}", "lead_f_hz", "lead_phase_deg", "notches", "predictor"}
     _check_keys(table, allowed, source, where)
-    kp = _take(table, f"kp_{unit_p}", source, where, positive=True)
-    ki = _take(table, f"ki_{unit_i}", source, where, non_negative=True)
-    lead_f = _take(table, "lead_f_hz", source, where, default=None, positive=True) if "lead_f_hz" in table else None
+    kp_max, ki_max = GAIN_LIMITS[kind]
+    kp = _take(table, f"kp_{unit_p}", source, where, positive=True, at_most=kp_max)
+    ki = _take(table, f"ki_{unit_i}", source, where, non_negative=True, at_most=ki_max)
+    nyquist = 0.5 / ts
+    lead_f = (_take(table, "lead_f_hz", source, where, positive=True, at_most=nyquist)
+              if "lead_f_hz" in table else None)
+    if "lead_phase_deg" in table and lead_f is None:
+        raise InputError(source, f"{where}.lead_phase_deg", "given without lead_f_hz (the lead's centre)")
     lead_ph = _take(table, "lead_phase_deg", source, where, default=0.0)
     if lead_f is not None and not -90.0 < lead_ph < 90.0:
         raise InputError(source, f"{where}.lead_phase_deg", "must lie in (−90, 90) degrees")
+    raw = table.get("notches", [])
+    if not isinstance(raw, list):
+        raise InputError(source, f"{where}.notches", f"must be a list of tables (f_hz, depth_db, zeta), got {_shown(raw)}")
     notches = []
-    for j, n in enumerate(table.get("notches", [])):
+    for j, n in enumerate(raw):
         w = f"{where}.notches[{j}]"
         if not isinstance(n, dict):
-            raise InputError(source, w, "must be a table with f_hz, depth_db, zeta")
+            raise InputError(source, w, f"must be a table with f_hz, depth_db, zeta, got {_shown(n)}")
         _check_keys(n, {"f_hz", "depth_db", "zeta"}, source, w)
-        notches.append((_take(n, "f_hz", source, w, positive=True), _take(n, "depth_db", source, w, non_negative=True),
-                        _take(n, "zeta", source, w, default=0.3, positive=True)))
+        notches.append((_take(n, "f_hz", source, w, positive=True, at_most=nyquist),
+                        _take(n, "depth_db", source, w, non_negative=True, at_most=200.0),
+                        _take(n, "zeta", source, w, default=0.3, positive=True, at_most=100.0)))
+    if lead_f is not None and lead_f >= nyquist:  # pragma: no cover - at_most above already refuses it
+        raise InputError(source, f"{where}.lead_f_hz", f"must lie below the Nyquist frequency {nyquist:g} Hz")
+    for j, (f, _, _) in enumerate(notches):
+        if f >= nyquist:
+            raise InputError(source, f"{where}.notches[{j}].f_hz", f"must lie below the Nyquist frequency {nyquist:g} Hz")
     return LoopGains(kp, ki, lead_f, lead_ph, tuple(notches))
 
 
+def _predictor(pt: Any, source: str, w: str, structure: str, ts: float) -> PredictorSpec:
+    if not isinstance(pt, dict):
+        raise InputError(source, w, f"must be a table, got {_shown(pt)}")
+    _check_keys(pt, {"type", "K", "eps_rad_s", "tau_n_s"}, source, w)
+    kind = _take(pt, "type", source, w, str, default="none")
+    if kind not in ("none", "smith", "msp"):
+        raise InputError(source, f"{w}.type", f"must be none, smith or msp, got {kind!r}")
+    if structure == "conventional" and kind != "none":
+        raise InputError(source, f"{w}.type", "the conventional structure (Fig. 10) has no predictor")
+    need = kind == "msp"
+    K = _take(pt, "K", source, w, default=... if need else 1.0, non_negative=True, at_most=K_MAX)
+    eps = _take(pt, "eps_rad_s", source, w, default=... if need else 0.0, non_negative=True)
+    tau = _take(pt, "tau_n_s", source, w, default=... if kind != "none" else 0.010, positive=True)
+    if kind != "none":
+        if tau > TAU_N_MAX_S:
+            raise InputError(source, f"{w}.tau_n_s",
+                             f"{tau:g} s is beyond {TAU_N_MAX_S:g} s: a valve dead time is milliseconds "
+                             f"(was {tau:g} ms meant, i.e. {tau / 1000:g} s?)")
+        n = tau / ts
+        if abs(n - round(n)) > 1e-6 * max(1.0, n):
+            raise InputError(source, f"{w}.tau_n_s", f"must be a whole number of samples of ts_s = {ts}")
+        if round(n) > BUFFER_MAX_SAMPLES:
+            raise InputError(source, f"{w}.tau_n_s", f"{tau:g} s is {round(n)} samples of ts_s = {ts:g} s "
+                             f"(at most {BUFFER_MAX_SAMPLES} samples)")
+    return PredictorSpec(kind, K, eps, tau)
+
+
 def controller_from_dict(data: dict[str, Any], source: str = "controller") -> CascadeSpec:
-    """Build a :class:`CascadeSpec` from the TOML layout of :meth:`CascadeSpec.to_dict`."""
+    """Build a :class:`CascadeSpec` from the TOML layout of :meth:`CascadeSpec.to_dict`.
+
+    Every malformed or implausible value (see :data:`GAIN_LIMITS`, :data:`TAU_N_MAX_S`,
+    :data:`BUFFER_MAX_SAMPLES`, :data:`TS_RANGE_S`, :data:`K_MAX`) raises an :class:`InputError`
+    naming ``source``, the key and the problem; nothing else escapes.
+    """
+    if not isinstance(data, dict):
+        raise InputError(source, None, "must hold TOML tables")
     _check_keys(data, {"controller", "position", "pressure1", "pressure2", "achieved"}, source, "file")
     head = data.get("controller")
     if not isinstance(head, dict):
-        raise InputError(source, "controller", "missing table")
+        raise InputError(source, "controller", "missing table" if head is None else "must be a table")
     _check_keys(head, {"name", "structure", "ts_s", "feedforward", "velocity_filter_hz", "valve_model"},
                 source, "controller")
     structure = _take(head, "structure", source, "controller", str)
     if structure not in STRUCTURES:
         raise InputError(source, "controller.structure", f"must be one of {', '.join(STRUCTURES)}, got {structure!r}")
     ts = _take(head, "ts_s", source, "controller", positive=True)
-    position = _loop(data.get("position"), source, "position", "N_m", "N_m_s")
+    if not TS_RANGE_S[0] <= ts <= TS_RANGE_S[1]:
+        hint = " (was a time in ms meant?)" if ts > TS_RANGE_S[1] else ""
+        raise InputError(source, "controller.ts_s",
+                         f"{ts:g} s is outside {TS_RANGE_S[0]:g}–{TS_RANGE_S[1]:g} s{hint}")
+    position = _loop(data.get("position"), source, "position", "N_m", "N_m_s", ts, "position")
     pressures, predictors = [], []
     for i in (1, 2):
         where = f"pressure{i}"
-        pressures.append(_loop(data.get(where), source, where, "1_s", "1_s2"))
-        pt = data[where].get("predictor", {"type": "none"})
-        w = f"{where}.predictor"
-        if not isinstance(pt, dict):
-            raise InputError(source, w, "must be a table")
-        _check_keys(pt, {"type", "K", "eps_rad_s", "tau_n_s"}, source, w)
-        kind = _take(pt, "type", source, w, str, default="none")
-        if kind not in ("none", "smith", "msp"):
-            raise InputError(source, f"{w}.type", f"must be none, smith or msp, got {kind!r}")
-        if structure == "conventional" and kind != "none":
-            raise InputError(source, f"{w}.type", "the conventional structure (Fig. 10) has no predictor")
-        spec = PredictorSpec(
-            kind,
-            _take(pt, "K", source, w, default=1.0) if kind != "msp" else _take(pt, "K", source, w),
-            _take(pt, "eps_rad_s", source, w, default=0.0, non_negative=True) if kind != "msp"
-            else _take(pt, "eps_rad_s", source, w, non_negative=True),
-            _take(pt, "tau_n_s", source, w, default=0.010, positive=True) if kind == "none"
-            else _take(pt, "tau_n_s", source, w, positive=True),
-        )
-        if kind != "none" and abs(spec.tau_n_s / ts - round(spec.tau_n_s / ts)) > 1e-6:
-            raise InputError(source, f"{w}.tau_n_s", f"must be a whole number of samples of ts_s = {ts}")
-        predictors.append(spec)
+        pressures.append(_loop(data.get(where), source, where, "1_s", "1_s2", ts, "pressure"))
+        predictors.append(_predictor(data[where].get("predictor", {"type": "none"}), source, f"{where}.predictor",
+                                     structure, ts))
     achieved = data.get("achieved", {})
-    return CascadeSpec(
+    if not isinstance(achieved, dict):
+        raise InputError(source, "achieved", f"must be a table, got {_shown(achieved)}")
+    spec = CascadeSpec(
         name=_take(head, "name", source, "controller", str, default="cascade"),
         structure=structure, ts_s=ts, position=position,
         pressure=(pressures[0], pressures[1]), predictor=(predictors[0], predictors[1]),
         feedforward=_take(head, "feedforward", source, "controller", bool, default=True),
         velocity_filter_hz=_take(head, "velocity_filter_hz", source, "controller", default=200.0, positive=True),
         valve_model=_take(head, "valve_model", source, "controller", str, default="plant"),
-        achieved=achieved if isinstance(achieved, dict) else {},
+        achieved=achieved,
     )
+    _check_realisable(spec, source)
+    return spec
+
+
+def _check_realisable(spec: CascadeSpec, source: str) -> None:
+    """Discretise every block now, so a value the blocks refuse is named here, not in a traceback later."""
+    parts: list[tuple[str, Any]] = [("position", spec.position.block)]
+    parts += [(f"pressure{i + 1}", g.block) for i, g in enumerate(spec.pressure)]
+    parts += [(f"pressure{i + 1}.predictor", p.compensator) for i, p in enumerate(spec.predictor)]
+    for where, make in parts:
+        try:
+            make().discrete(spec.ts_s)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise InputError(source, where, f"cannot be realised at ts_s = {spec.ts_s:g} s ({exc})") from None
 
 
 def load_controller(path: str | Path) -> CascadeSpec:
