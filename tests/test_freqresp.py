@@ -383,3 +383,35 @@ def test_run_freqresp_overlays_the_linear_models(tmp_path: Path) -> None:
     assert sorted(set(called)) == sorted(models)
     assert set(paths) == {"csv", "json", "bode_pressure", "bode_position"}
     assert frf.method == "multisine"
+
+
+def test_a_normal_excitation_reports_no_saturation(conventional_frf: MeasuredFRF) -> None:
+    sat = conventional_frf.meta["saturation"]
+    assert sat["samples"] > 0 and not conventional_frf.warnings
+    assert "warning" not in conventional_frf.report()
+
+
+def test_a_saturating_excitation_is_reported_with_a_warning(tmp_path: Path) -> None:
+    # 300 N peak asks the chambers for several bar: the supply and exhaust valves run into saturation.
+    frf = measure_frequency_response(CascadeController(conventional()), seed=0, **{**FAST, "amplitude_N": 300.0})
+    sat = frf.meta["saturation"]
+    assert max(sat["fraction"].values()) > 0.0
+    assert len(frf.warnings) == 1 and "saturated" in frf.warnings[0]
+    assert "warning: valve commands saturated" in frf.report()
+    frf.save(tmp_path)
+    assert MeasuredFRF.load(tmp_path).warnings == frf.warnings  # kept in the result files
+
+
+def test_freqresp_command_prints_the_saturation_warning_on_stderr(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from pneuid.cli import main
+
+    ctl = conventional().save(tmp_path / "ctl.toml")
+    r = CliRunner().invoke(main, ["freqresp", "--controller", str(ctl), "--out", str(tmp_path / "fr"), "--quick",
+                                  "--amplitude", "300"])
+    assert r.exit_code == 0, r.output
+    assert "Warning: valve commands saturated" in r.stderr
+    assert "warning: valve commands saturated" in r.stdout
+    saved = json.loads((tmp_path / "fr" / "freqresp.json").read_text())
+    assert saved["meta"]["warnings"] and "saturated" in saved["meta"]["warnings"][0]

@@ -216,7 +216,8 @@ def compile_function(fun: ca.Function, enabled: bool = True) -> tuple[ca.Functio
                 native = _load(fun.name(), lib) if entry_is_valid(lib) else None
                 if native is None:
                     if lib.exists() or _sidecar(lib).exists():
-                        print(f"pneuid: rebuilding the corrupt or partial cache entry {lib.name}", file=sys.stderr)
+                        print(f"pneuid: rebuilding {lib.name} (its cache entry was partial, corrupt or "
+                              "from an older pneuid)", file=sys.stderr)
                     _remove_entry(lib)
                     _build(d, src, cc, lib)
                     native = _load(fun.name(), lib)

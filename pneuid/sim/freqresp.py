@@ -504,6 +504,18 @@ def loop_margins(f_hz: np.ndarray, L: np.ndarray) -> MeasuredMargins:
 
 
 # ============================================================================ the result
+SATURATION_TOL_V = 1e-6
+"""A command within this of its valve's saturation voltage [V] counts as saturated."""
+
+
+def saturation_warning(counts: Mapping[str, int], n_samples: int) -> str:
+    """One warning line: which valve commands saturated in how many of ``n_samples`` analysed samples."""
+    worst = sorted(((k, n) for n, k in counts.items() if k), reverse=True)
+    which = ", ".join(f"{n} {100.0 * k / max(n_samples, 1):.2g} %" for k, n in worst)
+    return (f"valve commands saturated during the excitation ({which} of {n_samples} analysed samples): "
+            "the response measured is that of a saturating loop, not the linear one; lower the amplitude")
+
+
 @dataclass(eq=False)
 class MeasuredFRF:
     """Frequency responses measured on the simulator at the excited lines.
@@ -721,7 +733,13 @@ class MeasuredFRF:
         pm = val(m.phase_margin_deg, "deg", "phase_margin_deg", ".1f")
         lines.append(f"position phase margin           {pm}" + (f" at {m.gain_crossover_hz:.2f} Hz" if math.isfinite(m.gain_crossover_hz) else ""))
         lines.append(f"stability margin min|1 + L_x|   {m.stability_margin:.3f} at {m.stability_margin_hz:.2f} Hz")
+        lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+    @property
+    def warnings(self) -> list[str]:
+        """Warnings about the measurement itself (valve saturation during the excitation)."""
+        return [str(w) for w in self.meta.get("warnings", [])]
 
 
 def _jsonable(obj: Any) -> Any:
@@ -857,7 +875,7 @@ def measure_frequency_response(
     FloatingPointError
         If the simulation diverges (an unstable loop).
     """
-    from pneuid.sim.simulator import simulate
+    from pneuid.sim.simulator import COMMAND_COLUMNS, U_MAX_V, simulate
 
     cfg = plant or PlantConfig()
     _check_controller(controller)
@@ -892,14 +910,20 @@ def measure_frequency_response(
     excursion = np.zeros(2)
     f_ref_peak = 0.0
     names = ("r", "f_ref", "f_hat", "f_fb", "x")
+    # A valve commanded at or beyond its saturation voltage passes no more flow: the loop is no
+    # longer the linear one whose response is being measured.
+    u_sat = np.array([min(v.u_sat_V, U_MAX_V) for v in cfg.valves]) - SATURATION_TOL_V
+    n_sat, n_seen = np.zeros(len(COMMAND_COLUMNS), dtype=int), 0
 
     def observe(frame: pd.DataFrame) -> None:
-        nonlocal f_ref_peak
+        nonlocal f_ref_peak, n_seen
         w = frame.iloc[n_settle:]
         for i, col in enumerate(("p1_Pa", "p2_Pa")):
             p = w[col].to_numpy(float)
             excursion[i] = max(excursion[i], float(np.max(np.abs(p - p.mean()))))
         f_ref_peak = max(f_ref_peak, float(np.max(np.abs(w["f_ref_N"].to_numpy(float)))))
+        n_sat[:] += (w[list(COMMAND_COLUMNS)].to_numpy(float) >= u_sat).sum(axis=0)
+        n_seen += len(w)
 
     if method == "multisine":
         u, phi = multisine(lines, n_period, amplitude_N, phases=phases, seed=seed)
@@ -939,6 +963,9 @@ def measure_frequency_response(
         "f_ref_peak_N": f_ref_peak,
         "area_m2": area,
         "native": native,
+        "saturation": {"samples": n_seen, "fraction": {c: float(k) / max(n_seen, 1) for c, k in zip(COMMAND_COLUMNS, n_sat)},
+                       "threshold_V": (u_sat + SATURATION_TOL_V).tolist()},
+        "warnings": [] if not n_sat.any() else [saturation_warning(dict(zip(COMMAND_COLUMNS, n_sat)), n_seen)],
     }
     kw = {}
     for n, (H, s) in resp.items():

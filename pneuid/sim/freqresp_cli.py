@@ -141,5 +141,7 @@ def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str,
         if bar is not None:
             bar.close()
     click.echo(frf.report())
+    for w in frf.warnings:
+        click.echo(f"Warning: {w}", err=True)
     for p in paths.values():
         click.echo(f"wrote {p}")
