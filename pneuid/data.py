@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pneuid import plausibility
 from pneuid.errors import InputError
 from pneuid.io import atomic_open, read_toml
 
@@ -63,7 +64,14 @@ BAR_LIMIT_PA = 50.0
 STROKE_MARGIN = 0.01
 """Relative margin on ±stroke/2 for the measured position."""
 TIME_STEP_RTOL = 1e-6
-"""Relative tolerance on the uniform time step."""
+"""Relative tolerance on the uniform time step (times printed with all their digits)."""
+PRINTED_STEP_MAX = 0.05
+"""Largest deviation of a step, as a fraction of the step, that the printed precision of the times may excuse.
+
+Times printed to a fixed number of decimals (µs-rounded) or large ones (epoch seconds, whose float64 spacing
+is 0.2 µs) have steps that differ by up to one printed digit (plus the float spacing) although the sampling
+was uniform; a log printed so coarsely that this exceeds 5 % of its step cannot show a gap, and a deviation
+larger than that is taken for one."""
 
 _TABLES: dict[str, tuple[str, ...]] = {
     "conditions": ("p_supply_Pa", "p_ambient_Pa", "temperature_K"),
@@ -75,8 +83,12 @@ _OPTIONAL_KEYS: dict[str, tuple[str, ...]] = {"conditions": (), "geometry": ("x_
 # --------------------------------------------------------------------------------------------------
 # metadata
 # --------------------------------------------------------------------------------------------------
-def _meta_problems(values: Mapping[str, float | None]) -> list[tuple[str, str]]:
-    """Physical consistency of sidecar values: a list of ``(field, problem)``, empty when all is well."""
+def _meta_problems(values: Mapping[str, float | None], accept: Sequence[str] = ()) -> list[tuple[str, str]]:
+    """Physical consistency of sidecar values: a list of ``(field, problem)``, empty when all is well.
+
+    Values outside their hard band (:data:`pneuid.plausibility.RANGES`) are problems unless ``accept``
+    names them; values outside the typical band are not (the loader warns about them).
+    """
     out: list[tuple[str, str]] = []
     where = {k: f"[{t}].{k}" for t, keys in _TABLES.items() for k in keys}
     where["x_blocked_m"] = "[geometry].x_blocked_m"
@@ -88,21 +100,13 @@ def _meta_problems(values: Mapping[str, float | None]) -> list[tuple[str, str]]:
     if out:
         return out
     pa, ps = values["p_ambient_Pa"], values["p_supply_Pa"]
-    assert pa is not None and ps is not None
-    if pa < BAR_LIMIT_PA:
-        out.append((where["p_ambient_Pa"], f"{pa:g} looks like bar; the contract wants absolute Pa"))
-    elif pa < 1000.0:
-        out.append((where["p_ambient_Pa"], f"{pa:g} looks like kPa; the contract wants absolute Pa"))
-    temp = values["temperature_K"]
-    assert temp is not None
-    if temp < 150.0:
-        out.append((where["temperature_K"], f"{temp:g} K looks like degrees Celsius; the contract wants kelvin"))
+    out += [(f.field, f.problem) for f in plausibility.errors_only(plausibility.sidecar_findings(values), accept)]
     if not out and ps <= pa:
         out.append(
             (
                 where["p_supply_Pa"],
                 f"p_supply_Pa ({ps:g} Pa) must exceed p_ambient_Pa ({pa:g} Pa): contradictory sidecar "
-                "(gauge supply pressure or wrong unit?)",
+                f"(gauge supply pressure, absolute {ps + pa:g} Pa? or wrong unit?)",
             )
         )
     xb, stroke = values.get("x_blocked_m"), values["stroke_m"]
@@ -138,6 +142,9 @@ class RunMeta:
         Dead volume V0 of each chamber at its end of stroke, m³.
     x_blocked_m : float or None
         Position of a blocked piston, m; ``None`` for a free-piston run (one with an ``x_m`` column).
+    accept : tuple of str
+        Keys whose plausibility checks the sidecar waives (its ``[plausibility] accept`` list, see
+        :mod:`pneuid.plausibility`): an intended oddity such as a very small cylinder.
     notes : dict
         Free-form extra information, written to and read from an optional ``[notes]`` table. It must
         hold only values TOML can store. (The dict makes instances unhashable.)
@@ -158,11 +165,15 @@ class RunMeta:
     dead_volume_m3: float
     x_blocked_m: float | None = None
     notes: dict[str, Any] = field(default_factory=dict)
+    accept: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         values: dict[str, float | None] = {}
+        if isinstance(self.accept, str) or not all(isinstance(a, str) for a in self.accept):
+            raise ValueError(f"accept: must be a sequence of key names, got {self.accept!r}")
+        object.__setattr__(self, "accept", tuple(self.accept))
         for f in dataclasses.fields(self):
-            if f.name == "notes":
+            if f.name in ("notes", "accept"):
                 continue
             raw = getattr(self, f.name)
             if raw is None and f.name == "x_blocked_m":
@@ -176,7 +187,7 @@ class RunMeta:
                 raise ValueError(f"{f.name}: must be finite, got {v!r}")
             values[f.name] = v
             object.__setattr__(self, f.name, v)
-        problems = _meta_problems(values)
+        problems = _meta_problems(values, self.accept)
         if problems:
             where, what = problems[0]
             raise ValueError(f"{where}: {what}")
@@ -233,6 +244,8 @@ class RunMeta:
         }
         if self.notes:
             out["notes"] = dict(self.notes)
+        if self.accept:
+            out[plausibility.ACCEPT_TABLE] = {"accept": list(self.accept)}
         return out
 
     @classmethod
@@ -242,21 +255,30 @@ class RunMeta:
         Parameters
         ----------
         raw : mapping
-            Parsed TOML: tables ``conditions`` and ``geometry``, optional table ``notes``.
+            Parsed TOML: tables ``conditions`` and ``geometry``, optional tables ``notes`` and
+            ``plausibility`` (``accept = [...]``, see :mod:`pneuid.plausibility`).
         source : str or Path
             File named in error messages.
 
         Raises
         ------
         InputError
-            Missing, unknown or mistyped table or key, or physically inconsistent values; the field is
-            given as ``[table].key``.
+            Missing, unknown or mistyped table or key, or physically inconsistent or implausible values;
+            the field is given as ``[table].key``.
+
+        Warns
+        -----
+        PlausibilityWarning
+            A value outside its typical band (and not accepted).
         """
         for name, value in raw.items():
-            if name not in (*_TABLES, "notes"):
+            if name not in (*_TABLES, "notes", plausibility.ACCEPT_TABLE):
                 what = "unknown table" if isinstance(value, Mapping) else "unknown top-level key"
                 raise InputError(source, f"[{name}]" if isinstance(value, Mapping) else name,
-                                 f"{what} (expected [conditions], [geometry] and optionally [notes])")
+                                 f"{what} (expected [conditions], [geometry] and optionally [notes], "
+                                 f"[{plausibility.ACCEPT_TABLE}])")
+        accept = plausibility.parse_accept(raw.get(plausibility.ACCEPT_TABLE), source,
+                                           (*plausibility.SIDECAR_KEYS, *plausibility.RUN_KEYS))
         values: dict[str, float | None] = {}
         for table, keys in _TABLES.items():
             if table not in raw:
@@ -284,13 +306,14 @@ class RunMeta:
                 if not math.isfinite(v):
                     raise InputError(source, f"[{table}].{key}", f"must be finite, got {v!r}")
                 values[key] = v
-        problems = _meta_problems(values)
+        problems = _meta_problems(values, accept)
         if problems:
             raise InputError(source, *problems[0])
         notes = raw.get("notes", {})
         if not isinstance(notes, Mapping):
             raise InputError(source, "[notes]", f"must be a table, got {type(notes).__name__}")
-        return cls(notes=dict(notes), **values)  # type: ignore[arg-type]
+        plausibility.report(plausibility.sidecar_findings(values), source, accept)
+        return cls(notes=dict(notes), accept=accept, **values)  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -379,10 +402,28 @@ def _cell(row: int, col: str, lines: Sequence[int] | None) -> str:
     return f"row {row + 1} (line {line}), column {col}"
 
 
+def _printed_quantum(t: np.ndarray) -> float:
+    """The finest decimal place the values of ``t`` are printed to [s] (10⁻ᵏ), as far as float64 tells.
+
+    A value counts as printed to k decimals when 10ᵏ·t is a whole number within the float64 rounding of
+    ``t``; the finest k that all values need is taken (the time column's printing precision).
+    """
+    scale = np.abs(t)
+    for k in range(0, 19):
+        s = t * 10.0**k
+        if np.all(np.abs(s - np.round(s)) <= 4.0 * np.finfo(float).eps * np.abs(s) + 1e-300):
+            return 10.0**-k
+    return 0.0 if not scale.size else float(np.spacing(np.max(scale)))
+
+
 def _check_numbers(
-    arrays: Mapping[str, np.ndarray], meta: RunMeta, source: str | Path, lines: Sequence[int] | None
+    arrays: Mapping[str, np.ndarray], meta: RunMeta, source: str | Path, lines: Sequence[int] | None,
+    warn: bool = True,
 ) -> None:
-    """Contract checks on finite numeric columns (time, pressures, commands, position)."""
+    """Contract checks on finite numeric columns (time, pressures, commands, position), then plausibility.
+
+    ``warn``: issue :class:`~pneuid.plausibility.PlausibilityWarning` for borderline values (errors always raise).
+    """
     n = len(arrays["time_s"])
     if n < 2:
         raise InputError(source, "data rows", f"{n} data row(s); a run needs at least 2")
@@ -395,12 +436,18 @@ def _check_numbers(
         raise InputError(source, _cell(r, "time_s", lines),
                          f"time not strictly increasing ({float(t[r])!r} s after {float(t[r - 1])!r} s)")
     expected = float(np.median(step))
-    bad = np.flatnonzero(np.abs(step - expected) > TIME_STEP_RTOL * expected)
+    tol = TIME_STEP_RTOL * expected
+    bad = np.flatnonzero(np.abs(step - expected) > tol)
+    if bad.size:  # only then is the printed precision worth working out
+        quantum = _printed_quantum(t)
+        tol = max(tol, min(quantum + 2 * float(np.spacing(np.max(np.abs(t)))), PRINTED_STEP_MAX * expected))
+        bad = np.flatnonzero(np.abs(step - expected) > tol)
     if bad.size:
         r = int(bad[0]) + 1
         raise InputError(source, _cell(r, "time_s", lines),
                          f"non-uniform time step: found {step[r - 1]:.9g} s, expected {expected:.9g} s "
-                         f"(tolerance {TIME_STEP_RTOL:g} relative)")
+                         f"(tolerance {tol:.3g} s: {TIME_STEP_RTOL:g} relative, or what the printed precision of the "
+                         f"times excuses, at most {PRINTED_STEP_MAX:.0%} of the step)")
 
     pa, ps = meta.p_ambient_Pa, meta.p_supply_Pa
     for col in PRESSURE_COLUMNS:
@@ -448,6 +495,9 @@ def _check_numbers(
             raise InputError(source, _cell(r, "x_m", lines),
                              f"position {x[r]:g} m outside the stroke ±{half:g} m "
                              f"(+{STROKE_MARGIN:.0%} margin; metres expected)")
+
+    findings = plausibility.run_findings(arrays, ps, pa, "x_m" in arrays, lambda r, c: _cell(r, c, lines))
+    plausibility.report(findings, source, meta.accept, warn=warn)
 
 
 def _check_columns(cols: Sequence[str], source: str | Path) -> None:
@@ -519,7 +569,7 @@ def validate_frame(data: pd.DataFrame, meta: RunMeta, source: str | Path = "<fra
         r, _, c = first
         v = arrays[c][r]
         raise InputError(source, _cell(r, c, None), "NaN value" if np.isnan(v) else f"infinite value ({v!r})")
-    _check_numbers(arrays, meta, source, None)
+    _check_numbers(arrays, meta, source, None, warn=False)
     return pd.DataFrame({c: arrays[c] for c in CSV_COLUMNS if c in arrays})
 
 

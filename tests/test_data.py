@@ -116,7 +116,7 @@ def test_meta_helpers() -> None:
     with pytest.raises(ValueError, match="area_m2"):
         RunMeta(501325.0, 101325.0, 293.15, -1.0, 0.1, 3e-6)
     with pytest.raises(ValueError, match="p_supply_Pa"):
-        RunMeta(101325.0, 101325.0, 293.15, 1.0, 0.1, 3e-6)
+        RunMeta(101325.0, 101325.0, 293.15, 2.639e-4, 0.1, 3e-6)
 
 
 def test_run_construction_checks_columns() -> None:
@@ -417,7 +417,8 @@ finite = {"allow_nan": False, "allow_infinity": False}
 @st.composite
 def valid_runs(draw: st.DrawFn) -> tuple[pd.DataFrame, RunMeta]:
     pa = draw(st.floats(8.0e4, 1.1e5, **finite))
-    ps = draw(st.floats(1.1 * pa, 1.0e6, **finite))
+    # Inside the typical plausibility bands (pneuid.plausibility), so that nothing is warned about.
+    ps = draw(st.floats(max(1.5e5, 1.1 * pa), 1.0e6, **finite))
     stroke = draw(st.floats(0.01, 1.0, **finite))
     free = draw(st.booleans())
     notes = draw(st.dictionaries(st.text("abcxyz_", min_size=1, max_size=5),
@@ -426,7 +427,7 @@ def valid_runs(draw: st.DrawFn) -> tuple[pd.DataFrame, RunMeta]:
     meta = RunMeta(
         p_supply_Pa=ps,
         p_ambient_Pa=pa,
-        temperature_K=draw(st.floats(250.0, 350.0, **finite)),
+        temperature_K=draw(st.floats(270.0, 320.0, **finite)),
         area_m2=draw(st.floats(1e-5, 1e-2, **finite)),
         stroke_m=stroke,
         dead_volume_m3=draw(st.floats(1e-7, 1e-4, **finite)),
@@ -434,13 +435,14 @@ def valid_runs(draw: st.DrawFn) -> tuple[pd.DataFrame, RunMeta]:
         notes=notes,
     )
     n = draw(st.integers(2, 40))
-    dt = draw(st.floats(1e-5, 0.1, **finite))
+    dt = draw(st.floats(1.1e-5, 1.9e-3, **finite))
     t0 = draw(st.floats(0.0, 100.0, **finite))
     cols = {"time_s": t0 + dt * np.arange(n)}
     for c in ("u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"):
         cols[c] = draw(arrays(np.float64, n, elements=st.floats(-1.0, 12.0, **finite)))
     for c in ("p1_Pa", "p2_Pa"):
-        cols[c] = draw(arrays(np.float64, n, elements=st.floats(0.5 * pa * 1.0001, 1.5 * ps * 0.9999, **finite)))
+        # A chamber lies between ambient and supply (beyond them only by sensor noise).
+        cols[c] = draw(arrays(np.float64, n, elements=st.floats(pa, ps, **finite)))
     if free:
         cols["x_m"] = draw(arrays(np.float64, n, elements=st.floats(-stroke / 2, stroke / 2, **finite)))
     return pd.DataFrame(cols), meta
