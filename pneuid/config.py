@@ -1,8 +1,9 @@
 """Plant configuration: every physical parameter of the simulation plant, in SI units.
 
 The defaults are the consistent set of DESIGN §4. A configuration round-trips through TOML
-(:func:`load_plant`, :meth:`PlantConfig.save`); unknown or mistyped keys are rejected with one
-clear line naming the file and the key.
+(:func:`load_plant`, :meth:`PlantConfig.save`); unknown or mistyped keys, and values no pneumatic
+stage can have (:mod:`pneuid.plausibility`), are rejected with one clear line naming the file and
+the key. An intended oddity is stated in the file: ``[plausibility] accept = ["mass_kg"]``.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from pneuid import plausibility
 from pneuid.errors import InputError
 from pneuid.io import read_toml, write_toml
 
@@ -167,6 +169,8 @@ class PlantConfig:
     valves: tuple[Valve, Valve, Valve, Valve] = field(default_factory=_default_valves)
     sensors: Sensors = field(default_factory=Sensors)
     timing: Timing = field(default_factory=Timing)
+    accept: tuple[str, ...] = ()
+    """Keys whose plausibility checks the file waives (its ``[plausibility] accept`` list)."""
 
     # Convenience views of the values most code needs.
     @property
@@ -202,9 +206,17 @@ class PlantConfig:
             kw[name] = replace(current, **changes)
         return replace(self, **kw)
 
-    def validate(self, source: str = "plant configuration") -> PlantConfig:
-        """Raise :class:`InputError` on physically impossible values; return self."""
-        c, g, t = self.conditions, self.geometry, self.timing
+    def validate(self, source: str = "plant configuration", warn: bool = False) -> PlantConfig:
+        """Raise :class:`InputError` on physically impossible or implausible values; return self.
+
+        Parameters
+        ----------
+        source : str
+            File (or description) named in the message.
+        warn : bool
+            Also issue a :class:`~pneuid.plausibility.PlausibilityWarning` per borderline value.
+        """
+        c, g, t, s, st = self.conditions, self.geometry, self.timing, self.sensors, self.structure
         checks = [
             ("conditions.paper_pressures_are", c.paper_pressures_are in ("gauge", "absolute"),
              "must be 'gauge' or 'absolute'"),
@@ -220,9 +232,17 @@ class PlantConfig:
             ("structure.piston_fraction", 0 < self.structure.piston_fraction < 1, "must lie in (0, 1)"),
             ("structure.mode_Hz", self.structure.mode_Hz > 0, "must be positive"),
             ("timing.ts_s", t.ts_s > 0, "must be positive"),
-            ("timing.substeps", t.substeps >= 1, "must be at least 1"),
+            ("timing.substeps", 1 <= t.substeps <= 1000, "must be a whole number in 1..1000"),
             ("timing.valve_delay_s", t.valve_delay_s >= 0, "must not be negative"),
             ("timing.laminar_ratio", 0.9 < t.laminar_ratio < 1.0, "must lie in (0.9, 1)"),
+            ("structure.viscous_N_s_m", st.viscous_N_s_m >= 0, "must not be negative"),
+            ("structure.mode_zeta", 0 <= st.mode_zeta < 1, "must lie in [0, 1)"),
+            ("structure.stop_stiffness_N_m", st.stop_stiffness_N_m > 0, "must be positive"),
+            ("structure.stop_damping_N_s_m", st.stop_damping_N_s_m >= 0, "must not be negative"),
+            ("sensors.pressure_noise_Pa", s.pressure_noise_Pa >= 0, "must not be negative (an rms value)"),
+            ("sensors.pressure_lag_s", s.pressure_lag_s >= 0, "must not be negative"),
+            ("sensors.encoder_resolution_m", s.encoder_resolution_m > 0, "must be positive"),
+            ("sensors.encoder_noise_m", s.encoder_noise_m >= 0, "must not be negative (an rms value)"),
         ]
         for i, v in enumerate(self.valves):
             checks += [
@@ -235,6 +255,7 @@ class PlantConfig:
         for key, ok, problem in checks:
             if not ok:
                 raise InputError(source, key, problem)
+        plausibility.report(plausibility.plant_findings(self), source, self.accept, warn=warn)
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -242,6 +263,9 @@ class PlantConfig:
         d = dataclasses.asdict(self)
         d["valves"] = [dataclasses.asdict(v) for v in self.valves]
         d["sensors"]["pressure_bias_Pa"] = list(self.sensors.pressure_bias_Pa)
+        del d["accept"]
+        if self.accept:
+            d[plausibility.ACCEPT_TABLE] = {"accept": list(self.accept)}
         return d
 
     def save(self, path: str | Path) -> Path:
@@ -275,14 +299,36 @@ def _build(cls: type, data: dict[str, Any], source: str, prefix: str) -> Any:
                 raise InputError(source, f"{prefix}{key}", "must be a string")
         elif isinstance(default, tuple):
             if not isinstance(value, list) or len(value) != len(default):
-                raise InputError(source, f"{prefix}{key}", f"must be a list of {len(default)} numbers")
+                raise InputError(source, f"{prefix}{key}", f"must be a list of {len(default)} numbers, got {value!r}")
+            for i, v in enumerate(value):
+                if not plausibility.finite_number(v):
+                    raise InputError(source, f"{prefix}{key}[{i}]", f"must be a finite number, got {v!r}")
             value = tuple(float(v) for v in value)
         kw[key] = value
     return cls(**kw)
 
 
-def plant_from_dict(data: dict[str, Any], source: str = "plant configuration") -> PlantConfig:
-    """Build a :class:`PlantConfig` from a nested dict (missing keys take the defaults)."""
+def plant_from_dict(data: dict[str, Any], source: str = "plant configuration", warn: bool = True) -> PlantConfig:
+    """Build a :class:`PlantConfig` from a nested dict (missing keys take the defaults).
+
+    Parameters
+    ----------
+    data : dict
+        The TOML layout: tables ``conditions``, ``geometry``, ``structure``, ``sensors``, ``timing``,
+        the array ``valves`` of 4 tables, and optionally ``plausibility`` (``accept = [...]``).
+    source : str
+        File named in messages.
+    warn : bool
+        Issue a :class:`~pneuid.plausibility.PlausibilityWarning` per borderline value.
+
+    Raises
+    ------
+    InputError
+        One line naming the file, the key and the problem (unknown or mistyped key, impossible or
+        implausible value with its likely unit slip).
+    """
+    if not isinstance(data, dict):
+        raise InputError(source, None, "must be a TOML table")
     sections = {"conditions": Conditions, "geometry": Geometry, "structure": Structure,
                 "sensors": Sensors, "timing": Timing}
     kw: dict[str, Any] = {}
@@ -303,13 +349,16 @@ def plant_from_dict(data: dict[str, Any], source: str = "plant configuration") -
             if not isinstance(value, dict):
                 raise InputError(source, key, "must be a table")
             kw[key] = _build(sections[key], value, source, f"{key}.")
+        elif key == plausibility.ACCEPT_TABLE:
+            kw["accept"] = plausibility.parse_accept(value, source, plausibility.PLANT_KEYS, key)
         else:
-            raise InputError(source, key, f"unknown section (expected: {', '.join([*sections, 'valves'])})")
-    return PlantConfig(**kw).validate(source)
+            raise InputError(source, key, "unknown section (expected: "
+                                          f"{', '.join([*sections, 'valves', plausibility.ACCEPT_TABLE])})")
+    return PlantConfig(**kw).validate(source, warn=warn)
 
 
 def load_plant(path: str | Path | None = None) -> PlantConfig:
     """Read a plant configuration TOML; ``None`` gives the defaults."""
     if path is None:
         return PlantConfig().validate()
-    return plant_from_dict(read_toml(path), str(path))
+    return plant_from_dict(read_toml(path), str(path))  # warns about borderline values

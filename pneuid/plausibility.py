@@ -135,6 +135,10 @@ RANGES: dict[str, Range] = {
                                   (("µm", _scale(1e-6)), ("nm", _scale(1e-9)), ("mm", _scale(1e-3)))),
     "encoder_noise_m": Range("an encoder's noise", "m rms", (0.0, 1e-3), (0.0, 1e-4), (("µm", _scale(1e-6)),)),
     "mode_Hz": Range("a stage's structural mode", "Hz", (1e-1, 1e4), (5.0, 2e3), ()),
+    "flow_kg_s": Range("the largest mass flow of a proportional valve", "kg/s", (0.0, 10.0), (0.0, 0.5),
+                       (("g/s", _scale(1e-3)),)),
+    "park_margin_V": Range("the margin below cracking of a parked valve", "V", (0.0, 3.0), (0.0, 1.0),
+                           (("mV", _scale(1e-3)),)),
     "msp_K": Range("a modified Smith predictor gain K", "", (0.0, 10.0), (0.0, 2.0), ()),
     "eps_rad_s": Range("a modified Smith predictor high-pass cut-off ε", "rad/s", (0.0, 1e4), (0.1, 300.0), ()),
 }
@@ -391,3 +395,140 @@ def run_findings(arrays: Mapping[str, Any], p_supply: float, p_ambient: float, f
                                f"({p_ambient:.6g} Pa): an exhaust only vents to ambient; looks like gauge pressure "
                                "(the contract wants absolute Pa)"))
     return out
+
+
+# -- the plant configuration ---------------------------------------------------------------------------
+_PLANT_FIELDS: tuple[tuple[str, str, str], ...] = (
+    # (section, key, band)
+    ("conditions", "p_ambient_Pa", "p_ambient_Pa"),
+    ("conditions", "temperature_K", "temperature_K"),
+    ("conditions", "paper_supply_Pa", "paper_supply_Pa"),
+    ("conditions", "paper_set_Pa", "paper_set_Pa"),
+    ("geometry", "bore_m", "bore_m"),
+    ("geometry", "rod_m", "rod_m"),
+    ("geometry", "stroke_m", "stroke_m"),
+    ("geometry", "dead_volume_m3", "dead_volume_m3"),
+    ("geometry", "mass_kg", "mass_kg"),
+    ("structure", "mode_Hz", "mode_Hz"),
+    ("sensors", "pressure_noise_Pa", "pressure_noise_Pa"),
+    ("sensors", "pressure_lag_s", "sensor_lag_s"),
+    ("sensors", "encoder_resolution_m", "encoder_resolution_m"),
+    ("sensors", "encoder_noise_m", "encoder_noise_m"),
+    ("timing", "ts_s", "ts_s"),
+    ("timing", "valve_delay_s", "delay_s"),
+)
+_VALVE_FIELDS: tuple[tuple[str, str], ...] = (
+    ("c_max_m3_s_Pa", "c_max_m3_s_Pa"), ("u_crack_V", "command_V"), ("u_sat_V", "command_V"), ("lag_s", "lag_s"),
+)
+PLANT_KEYS: tuple[str, ...] = (
+    *(f"{s}.{k}" for s, k, _ in _PLANT_FIELDS), *(k for _, k, _ in _PLANT_FIELDS), "pressure_bias_Pa",
+    "p_supply_Pa", *(k for k, _ in _VALVE_FIELDS), *(f"valves[{i}].{k}" for i in range(4) for k, _ in _VALVE_FIELDS),
+)
+"""Accept names of the plant checks: ``section.key`` or the bare key (``valves[i].key`` or the bare key for valves)."""
+
+
+def plant_findings(plant: Any) -> list[Finding]:
+    """Bands of every physical parameter of a :class:`~pneuid.config.PlantConfig` and their relations.
+
+    The absolute supply (paper supply, plus ambient when read as gauge) is checked as a supply pressure;
+    the controller's sample time against the valve delay (a predictor cannot model a delay shorter than
+    a sample); the bias of each pressure sensor.
+    """
+    out: list[Finding | None] = []
+    for sec, key, band in _PLANT_FIELDS:
+        out.append(check_value(band, float(getattr(getattr(plant, sec), key)), f"{sec}.{key}", key))
+    for i, b in enumerate(plant.sensors.pressure_bias_Pa):
+        out.append(check_value("pressure_bias_Pa", float(b), f"sensors.pressure_bias_Pa[{i}]", "pressure_bias_Pa"))
+    for i, v in enumerate(plant.valves):
+        for key, band in _VALVE_FIELDS:
+            out.append(check_value(band, float(getattr(v, key)), f"valves[{i}].{key}", key))
+    ps = float(plant.p_supply)
+    f = check_value("p_supply_Pa", ps, "conditions.paper_supply_Pa", "p_supply_Pa")
+    if f is not None:
+        out.append(Finding(f.level, f.key, f.field, f"absolute supply {f.problem}"))
+    t = plant.timing
+    if t.ts_s > t.valve_delay_s + min(v.lag_s for v in plant.valves) and t.ts_s > 0:
+        out.append(Finding("warning", "ts_s", "timing.ts_s",
+                           f"{t.ts_s:g} s is longer than the valve delay and lag ({t.valve_delay_s:g} s + lag): "
+                           "the controller cannot see the valve dynamics (ms written as s?)"))
+    return [x for x in out if x is not None]
+
+
+# -- the tuning spec -----------------------------------------------------------------------------------
+SPEC_KEYS: tuple[str, ...] = ("tau_n_s", "K", "eps_rad_s", "K_bounds", "eps_bounds_rad_s",
+                              "pressure.tau_n_s", "pressure.K", "pressure.eps_rad_s", "pressure.K_bounds",
+                              "pressure.eps_bounds_rad_s")
+"""Accept names of the spec checks."""
+
+
+def spec_findings(pressure: Any, given: Mapping[str, Any]) -> list[Finding]:
+    """Bands of the predictor settings of a spec's pressure targets.
+
+    Parameters
+    ----------
+    pressure : PressureTargets
+        The targets after the file's values were applied to the preset.
+    given : mapping
+        The file's ``[pressure]`` table: only the values the file sets are checked (the presets are
+        pneuid's own).
+    """
+    out: list[Finding | None] = []
+    if "tau_n_s" in given:
+        out.append(check_value("delay_s", float(pressure.tau_n_s), "pressure.tau_n_s", "tau_n_s"))
+    if "K" in given and pressure.K is not None:
+        out += [check_value("msp_K", float(k), "pressure.K", "K") for k in pressure.K]
+    if "K_bounds" in given:
+        out += [check_value("msp_K", float(k), "pressure.K_bounds", "K_bounds") for k in pressure.K_bounds]
+    if "eps_rad_s" in given and pressure.eps_rad_s is not None:
+        out.append(check_value("eps_rad_s", float(pressure.eps_rad_s), "pressure.eps_rad_s", "eps_rad_s"))
+    if "eps_bounds_rad_s" in given:
+        out += [check_value("eps_rad_s", float(e), "pressure.eps_bounds_rad_s", "eps_bounds_rad_s")
+                for e in pressure.eps_bounds_rad_s]
+    return [x for x in out if x is not None]
+
+
+# -- the valve model -----------------------------------------------------------------------------------
+VALVE_MODEL_KEYS: tuple[str, ...] = (
+    "p_supply_Pa", "p_ambient_Pa", "temperature_K", "transport_s", "lag_s", "margin_V", "u_crack_V", "u_sat_V",
+    "p_range_Pa", "coefficients_kg_s",
+    "conditions.p_supply_Pa", "conditions.p_ambient_Pa", "conditions.temperature_K", "delay.transport_s",
+    "delay.lag_s", "park.margin_V",
+    *(f"valves[{i}].{k}" for i in range(4) for k in ("u_crack_V", "u_sat_V", "p_range_Pa", "coefficients_kg_s")),
+)
+"""Accept names of the valve-model checks."""
+
+
+def valve_model_findings(model: Any) -> list[Finding]:
+    """Bands of a :class:`~pneuid.identify.valve_model.ValveModel` and the consistency of its parts.
+
+    The conditions (a supply of 5 Pa is 5 bar), delay and lag (ms written as s), each valve's cracking
+    and saturation voltages, its largest flow, and its pressure range against the model's supply and
+    ambient (a map identified on pressures in bar, or at another supply).
+    """
+    out: list[Finding | None] = [
+        check_value("p_supply_Pa", float(model.p_supply_Pa), "conditions.p_supply_Pa", "p_supply_Pa"),
+        check_value("p_ambient_Pa", float(model.p_ambient_Pa), "conditions.p_ambient_Pa", "p_ambient_Pa"),
+        check_value("temperature_K", float(model.temperature_K), "conditions.temperature_K", "temperature_K"),
+        check_value("delay_s", float(model.transport_delay_s), "delay.transport_s", "transport_s"),
+        check_value("lag_s", float(model.lag_s), "delay.lag_s", "lag_s"),
+        check_value("park_margin_V", float(model.park_margin_V), "park.margin_V", "margin_V"),
+    ]
+    ps, pa = float(model.p_supply_Pa), float(model.p_ambient_Pa)
+    if not ps > pa:
+        out.append(Finding("error", "p_supply_Pa", "conditions.p_supply_Pa",
+                           f"p_supply_Pa ({ps:g} Pa) must exceed p_ambient_Pa ({pa:g} Pa) (gauge supply, absolute "
+                           f"{ps + pa:g} Pa?)"))
+    for j, v in enumerate(model.valves):
+        w = f"valves[{j}]"
+        out.append(check_value("command_V", float(v.u_crack_V), f"{w}.u_crack_V", "u_crack_V"))
+        out.append(check_value("command_V", float(v.u_sat_V), f"{w}.u_sat_V", "u_sat_V"))
+        top = float(max(abs(float(x)) for x in v.coefficients.ravel())) if v.coefficients.size else 0.0
+        f = check_value("flow_kg_s", top, f"{w}.coefficients_kg_s", "coefficients_kg_s")
+        if f is not None:
+            out.append(Finding(f.level, f.key, f.field, f"largest coefficient {f.problem}"))
+        lo, hi = float(v.p_lo_Pa), float(v.p_hi_Pa)
+        if ps > pa and (lo < 0.5 * pa or hi > 1.5 * ps):
+            out.append(Finding("error", "p_range_Pa", f"{w}.p_range_Pa",
+                               f"[{lo:g}, {hi:g}] Pa lies outside ambient..supply ({pa:g}..{ps:g} Pa abs): a chamber "
+                               "pressure range in another unit (bar, kPa) or gauge, or conditions of another run"))
+    return [x for x in out if x is not None]

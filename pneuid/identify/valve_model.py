@@ -23,6 +23,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from pneuid import plausibility
 from pneuid.config import VALVE_NAMES
 from pneuid.errors import InputError
 from pneuid.identify import basis
@@ -372,9 +373,24 @@ class ValveModel:
         return write_json(path, self.to_dict())
 
     @classmethod
-    def from_dict(cls, data: Any, source: str | Path = "<valve model>") -> ValveModel:
-        """Check and build a model from its JSON layout; :class:`InputError` on any problem."""
-        return _from_dict(data, str(source))
+    def from_dict(cls, data: Any, source: str | Path = "<valve model>", warn: bool = True) -> ValveModel:
+        """Check and build a model from its JSON layout; :class:`InputError` on any problem.
+
+        Borderline values give a :class:`~pneuid.plausibility.PlausibilityWarning` (``warn``); an
+        optional ``"plausibility": {"accept": [...]}`` object waives the checks of the keys it names.
+        """
+        return _from_dict(data, str(source), warn)
+
+
+def _numbers(src: str, where: str, value: Any) -> None:
+    """Every leaf of a nested list must be a real number (``np.array`` would turn "1.5" into 1.5)."""
+    stack = [value]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, list):
+            stack.extend(v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise InputError(src, where, f"must be an array of numbers, found {v!r}")
 
 
 def _num(src: str, where: str, value: Any, positive: bool = False) -> float:
@@ -393,7 +409,7 @@ def _get(src: str, table: Any, key: str, where: str) -> Any:
     return table[key]
 
 
-def _from_dict(data: Any, src: str) -> ValveModel:
+def _from_dict(data: Any, src: str, warn: bool = True) -> ValveModel:
     if not isinstance(data, dict):
         raise InputError(src, None, "not a valve model (the top level must be a JSON object)")
     if data.get("format") != FORMAT:
@@ -403,8 +419,9 @@ def _from_dict(data: Any, src: str) -> ValveModel:
     deg = _get(src, data, "degree", "")
     d = _get(src, deg, "command", "degree")
     m = _get(src, deg, "pressure", "degree")
-    if not (isinstance(d, int) and isinstance(m, int) and d >= 1 and m >= 0):
-        raise InputError(src, "degree", "command degree must be an integer ≥ 1 and pressure degree ≥ 0")
+    if not (isinstance(d, int) and isinstance(m, int) and not isinstance(d, bool) and not isinstance(m, bool)
+            and 1 <= d <= 12 and 0 <= m <= 12):
+        raise InputError(src, "degree", "command degree must be an integer in 1..12 and pressure degree in 0..12")
     delay = _get(src, data, "delay", "")
     tau = _num(src, "delay.transport_s", _get(src, delay, "transport_s", "delay"))
     lag = _num(src, "delay.lag_s", _get(src, delay, "lag_s", "delay"))
@@ -416,7 +433,7 @@ def _from_dict(data: Any, src: str) -> ValveModel:
     temp = _num(src, "conditions.temperature_K", _get(src, cond, "temperature_K", "conditions"), True)
     park = data.get("park", {"mode": "crack", "margin_V": 0.1})
     mode = _get(src, park, "mode", "park")
-    if mode not in ("crack", "zero"):
+    if not isinstance(mode, str) or mode not in ("crack", "zero"):
         raise InputError(src, "park.mode", "must be 'crack' or 'zero'")
     margin = _num(src, "park.margin_V", _get(src, park, "margin_V", "park"))
     valves_raw = _get(src, data, "valves", "")
@@ -439,6 +456,7 @@ def _from_dict(data: Any, src: str) -> ValveModel:
         if not phi > plo:
             raise InputError(src, f"{where}.p_range_Pa", "p_hi must exceed p_lo")
         coef = _get(src, raw, "coefficients_kg_s", where)
+        _numbers(src, f"{where}.coefficients_kg_s", coef)
         try:
             a = np.array(coef, dtype=float)
         except (TypeError, ValueError):
@@ -452,7 +470,7 @@ def _from_dict(data: Any, src: str) -> ValveModel:
             raise InputError(src, f"{where}.coefficients_kg_s",
                              "must be non-decreasing down each column (the map must be monotone in the command)")
         var = raw.get("pressure_variable", "pressure")
-        if var not in basis.VARIABLES:
+        if not isinstance(var, str) or var not in basis.VARIABLES:
             raise InputError(src, f"{where}.pressure_variable", f"must be one of {', '.join(basis.VARIABLES)}")
         xr = raw.get("variable_range", [plo, phi] if var == "pressure" else None)
         if not (isinstance(xr, list) and len(xr) == 2):
@@ -465,7 +483,11 @@ def _from_dict(data: Any, src: str) -> ValveModel:
     fit = data.get("fit", {})
     if not isinstance(fit, dict):
         raise InputError(src, "fit", "must be an object")
-    return ValveModel(tuple(valves), tau, lag, ps, pa, temp, mode, margin, fit)  # type: ignore[arg-type]
+    accept = plausibility.parse_accept(data.get(plausibility.ACCEPT_TABLE), src, plausibility.VALVE_MODEL_KEYS,
+                                       plausibility.ACCEPT_TABLE)
+    model = ValveModel(tuple(valves), tau, lag, ps, pa, temp, mode, margin, fit)  # type: ignore[arg-type]
+    plausibility.report(plausibility.valve_model_findings(model), src, accept, warn=warn)
+    return model
 
 
 def load_valve(path: str | Path) -> ValveModel:

@@ -84,6 +84,9 @@ PI zero towards zero (its phase lag costs bandwidth), leaving no integral action
 the PI zero within a factor ``integral_ratio`` of the gain crossover.
 
 Errors in a spec file are one :class:`~pneuid.errors.InputError` line each (file, key, problem).
+Predictor settings outside what a pneumatic pressure loop can use (a τ_n of 30 s where 30 ms was meant,
+see :mod:`pneuid.plausibility`) are refused, borderline ones warned about; an intended oddity is stated
+in the file as ``[plausibility] accept = ["tau_n_s"]``.
 """
 
 from __future__ import annotations
@@ -93,6 +96,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from pneuid import plausibility
 from pneuid.errors import InputError
 from pneuid.io import read_toml
 
@@ -222,7 +226,7 @@ def preset(name: str) -> TuneSpec:
 
 
 # ====================================================================== reading
-_TOP_KEYS = {"preset", "name", "n_starts", "pressure", "position"}
+_TOP_KEYS = {"preset", "name", "n_starts", "pressure", "position", plausibility.ACCEPT_TABLE}
 
 
 def _number(v: Any, src: str, key: str, lo: float | None = None, hi: float | None = None,
@@ -354,12 +358,28 @@ def _position(table: Any, base: PositionTargets, src: str) -> PositionTargets:
     return replace(base, **kw)
 
 
-def spec_from_dict(data: dict[str, Any], source: str = "tuning spec") -> TuneSpec:
-    """Build a :class:`TuneSpec` from the TOML layout of the module docstring."""
+def spec_from_dict(data: dict[str, Any], source: str = "tuning spec", warn: bool = True) -> TuneSpec:
+    """Build a :class:`TuneSpec` from the TOML layout of the module docstring.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed file.
+    source : str
+        File named in messages.
+    warn : bool
+        Issue a :class:`~pneuid.plausibility.PlausibilityWarning` per borderline predictor setting.
+
+    Raises
+    ------
+    InputError
+        One line naming the file, the key and the problem.
+    """
     src = str(source)
     if not isinstance(data, dict):
         raise InputError(src, None, "must be a TOML table")
     _check_keys(data, _TOP_KEYS, src, "")
+    accept = plausibility.parse_accept(data.get(plausibility.ACCEPT_TABLE), src, plausibility.SPEC_KEYS)
     name = data.get("preset", DEFAULT_PRESET)
     if name not in PRESETS:
         raise InputError(src, "preset", f"must be one of {', '.join(PRESETS)}, got {name!r}")
@@ -375,6 +395,7 @@ def spec_from_dict(data: dict[str, Any], source: str = "tuning spec") -> TuneSpe
         spec = replace(spec, n_starts=n)
     if "pressure" in data:
         spec = replace(spec, pressure=_pressure(data["pressure"], spec.pressure, src))
+        plausibility.report(plausibility.spec_findings(spec.pressure, data["pressure"]), src, accept, warn=warn)
     if "position" in data:
         spec = replace(spec, position=_position(data["position"], spec.position, src))
     keep = spec.position.keep_from
