@@ -15,6 +15,7 @@ import csv
 import dataclasses
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -396,7 +397,7 @@ class Run:
 # --------------------------------------------------------------------------------------------------
 # validation
 # --------------------------------------------------------------------------------------------------
-def _cell(row: int, col: str, lines: Sequence[int] | None) -> str:
+def _cell(row: int, col: str, lines: Any) -> str:
     """Field text for a cell; ``row`` is the 0-based data row."""
     line = lines[row] if lines is not None else row + 2
     return f"row {row + 1} (line {line}), column {col}"
@@ -417,7 +418,7 @@ def _printed_quantum(t: np.ndarray) -> float:
 
 
 def _check_numbers(
-    arrays: Mapping[str, np.ndarray], meta: RunMeta, source: str | Path, lines: Sequence[int] | None,
+    arrays: Mapping[str, np.ndarray], meta: RunMeta, source: str | Path, lines: Any,
     warn: bool = True,
 ) -> None:
     """Contract checks on finite numeric columns (time, pressures, commands, position), then plausibility.
@@ -598,31 +599,174 @@ def run_paths(path: str | Path) -> tuple[Path, Path]:
     return csv_path, csv_path.with_suffix(".toml")
 
 
-def _read_csv_cells(csv_path: Path) -> tuple[list[str], list[list[str]], list[int]]:
-    """Header, rows of raw cell strings and the file line of each row."""
-    try:
-        with csv_path.open(newline="", encoding="utf-8-sig") as fh:
-            reader = csv.reader(fh)
-            header = next(reader, None)
-            rows: list[list[str]] = []
-            lines: list[int] = []
-            for rec in reader:
-                rows.append(rec)
-                lines.append(reader.line_num)
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise InputError(csv_path, None, f"unreadable CSV ({exc})") from None
-    if header is None or not any(h.strip() for h in header):
+@dataclass(frozen=True)
+class _Layout:
+    """Where a CSV's header and data lie, and how its cells are separated.
+
+    ``skip`` lines (blank or ``#`` comments) come before the header line; ``sep`` separates cells and
+    ``decimal`` is the decimal mark (``","`` only in a ``;``- or tab-separated file). The data lines are
+    ``raw[start:end]`` (trailing blank lines excluded); offsets, not a copy, so that a large log is held
+    in memory once.
+    """
+
+    header: list[str]
+    skip: int
+    sep: str
+    decimal: str
+    raw: bytes
+    start: int
+    end: int
+
+    @property
+    def body(self) -> bytes:
+        """The data lines (a copy)."""
+        return self.raw[self.start:self.end]
+
+
+_SEPARATORS = {",": "','", ";": "';'", "\t": "tab"}
+
+
+def _layout(raw: bytes, csv_path: Path) -> _Layout:
+    """Find the header line (after blank and ``#`` comment lines) and the separator and decimal mark."""
+    pos, skip = (3 if raw.startswith(b"\xef\xbb\xbf") else 0), 0
+    while pos < len(raw):
+        nl = raw.find(b"\n", pos)
+        end = len(raw) if nl < 0 else nl
+        line = raw[pos:end].strip()
+        if line and not line.startswith(b"#"):
+            break
+        pos, skip = end + 1, skip + 1
+    else:
         raise InputError(csv_path, None, "unreadable CSV (empty file, no header row)")
-    while rows and not rows[-1]:  # trailing blank lines
+    nl = raw.find(b"\n", pos)
+    end = len(raw) if nl < 0 else nl
+    try:
+        head = raw[pos:end].decode("utf-8").strip()
+    except UnicodeDecodeError as exc:
+        raise InputError(csv_path, None, f"unreadable CSV ({exc})") from None
+    sep = ","
+    if "," not in head:
+        sep = ";" if ";" in head else "\t" if "\t" in head else ","
+    header = [h.strip().strip('"').strip() for h in head.split(sep)]
+    start = end + 1 if nl >= 0 else len(raw)
+    stop = len(raw)
+    while stop > start and raw[stop - 1] in b" \t\r\n":
+        stop -= 1
+    decimal = "."
+    if sep != ",":
+        # The first data line tells the decimal mark: a comma inside a ';'/tab-separated line is one.
+        nl = raw.find(b"\n", start, stop)
+        if b"," in raw[start:stop if nl < 0 else nl]:
+            decimal = ","
+    return _Layout(header, skip, sep, decimal, raw, start, stop)
+
+
+class _LineNumbers:
+    """File line of a 0-based data row when the data lines follow the header without gaps."""
+
+    def __init__(self, first: int) -> None:
+        self.first = first
+
+    def __getitem__(self, row: int) -> int:
+        return self.first + row
+
+
+def _parse_fast(layout: _Layout) -> tuple[Any, Any] | None:
+    """Parse a well-formed CSV body with pyarrow: a table of float64 columns and the file line of each row.
+
+    Returns ``None`` when the body is not plain (a blank line inside, a cell that is not a number, a
+    ragged row, pyarrow missing ...): the exact reader then finds the first broken cell and names it,
+    so both readers give the same messages.
+    """
+    try:
+        import pyarrow as pa
+        import pyarrow.csv as pacsv
+    except ImportError:  # pragma: no cover - pyarrow is a dependency; the exact reader still works
+        return None
+    raw, start, end = layout.raw, layout.start, layout.end
+    first_line = layout.skip + 2
+    lines: Any = _LineNumbers(first_line)
+    if raw.find(b"#", start, end) >= 0:  # comment lines inside the data: drop them, keep each row's file line
+        kept, numbers = [], []
+        for i, line in enumerate(raw[start:end].split(b"\n")):
+            if not line.lstrip().startswith(b"#"):
+                kept.append(line)
+                numbers.append(first_line + i)
+        raw = b"\n".join(kept).rstrip()
+        start, end = 0, len(raw)
+        lines = np.asarray(numbers, dtype=np.int64)
+    if end <= start:
+        return None
+    names = layout.header
+    try:
+        table = pacsv.read_csv(
+            pa.py_buffer(raw).slice(start, end - start),
+            read_options=pacsv.ReadOptions(column_names=names),
+            # A blank line inside the data is then a one-field row: refused, and named by the exact reader.
+            parse_options=pacsv.ParseOptions(delimiter=layout.sep, ignore_empty_lines=False),
+            convert_options=pacsv.ConvertOptions(
+                column_types={c: pa.float64() for c in names}, null_values=[], strings_can_be_null=False,
+                quoted_strings_can_be_null=False, decimal_point=layout.decimal),
+        )
+    except (pa.ArrowException, ValueError):
+        return None
+    if isinstance(lines, np.ndarray) and len(lines) != table.num_rows:
+        return None  # a quoted line break: leave it to the exact reader
+    return table, lines
+
+
+def _fast_columns(table: Any) -> dict[str, np.ndarray] | None:
+    """The table's columns as float64 arrays, or ``None`` if a value is not finite (the exact reader names it)."""
+    arrays: dict[str, np.ndarray] = {}
+    for c in list(table.column_names):
+        # One column at a time, each dropped from the table once copied: the log is in memory once.
+        a = np.ascontiguousarray(table.column(c).to_numpy(), dtype=np.float64)
+        table = table.drop_columns([c])
+        if not np.isfinite(a).all():
+            return None
+        arrays[c] = a
+    return arrays
+
+
+def _read_csv_cells(csv_path: Path, layout: _Layout) -> tuple[list[str], list[list[str]], list[int]]:
+    """Header, rows of raw cell strings and the file line of each row (the exact, slow reader)."""
+    try:
+        text = layout.body.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(csv_path, None, f"unreadable CSV ({exc})") from None
+    header = layout.header
+    rows: list[list[str]] = []
+    lines: list[int] = []
+    first = layout.skip + 2
+    try:
+        for i, line in enumerate(text.split("\n")):
+            line = line.rstrip("\r")
+            if line.lstrip().startswith("#"):
+                continue
+            rec = next(csv.reader([line], delimiter=layout.sep)) if line else []
+            if layout.decimal == ",":
+                rec = [c.replace(",", ".") for c in rec]
+            rows.append(rec)
+            lines.append(first + i)
+    except csv.Error as exc:
+        raise InputError(csv_path, None, f"unreadable CSV ({exc})") from None
+    while rows and not any(c.strip() for c in rows[-1]):  # trailing blank lines
         rows.pop()
         lines.pop()
-    header = [h.strip() for h in header]
     for i, rec in enumerate(rows):
         if len(rec) != len(header):
-            what = "blank line inside the data" if not rec else \
-                f"unreadable CSV row: {len(rec)} fields, the header has {len(header)}"
+            if not rec or not any(c.strip() for c in rec):
+                what = "blank line inside the data"
+            else:
+                what = f"unreadable CSV row: {len(rec)} fields, the header has {len(header)}"
+                if layout.sep == "," and len(rows[0]) > len(header):
+                    what += ("; every row has more fields than the header: decimal commas in a ','-separated "
+                             "file? (pneuid reads decimal commas only with ';' or tab as the separator)")
             raise InputError(csv_path, f"row {i + 1} (line {lines[i]})", what)
     return header, rows, lines
+
+
+_DECIMAL_COMMA = re.compile(r"[+-]?\d*,\d+([eE][+-]?\d+)?")
 
 
 def _parse_cells(cells: list[str]) -> tuple[np.ndarray | None, int, str]:
@@ -642,7 +786,9 @@ def _parse_cells(cells: list[str]) -> tuple[np.ndarray | None, int, str]:
         try:
             v = float(text)
         except ValueError:
-            return None, i, f"not a number: {s!r}"
+            hint = (" (a decimal comma? pneuid reads decimal commas only with ';' or tab as the separator)"
+                    if _DECIMAL_COMMA.fullmatch(text) else "")
+            return None, i, f"not a number: {s!r}{hint}"
         if math.isnan(v):
             return None, i, f"NaN value ({s!r}); every sample needs a finite value"
         if math.isinf(v):
@@ -669,10 +815,24 @@ def load_run(path: str | Path) -> Run:
     InputError
         One clear line for the first broken rule: missing CSV or sidecar, unreadable CSV, missing,
         duplicated or unknown column, empty/NaN/non-numeric cell, fewer than 2 rows, time not strictly
-        increasing or not uniform (tolerance 1e-6 of the step), pressures not positive or looking like
-        gauge pressure, bar or kPa, or above 1.5 x supply, commands outside [-1, 12] V, position outside
-        the stroke (+1 %), missing/unknown/mistyped sidecar table or key, non-positive geometry,
-        supply not above ambient, ``x_blocked_m`` contradicting an ``x_m`` column or the stroke.
+        increasing or not uniform (tolerance 1e-6 of the step, or what the printed precision of the
+        times excuses), pressures not positive or looking like gauge pressure, bar or kPa, or above
+        1.5 x supply, commands outside [-1, 12] V, position outside the stroke (+1 %),
+        missing/unknown/mistyped sidecar table or key, non-positive geometry, supply not above ambient,
+        ``x_blocked_m`` contradicting an ``x_m`` column or the stroke, and the plausibility checks of
+        :mod:`pneuid.plausibility` (values no pneumatic stage has, chambers above supply or below
+        ambient beyond sensor noise, a sample step too slow for the valves).
+
+    Warns
+    -----
+    PlausibilityWarning
+        A borderline value (see :mod:`pneuid.plausibility`).
+
+    Notes
+    -----
+    The CSV may be ``,``-, ``;``- or tab-separated (decimal commas with ``;`` or tab), start with a
+    UTF-8 byte-order mark and carry ``#`` comment lines; it is parsed by pyarrow, and a file that
+    pyarrow does not read cleanly is read again cell by cell to name its first broken cell.
     """
     csv_path, toml_path = run_paths(path)
     if not csv_path.is_file():
@@ -681,26 +841,49 @@ def load_run(path: str | Path) -> Run:
         raise InputError(toml_path, None, "sidecar file not found (every run needs a .toml of the same stem)")
     meta = RunMeta.from_dict(read_toml(toml_path), source=toml_path)
 
-    header, rows, lines = _read_csv_cells(csv_path)
+    try:
+        raw = csv_path.read_bytes()
+    except OSError as exc:
+        raise InputError(csv_path, None, f"unreadable CSV ({exc})") from None
+    layout = _layout(raw, csv_path)
+    del raw  # the layout holds the only reference: released once parsed
+    header = layout.header
     _check_columns(header, csv_path)
     meta = _check_blocked(header, meta, toml_path)
-    if len(rows) < 2:
-        raise InputError(csv_path, "data rows", f"{len(rows)} data row(s); a run needs at least 2")
 
-    arrays: dict[str, np.ndarray] = {}
-    first: tuple[int, int, str, str] | None = None
-    for j, name in enumerate(header):
-        a, r, problem = _parse_cells([rec[j] for rec in rows])
-        if a is None:
-            if first is None or (r, j) < first[:2]:
-                first = (r, j, name, problem)
-        else:
-            arrays[name] = a
-    if first is not None:
-        r, _, name, problem = first
-        raise InputError(csv_path, _cell(r, name, lines), problem)
+    fast = _parse_fast(layout)
+    got: dict[str, np.ndarray] | None = None
+    if fast is not None:
+        layout = None  # type: ignore[assignment]  # the file's bytes are not needed any more
+        table, lines = fast
+        del fast
+        got = _fast_columns(table)
+        del table
+        if got is None:  # a NaN or infinite cell: read the file again, cell by cell, to name it
+            layout = _layout(csv_path.read_bytes(), csv_path)
+    if got is not None:
+        arrays = got
+        if len(arrays["time_s"]) < 2:
+            raise InputError(csv_path, "data rows", f"{len(arrays['time_s'])} data row(s); a run needs at least 2")
+    else:
+        header, rows, lines = _read_csv_cells(csv_path, layout)
+        if len(rows) < 2:
+            raise InputError(csv_path, "data rows", f"{len(rows)} data row(s); a run needs at least 2")
+        arrays = {}
+        first: tuple[int, int, str, str] | None = None
+        for j, name in enumerate(header):
+            a, r, problem = _parse_cells([rec[j] for rec in rows])
+            if a is None:
+                if first is None or (r, j) < first[:2]:
+                    first = (r, j, name, problem)
+            else:
+                arrays[name] = a
+        if first is not None:
+            r, _, name, problem = first
+            raise InputError(csv_path, _cell(r, name, lines), problem)
+    layout = None  # type: ignore[assignment]
     _check_numbers(arrays, meta, csv_path, lines)
-    data = pd.DataFrame({c: arrays[c] for c in CSV_COLUMNS if c in arrays})
+    data = pd.DataFrame({c: arrays.pop(c) for c in CSV_COLUMNS if c in arrays}, copy=False)
     return Run(path=csv_path, data=data, meta=meta)
 
 
