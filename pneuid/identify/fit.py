@@ -26,6 +26,7 @@ The fit (DESIGN §4, issue 3):
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -201,6 +202,96 @@ def _check_runs(runs: Sequence[Any], names: Sequence[str], min_samples: int) -> 
         warnings.append(f"runs have different supply pressures ({min(ps):.0f}–{max(ps):.0f} Pa): the valve map is "
                         "a function of command and chamber pressure only, valid at one supply pressure")
     return warnings
+
+
+LABEL_WINDOW_S = 0.02
+"""Horizon [s] over which a chamber's pressure change after a valve opens is taken (the valve delay and
+lag, about 10 ms, plus as much again)."""
+LABEL_OPEN_V, LABEL_CLOSED_V = 3.0, 1.0
+"""A valve counts as open above, and as closed below, these commands [V] (cracking is near 1.5 V)."""
+LABEL_RATIO = 1.5
+"""The other chamber's pressure answering a chamber's valves this many times more than its own means
+the labels are swapped (the bundled bench logs have a ratio of about 0.4 between the two the right way)."""
+
+
+def _label_response(r: Any) -> dict[tuple[int, int], float] | None:
+    """How chamber q's pressure answers chamber c's valves in run ``r``: {(c, q): fill − vent response [Pa]}.
+
+    The response is the mean pressure change over :data:`LABEL_WINDOW_S` after a sample where the supply
+    valve is open and the exhaust valve closed, less the same with the exhaust open and the supply closed.
+    ``None`` when a chamber's valves are not opened alone often enough to tell.
+    """
+    d = r.data
+    t = d["time_s"].to_numpy()
+    dt = float(np.median(np.diff(t)))
+    lag = max(1, int(round(LABEL_WINDOW_S / dt)))
+    if len(t) <= 10 * lag:
+        return None
+    p = {1: d["p1_Pa"].to_numpy(), 2: d["p2_Pa"].to_numpy()}
+    out: dict[tuple[int, int], float] = {}
+    for c in (1, 2):
+        ui, uo = d[f"u{c}_in_V"].to_numpy()[:-lag], d[f"u{c}_out_V"].to_numpy()[:-lag]
+        fill = (ui > LABEL_OPEN_V) & (uo < LABEL_CLOSED_V)
+        vent = (uo > LABEL_OPEN_V) & (ui < LABEL_CLOSED_V)
+        if fill.sum() < 20 or vent.sum() < 20:
+            return None
+        for q in (1, 2):
+            dp = p[q][lag:] - p[q][:-lag]
+            out[c, q] = float(dp[fill].mean() - dp[vent].mean())
+    return out
+
+
+def _check_labels(runs: Sequence[Any], names: Sequence[str]) -> None:
+    """Refuse a run whose chamber-pressure or valve labels are swapped, before the long fit.
+
+    The supply valve of chamber c fills chamber c: opening ``uc_in`` raises ``pc_Pa``. If the other
+    chamber's pressure answers instead, p1/p2 are swapped; if the chamber's own pressure falls when its
+    supply valve opens, uc_in/uc_out are swapped.
+    """
+    for r, name in zip(runs, names):
+        s = _label_response(r)
+        if s is None:
+            continue
+        own, cross = s[1, 1] + s[2, 2], s[1, 2] + s[2, 1]
+        if cross > 0 and cross > LABEL_RATIO * abs(own):
+            raise InputError(getattr(r, "path", None) or name, "columns p1_Pa, p2_Pa", (
+                f"look swapped: opening u1_in moves p2_Pa by {s[1, 2] / 1e3:+.1f} kPa and p1_Pa by "
+                f"{s[1, 1] / 1e3:+.1f} kPa, opening u2_in moves p1_Pa by {s[2, 1] / 1e3:+.1f} kPa and p2_Pa by "
+                f"{s[2, 2] / 1e3:+.1f} kPa (fill minus vent, {LABEL_WINDOW_S * 1e3:.0f} ms after); the supply valve "
+                "of a chamber fills that chamber"))
+        for c in (1, 2):
+            o = 3 - c
+            if s[c, c] < 0 and abs(s[c, c]) > LABEL_RATIO * abs(s[c, o]):
+                raise InputError(getattr(r, "path", None) or name, f"columns u{c}_in_V, u{c}_out_V", (
+                    f"look swapped: opening u{c}_in (with u{c}_out closed) lowers p{c}_Pa "
+                    f"({s[c, c] / 1e3:+.1f} kPa, fill minus vent, {LABEL_WINDOW_S * 1e3:.0f} ms after); "
+                    "a supply valve fills its chamber"))
+
+
+def _same_run(a: Any, b: Any) -> str | None:
+    """Why run ``b`` is run ``a`` (the same file, a link to it, or the same samples), or ``None``."""
+    pa_, pb_ = getattr(a, "path", None), getattr(b, "path", None)
+    if pa_ is not None and pb_ is not None:
+        try:
+            if os.path.samefile(pa_, pb_):
+                return "the same file"
+        except OSError:
+            pass
+    da, db = a.data, b.data
+    if da.shape == db.shape and list(da.columns) == list(db.columns) and np.array_equal(da.to_numpy(), db.to_numpy()):
+        return "the same samples"
+    return None
+
+
+def _check_held_out(runs: Sequence[Any], validate: Sequence[Any]) -> None:
+    """Refuse a validation run that is also a training run: its NRMSE would be reported as held out."""
+    for j, v in enumerate(validate):
+        for i, r in enumerate(runs):
+            why = _same_run(r, v)
+            if why is not None:
+                raise InputError(getattr(v, "path", None) or _run_name(v, j), None, (
+                    f"given for validation but it is {why} as training run {_run_name(r, i)}: not held out "
+                    "(validate on a run the fit does not see)"))
 
 
 def _check_fix_names(fix: Mapping[str, float], degree: tuple[int, int]) -> None:
@@ -465,6 +556,7 @@ def prepare_fit(
     names = _unique_names(run_list)
     min_samples = 100
     warnings = _check_runs(run_list, names, min_samples)
+    _check_labels(run_list, names)
     segs = [s for i, (r, nm) in enumerate(zip(run_list, names)) for s in segments_from_run(r, i, nm)]
     tops = _command_checks(segs)
     if pressure_variable not in basis.VARIABLES:
@@ -613,8 +705,10 @@ def fit_valve(
         IPOPT fails or the result is not finite.
     """
     t_start = time.perf_counter()
+    run_list = _as_runs(runs)
     val_list = _as_runs(validate)
-    setup = prepare_fit(runs, degree=degree, lag=lag, fix=fix, max_delay_s=max_delay_s, crack_bounds=crack_bounds,
+    _check_held_out(run_list, val_list)
+    setup = prepare_fit(run_list, degree=degree, lag=lag, fix=fix, max_delay_s=max_delay_s, crack_bounds=crack_bounds,
                         sat_bounds=sat_bounds, fit_initial=fit_initial, pressure_variable=pressure_variable,
                         variable_range=variable_range, min_open_fraction=min_open_fraction,
                         min_pressure_span_Pa=min_pressure_span_Pa, progress=progress, compiled=compiled)
