@@ -1,4 +1,4 @@
-"""The tuner: targets reached and verified on the exact-delay loops, multi-start, infeasibility, presets."""
+"""The tuner: targets reached and verified on the implemented sampled loops, multi-start, infeasibility, presets."""
 
 from __future__ import annotations
 
@@ -9,14 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuid import analysis as an
+import control
+
 from pneuid.config import PlantConfig
-from pneuid.control.cascade import load_controller
+from pneuid.control.cascade import LoopGains, PredictorSpec, load_controller
 from pneuid.tuning import tuner
 from pneuid.tuning.model import DesignModel
+from pneuid.tuning.sampled import pressure_plant
 from pneuid.tuning.spec import PositionTargets, preset
 
-N = 4  # starts per NLP in the tests (the default is 8; these cases find the same optimum with 4)
+from conftest import N_STARTS as N
 
 
 @pytest.fixture(scope="module")
@@ -25,25 +27,34 @@ def model() -> DesignModel:
 
 
 @pytest.fixture(scope="module")
-def presets() -> dict[str, tuner.TuneResult]:
-    plant = PlantConfig()
-    return {name: tuner.tune(plant, None, replace(preset(name), n_starts=N)) for name in ("case1", "case3", "case2")}
+def presets(tuned_presets: dict[str, tuner.TuneResult]) -> dict[str, tuner.TuneResult]:
+    return tuned_presets
 
 
-def test_pm_target_reached_and_verified_by_analysis(model: DesignModel) -> None:
-    """PM is the active target (no GM target): the NLP meets it within 0.5° and analysis.margins agrees."""
+def _sampled_loop(model: DesignModel, i: int, g: LoopGains, p: PredictorSpec) -> control.StateSpace:
+    """L_i = C_d (G_i + M_i) assembled by python-control from the discrete parts the simulator runs."""
+    ts = model.ts_s
+    G = pressure_plant(model.pressure[i], ts).ss.ss()
+    return control.series(control.parallel(G, p.compensator().discrete(ts).ss().ss()), g.block().discrete(ts).ss())
+
+
+def test_pm_target_reached_and_verified_on_the_sampled_loop(model: DesignModel) -> None:
+    """PM is the active target (no GM target): the NLP meets it within 0.5° on the sampled loop, python-control
+    agrees on the same discrete loop, and the continuous exact-delay model is close (a cross-check)."""
     t = replace(preset("case1").pressure, gain_margin_db=None)
     res, gains, preds = tuner.tune_pressure(model, t, n_starts=3)
     assert res.status == "ok" and res.starts_feasible >= 1
-    for i, lp in enumerate(model.pressure_loops(gains, preds), 1):
-        m = an.margins(lp, omega_limits=(0.1, math.pi / model.ts_s))
-        reached = res.reached[f"pressure{i}"]
-        assert abs(m.phase_margin_deg - 35.0) < 0.5
-        assert reached["phase_margin_deg"] == pytest.approx(m.phase_margin_deg, abs=1e-6)
-        assert reached["gain_crossover_hz"] == pytest.approx(m.gain_crossover_omega / (2 * math.pi), rel=1e-9)
-        assert reached["stable"] and an.is_stable(lp).stable
-    F = model.force_response(model.pressure_loops(gains, preds))
-    assert res.reached["bandwidth_90_hz"] == pytest.approx(an.phase_crossover_bandwidth(F, omega_limits=(0.1, 3141.6)) / (2 * math.pi))
+    for i in (0, 1):
+        reached = res.reached[f"pressure{i + 1}"]
+        L = _sampled_loop(model, i, gains[i], preds[i])
+        _, pm, _, _, wgc, _ = control.stability_margins(L, method="frd")
+        assert abs(pm - 35.0) < 0.5
+        assert reached["phase_margin_deg"] == pytest.approx(pm, abs=1e-3)
+        assert reached["gain_crossover_hz"] == pytest.approx(wgc / (2 * math.pi), rel=1e-4)
+        assert reached["stable"] and np.all(np.abs(control.feedback(L, 1).poles()) < 1.0)
+        cont = reached["continuous"]
+        assert abs(cont["phase_margin_deg"] - pm) < 3.0
+    assert res.reached["bandwidth_90_hz"] > 5.0
 
 
 def test_multistart_beats_a_single_bad_start(model: DesignModel, presets: dict[str, tuner.TuneResult]) -> None:
@@ -74,28 +85,35 @@ def test_impossible_target_is_reported_not_raised(model: DesignModel) -> None:
 
 
 def test_elastic_resolve_that_meets_every_target_is_ok(model: DesignModel, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every plain start fails the sampled-loop check (forced here); the elastic re-solve meets every
-    target and passes it: the stage is ok, not a compromise, and the failed designs do not compete."""
+    """No plain start comes back (forced here); the elastic re-solve meets every target, verified on the
+    sampled loop: the stage is ok, not a compromise."""
     t = preset("case1").pressure
-    real_check, real_compromise = tuner._discrete_check, tuner._best_compromise
-    state = {"elastic": False, "pool": None}
-
-    def check(*args: object) -> dict:
-        out = real_check(*args)
-        return out if state["elastic"] else {**out, "stable": False}
-
-    def compromise(elastic: object, starts: object, evaluate: object, cands: list, stage: str) -> object:
-        state["elastic"], state["pool"] = True, list(cands)
-        return real_compromise(elastic, starts, evaluate, cands, stage)
-
-    monkeypatch.setattr(tuner, "_discrete_check", check)
-    monkeypatch.setattr(tuner, "_best_compromise", compromise)
+    real = tuner._multistart
+    monkeypatch.setattr(tuner, "_multistart", lambda nlp, *a: ([], real(nlp, *a)[1]) if not nlp.elastic else real(nlp, *a))
     res, gains, preds = tuner.tune_pressure(model, t, n_starts=2)
-    assert state["pool"] == []  # both plain starts were feasible, failed the sampled check, and were left out
     assert res.status == "ok" and res.unmet == [] and res.starts_feasible == 1
     for i in (1, 2):
-        assert res.reached[f"pressure{i}"]["discrete"]["stable"]
+        assert res.reached[f"pressure{i}"]["stable"]
         assert res.reached[f"pressure{i}"]["phase_margin_deg"] >= 35.0 - 0.5
+
+
+def test_a_target_missed_on_the_sampled_loop_is_not_ok(model: DesignModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The verification decides: when the implemented loop's gain margin falls short (here 1 dB taken off
+    what the verification measures), the stage is infeasible and says which target, even though the
+    NLP believed it met."""
+    real = tuner.verify_pressure
+
+    def short(*args: object, **kw: object) -> dict:
+        out = real(*args, **kw)
+        for i in (1, 2):
+            out[f"pressure{i}"]["gain_margin_db"] -= 1.0
+            out[f"pressure{i}"]["all_gain_margins_db"] = [g - 1.0 for g in out[f"pressure{i}"]["all_gain_margins_db"]]
+        return out
+
+    monkeypatch.setattr(tuner, "verify_pressure", short)
+    res, _, _ = tuner.tune_pressure(model, preset("case1").pressure, n_starts=2)
+    assert res.status == "infeasible"
+    assert any("gain margin" in u for u in res.unmet), res.unmet
 
 
 def test_infeasible_tune_result(model: DesignModel) -> None:
@@ -117,10 +135,10 @@ def test_presets_give_the_papers_ordering(presets: dict[str, tuner.TuneResult]) 
     assert bw["case2"] > 1.8 * bw["case1"]
     assert bw["case3"] == pytest.approx(bw["case2"])
     assert min(c2.pressure.reached[f"pressure{i}"]["phase_margin_deg"] for i in (1, 2)) >= 35.0 - 0.5
-    # issue target: ≥ 31 Hz at PM ≥ 35° with the paper's K1 = 0.3, K2 = 0.4, ε = 2π (31.5 Hz here)
+    # issue target: ≥ 31 Hz at PM ≥ 35° and GM ≥ 6 dB with the paper's K1 = 0.3, K2 = 0.4, ε = 2π, on the sampled loop
     assert bw["case2"] >= 31.0
-    for i in (1, 2):  # the sampled loop at T_s is stable too
-        assert c2.pressure.reached[f"pressure{i}"]["discrete"]["stable"]
+    for i in (1, 2):
+        assert c2.pressure.reached[f"pressure{i}"]["gain_margin_db"] >= 6.0 - 0.2
     # case 2 keeps case 1's position gains; on the faster inner loops they have larger margins (Table II)
     assert c2.spec.position == c1.spec.position and c2.position.status == "kept"
     assert c2.position.reached["gain_margin_db"] > c1.position.reached["gain_margin_db"] + 3.0
@@ -160,7 +178,7 @@ def test_controller_file_holds_gains_and_achieved(presets: dict[str, tuner.TuneR
     assert a["pressure"]["bandwidth_90_hz"] > 20.0 and a["pressure"]["targets"]["phase_margin_deg"] == 35.0
     x = a["position"]
     for key in ("gain_margin_db", "phase_crossover_hz", "phase_margin_deg", "gain_crossover_hz", "bandwidth_3db_hz",
-                "stable", "winding", "starts_tried", "starts_feasible", "solver_status"):
+                "stable", "spectral_radius", "starts_tried", "starts_feasible", "solver_status"):
         assert key in x
     assert not list(tmp_path.glob(".*.tmp"))
 
@@ -198,7 +216,8 @@ def test_altered_plant_still_verified_stable() -> None:
 
 def test_cascade_stability_verdict_where_analysis_aliases() -> None:
     """A cascade whose roots all lie in the left half-plane (Newton), which an earlier
-    analysis.count_rhp_zeros miscounted; the tuner's own count gets it right.
+    analysis.count_rhp_zeros miscounted; the independent count gets it right on the continuous model,
+    and the sampled cascade the tuner decides on is stable too.
     """
     from pneuid.control.cascade import LoopGains, PredictorSpec
     from pneuid.tuning.stability import count_rhp_roots
