@@ -1,7 +1,7 @@
 """Speed of the closed-loop simulator: compiled mapaccum vs CasADi's VM vs a plain-Python step loop.
 
 All variants run the same model (the plant equations come from one source, :func:`plant_rhs`,
-with the CasADi or the plain-Python backend) and the same simple cascade, on the scan of DESIGN §7
+with the CasADi or the plain-Python backend) and the same simple cascade, on the scan of docs/design.md §10.1
 at 1 kHz control with 10 kHz RK4 sub-steps, noise off. The plain-Python loop is slow, so it runs a
 shorter stretch and its time is scaled per sample; the ratios are per simulated second, measured in
 one run. Usage: ``python benchmarks/bench_sim.py [--quick]``.

@@ -586,7 +586,7 @@ class DelayLoop:
 
     and y/r = n_C n_P d_M e^{−τs}/Δ, y/d = n_P e^{−τs}(d_C d_M + n_C n_M)/Δ, u/r = n_C d_P d_M/Δ,
     u/d = −n_C n_P d_M e^{−τs}/Δ, S = 1/(1 + L) = d_C d_P d_M/Δ.  For P = 1/s, C = k_p + k_i/s and the
-    modified Smith predictor these are DESIGN §5's closed forms.
+    modified Smith predictor these are docs/design.md §7's closed forms.
     """
 
     C: Block | control.TransferFunction
@@ -1393,7 +1393,7 @@ def is_stable(sys: Any) -> StabilityResult:
     """Closed-loop stability verdict with evidence.
 
     * :class:`DelayLoop` -- argument principle on the characteristic quasi-polynomial Δ(s) of the
-      realisation (DESIGN §5's Δ for the modified Smith predictor) along a right-half-plane D contour
+      realisation (docs/design.md §7's Δ for the modified Smith predictor) along a right-half-plane D contour
       large enough to hold every root (:func:`count_rhp_zeros`).  Δ is entire, so no open-loop pole
       count is needed and integrators are harmless; the contour is indented around the imaginary-axis
       roots of the rational denominators d_C d_P d_M, and a root of Δ found there counts as a hidden

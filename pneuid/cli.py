@@ -114,7 +114,7 @@ def main() -> None:
 @click.option("--controller", "controller_path", type=click.Path(dir_okay=False), default=None,
               help="Controller file (TOML, as `pneuid tune` writes it); default: a simple PI + lead cascade.")
 @click.option("--plant", "plant_path", type=click.Path(dir_okay=False), default=None,
-              help="Plant configuration TOML (default: the built-in plant of DESIGN §4).")
+              help="Plant configuration TOML (default: the built-in plant of docs/design.md §4).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for timeseries.csv, scan_metrics.json and scan.png.")
 @click.option("--cycles", type=click.IntRange(1, 100), default=1, show_default=True, help="Back-and-forth scans.")

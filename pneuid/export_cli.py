@@ -15,7 +15,7 @@ from pneuid.errors import PneuidError
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Folder for controller.json, pneuid_controller.c/.h and README.md.")
 @click.option("--plant", "plant_path", type=click.Path(dir_okay=False), default=None,
-              help="Plant configuration TOML (default: the built-in plant of DESIGN §4); gives M, A, "
+              help="Plant configuration TOML (default: the built-in plant of docs/design.md §4); gives M, A, "
                    "P_set, V0 and, for valve_model = \"plant\", the valve law.")
 def export_command(controller_path: str, out_dir: str, plant_path: str | None) -> None:
     """Export the tuned discrete controller for a real-time target (JSON coefficients and C).

@@ -1,4 +1,4 @@
-"""Scan trajectory for the validation runs (DESIGN §7): snap-limited back-and-forth moves with dwells.
+"""Scan trajectory for the validation runs (docs/design.md §10.1): snap-limited back-and-forth moves with dwells.
 
 Each point-to-point move has a piecewise-constant snap (4th-order profile). It is built exactly, as the
 step of the move distance filtered by four moving averages of widths ``T1 >= T2 >= T3 >= T4``

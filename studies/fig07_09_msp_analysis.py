@@ -1,7 +1,7 @@
 """Sec. III of the paper: the modified Smith predictor on P = e^{-0.01 s}/s (Fig. 7, Fig. 8, Fig. 9).
 
 PI controller with the delay-free closed-loop double pole at -2π·20 rad/s (k_p = 2ω, k_i = ω²).
-Cases: no predictor, Smith predictor, modified Smith predictor (DESIGN §5) with K ∈ {1, 0.7, 0.5, 0.4,
+Cases: no predictor, Smith predictor, modified Smith predictor (docs/design.md §7) with K ∈ {1, 0.7, 0.5, 0.4,
 0.05} at ε = 2π rad/s and with ε ∈ {0.1, 1, 5, 20}·2π rad/s at K = 1.
 
 Every number comes from the continuous-time analysis with the exact delay: stability by the argument
@@ -252,7 +252,7 @@ def _verdict(*checks: bool) -> str:
 
 
 def evaluate_claims(rows: list[dict[str, Any]], settings: Settings, k_min: float) -> list[Claim]:
-    """Check the paper's Sec. III statements (DESIGN §8) against the computed table."""
+    """Check the paper's Sec. III statements (docs/design.md §11) against the computed table."""
     none = next(r for r in rows if r["structure"] == "none")
     smith = next(r for r in rows if r["structure"] == "smith")
     k_rows = sorted((r for r in rows if r["structure"] == "msp" and "K" in r["groups"]), key=lambda r: -r["K"])
@@ -443,10 +443,10 @@ def claims_markdown(claims: list[Claim], rows: list[dict[str, Any]], kp: float, 
     """The ``claims.md`` text."""
     counts = {v: sum(c.verdict == v for c in claims) for v in ("reproduced", "partly reproduced", "not reproduced")}
     lines = [
-        "# Sec. III claims against the DESIGN §5 modified Smith predictor",
+        "# Sec. III claims against the docs/design.md §7 modified Smith predictor",
         "",
         f"Plant P = e^(-{TAU_S:g} s)/s, PI k_p = {kp:.6g}, k_i = {ki:.6g} (delay-free double pole at -2*pi*20 rad/s).",
-        "Structure (DESIGN §5): y_fb = y + K * s/(s+eps) * (1/s) * (1 - e^(-tau_n s)) * u, tau_n = tau.",
+        "Structure (docs/design.md §7): y_fb = y + K * s/(s+eps) * (1/s) * (1 - e^(-tau_n s)) * u, tau_n = tau.",
         "All figures are computed by `studies/fig07_09_msp_analysis.py` from the continuous loop with the exact",
         "delay (argument principle for stability, exact frequency response, RK4 on the delay-differential",
         "equations for the time responses)" + (" in --quick mode (coarser step, shorter horizons)." if quick else "."),

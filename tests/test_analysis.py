@@ -42,7 +42,7 @@ def smith_loop() -> DelayLoop:
     return DelayLoop(C, P, TAU, SmithPredictor(P, TAU))
 
 
-# ---------------------------------------------------------------------- closed forms (DESIGN §5)
+# ---------------------------------------------------------------------- closed forms (docs/design.md §7)
 @pytest.mark.parametrize(
     "K, eps", [(1.0, 2 * math.pi), (0.4, 2 * math.pi), (0.7, 10 * math.pi), (1.0, 0.0), (0.05, 2 * math.pi), (0.5, 40 * math.pi)]
 )

@@ -1,4 +1,4 @@
-"""Physics of the simulation plant (DESIGN §4) and the simulator's mechanics."""
+"""Physics of the simulation plant (docs/design.md §4) and the simulator's mechanics."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of the snap-limited scan trajectory (DESIGN §7)."""
+"""Tests of the snap-limited scan trajectory (docs/design.md §10.1)."""
 
 from __future__ import annotations
 

@@ -115,7 +115,7 @@ def test_held_predictor_matches_hand_formula_and_the_sampled_loop() -> None:
 
 
 def test_design_closed_form_of_the_msp_loop() -> None:
-    """DESIGN §5: P = e^{−τs}/s, PI, MSP: y/r = (k_p s + k_i)(s + ε)e^{−τs}/Δ."""
+    """docs/design.md §7: P = e^{−τs}/s, PI, MSP: y/r = (k_p s + k_i)(s + ε)e^{−τs}/Δ."""
     tau, kp, ki, K, eps = 0.01, 2 * 2 * math.pi * 20, (2 * math.pi * 20) ** 2, 0.3, 2 * math.pi
     m = PressureModel(tau)
     for w in W:

@@ -10,7 +10,7 @@ Discretisation choices (each block's default, overridable with ``method=``):
 
 * :class:`PI` and :class:`HPF` -- ``"zoh"``.  The integrator state and the first-order HPF state are
   then exact for a sample-held error signal, which is what a real-time loop applies; it is also the
-  discretisation the modified Smith predictor uses (DESIGN §5), so the integrators of the controller
+  discretisation the modified Smith predictor uses (docs/design.md §7), so the integrators of the controller
   and the predictor see the same hold.  A ZOH integrator has no direct path from ``u[k]`` into its
   state output, so no algebraic loop is created.
 * :class:`Lead` and :class:`Notch` -- ``"tustin"`` prewarped at the block's centre frequency.  The

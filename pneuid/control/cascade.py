@@ -89,7 +89,7 @@ class PredictorSpec:
     Parameters
     ----------
     type : str
-        "none", "smith" (Fig. 5 with P_n = 1/s) or "msp" (DESIGN §5).
+        "none", "smith" (Fig. 5 with P_n = 1/s) or "msp" (docs/design.md §7).
     K : float
         Predictor gain K [-] (msp).
     eps_rad_s : float

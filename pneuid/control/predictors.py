@@ -12,7 +12,7 @@ where u is the controller output (the plant input before the delay).  Every corr
 
 * :class:`NoPredictor`: M = 0.
 * :class:`SmithPredictor`: F = P_n, taps (0, +1), (τ_n, −1): M = P_n(1 − e^{−τ_n s}).
-* :class:`ModifiedSmithPredictor` (DESIGN §5): F = K/(s + ε), same taps:
+* :class:`ModifiedSmithPredictor` (docs/design.md §7): F = K/(s + ε), same taps:
   M = K s/(s+ε) · (1/s)(1 − e^{−τ_n s}), i.e. ẇ = −εw + K(u(t) − u(t − τ_n)).
 
 The discrete implementation (:class:`DiscreteCompensator`) is the ZOH-exact filter plus a shift
@@ -370,7 +370,7 @@ class SmithPredictor(DelayCompensator):
 
 @dataclass(frozen=True)
 class ModifiedSmithPredictor(DelayCompensator):
-    """Modified Smith predictor for P_n = 1/s (Fig. 6 as read by DESIGN §5).
+    """Modified Smith predictor for P_n = 1/s (Fig. 6 as read by docs/design.md §7).
 
     y_fb = y + K · s/(s+ε) · (1/s)(1 − e^{−τ_n s}) u, realised as ẇ = −εw + K(u(t) − u(t − τ_n)),
     y_fb = y + w.  Discrete (ZOH-exact): w[k+1] = a w[k] + K b (u[k] − u[k−N_n]), a = e^{−εT_s},

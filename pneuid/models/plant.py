@@ -1,4 +1,4 @@
-"""The simulation plant of DESIGN §4, written once for CasADi, numpy and plain Python.
+"""The simulation plant of docs/design.md §4, written once for CasADi, numpy and plain Python.
 
 State vector (12 entries, :data:`STATE_NAMES`)::
 
@@ -212,7 +212,7 @@ class Plant:
 
 
 def build_plant(cfg: PlantConfig | None = None, blocked: bool = False) -> Plant:
-    """Build the simulation plant's CasADi model for ``cfg`` (defaults: DESIGN §4).
+    """Build the simulation plant's CasADi model for ``cfg`` (defaults: docs/design.md §4).
 
     Parameters
     ----------

@@ -1,7 +1,7 @@
 """Reproduce the paper's Tables I–III (cases 1–3) and a fourth, "beyond the paper", configuration.
 
 For each case: tune the cascade with pneuid's tuner (:func:`pneuid.tuning.tune`, the case's
-preset), prove it on the nonlinear simulator — the scan of DESIGN §7 (Table III) and the frequency
+preset), prove it on the nonlinear simulator — the scan of docs/design.md §10.1 (Table III) and the frequency
 responses of f̂/f_ref and of the position loop (Tables I and II) — and put pneuid's numbers beside
 the paper's. :func:`reproduce_paper` is what the study scripts and ``pneuid demo`` call.
 """
@@ -314,7 +314,7 @@ def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_
     Parameters
     ----------
     plant : PlantConfig, optional
-        The plant (default DESIGN §4).
+        The plant (default docs/design.md §4).
     valve : optional
         A fitted valve model (its delay/lag feed the design model and its NL⁻¹ the controllers);
         None: the plant's own valve law and timing.

@@ -1,6 +1,6 @@
 """The bundled logs: seeded valve-bench, step and free-piston runs from the simulation plant.
 
-``generate_datasets`` writes, with the file contract of DESIGN §3:
+``generate_datasets`` writes, with the file contract of docs/design.md §3.1:
 
 - ``bench_01``: blocked piston at mid-stroke, 5 kHz, ≈4 s. Each valve in turn at command
   levels across its range (fill and vent cycles), then slow ramps of one valve against the other
@@ -152,7 +152,7 @@ def datasets_readme(cfg: PlantConfig, seed: int, written: list[tuple[Path, int]]
         "",
         "Made by `pneuid datasets generate` (seed %d) from pneuid's simulation plant; regenerate them with the" % seed,
         "same command, the result is identical. Each run is a CSV with a TOML sidecar (the contract of",
-        "DESIGN §3: SI units, absolute pressures, uniform sampling). The plant that made them is",
+        "docs/design.md §3.1: SI units, absolute pressures, uniform sampling). The plant that made them is",
         "`true_plant.toml` (load it with `pneuid.config.load_plant`): later tests check recovered parameters",
         "against it.",
         "",

@@ -835,15 +835,16 @@ def measure_frequency_response(
         Wanted number of lines, log-spaced (see :func:`multisine_lines`).
     amplitude_N : float
         Peak of the excitation f_exc [N] (multisine: the peak of the sum; stepped: of each sine).
-        A pressure excursion per chamber of about |S|·amplitude/(2A) follows; 2 N gives 5–10 kPa on
-        the default plant.
+        A pressure excursion per chamber of about |S|·amplitude/(2A) follows; the default 2 N aims at
+        the 5–10 kPa of docs/design.md §10.2 (the run reports it in ``meta["pressure_excursion_Pa"]``).
     periods : int
         Periods P ≥ 2 analysed (and averaged) after settling.
     settle_s : float
         Transient discarded before the analysed periods [s] (per line with ``method="stepped"``).
-        The default 5 s lets the slowest transient of the default cascades (the position integrator
-        taking up the pressure sensor bias from the start at rest) die out: with it the measured
-        L_x/G reproduces the discrete C_fb^x to 1e-5 without noise, against 1 % after 2 s.
+        The default 5 s is meant to let the slowest transient of the default cascades (the position
+        integrator taking up the pressure sensor bias from the start at rest) die out, so that the
+        measured L_x/G reproduces the discrete C_fb^x (``tests/test_freqresp.py`` checks it without
+        noise).
     resolution_hz : float, optional
         Line spacing Δf = 1/(N_p T_s) [Hz] (rounded to a whole number of samples per period);
         default f_min_hz/5.

@@ -102,7 +102,7 @@ def _valve_timing(controller: CascadeController) -> Any:
 @click.option("--controller", "controller_path", required=True, type=click.Path(dir_okay=False),
               help="Controller file (TOML) of the cascade to measure.")
 @click.option("--plant", "plant_path", type=click.Path(dir_okay=False), default=None,
-              help="Plant configuration TOML (default: the built-in plant of DESIGN §4).")
+              help="Plant configuration TOML (default: the built-in plant of docs/design.md §4).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Folder for freqresp.csv, freqresp.json, bode_pressure.png and bode_position.png.")
 @click.option("--quick", is_flag=True, help="Fewer lines and periods (a coarse look in a few seconds).")

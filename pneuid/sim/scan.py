@@ -29,7 +29,7 @@ class ScanResult:
 def run_scan(controller: Controller, plant: PlantConfig | None = None, *, trajectory: Trajectory | None = None,
              cycles: int = 1, seed: int = 0, compiled: bool = True,
              progress: Callable[[int, int], None] | None = None) -> ScanResult:
-    """Simulate the scan of DESIGN §7 (or ``trajectory``) with ``controller`` from rest at its start.
+    """Simulate the scan of docs/design.md §10.1 (or ``trajectory``) with ``controller`` from rest at its start.
 
     Parameters
     ----------

@@ -147,7 +147,7 @@ class SimResult:
         return self.frame.copy()
 
     def to_run(self, decimate: int = 1) -> Any:
-        """The measured signals as a logged :class:`pneuid.data.Run` (the file contract of DESIGN §3)."""
+        """The measured signals as a logged :class:`pneuid.data.Run` (the file contract of docs/design.md §3.1)."""
         from pneuid.data import Run, RunMeta
 
         cols = ["time_s", *COMMAND_COLUMNS, "p1_Pa", "p2_Pa"] + ([] if self.blocked else ["x_m"])
@@ -191,7 +191,7 @@ def simulate(
     ext : array_like, shape (N, n_ext) or DataFrame with ``controller.ext_names`` columns
         Exogenous inputs per sample k (time k·T_s).
     plant : PlantConfig, optional
-        The simulation plant (defaults of DESIGN §4).
+        The simulation plant (defaults of docs/design.md §4).
     blocked : bool
         Piston held at ``x0_m`` (valve-bench run).
     x0_m : float
