@@ -1,6 +1,6 @@
 """Plant configuration: every physical parameter of the simulation plant, in SI units.
 
-The defaults are the consistent set of DESIGN §4. A configuration round-trips through TOML
+The defaults are the consistent set of docs/design.md §4.6. A configuration round-trips through TOML
 (:func:`load_plant`, :meth:`PlantConfig.save`); unknown or mistyped keys, and values no pneumatic
 stage can have (:mod:`pneuid.plausibility`), are rejected with one clear line naming the file and
 the key. An intended oddity is stated in the file: ``[plausibility] accept = ["mass_kg"]``.
@@ -158,7 +158,7 @@ class Timing:
 
 @dataclass(frozen=True)
 class PlantConfig:
-    """All parameters of the simulation plant (DESIGN §4).
+    """All parameters of the simulation plant (docs/design.md §4).
 
     Use :func:`load_plant` to read one from TOML and :meth:`save` to write one.
     """

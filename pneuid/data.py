@@ -1,4 +1,4 @@
-"""Logged runs: the CSV + TOML sidecar contract (DESIGN §3), its loader, validator and writer.
+"""Logged runs: the CSV + TOML sidecar contract (docs/design.md §3.1), its loader, validator and writer.
 
 A run is ``<stem>.csv`` (header row, SI columns, uniform sampling) plus ``<stem>.toml`` (test conditions
 and geometry). :func:`load_run` reads and checks both and rejects any broken file with one
@@ -53,7 +53,7 @@ OPTIONAL_COLUMNS: tuple[str, ...] = ("x_m",)
 #: Every column the contract allows, in storage order.
 CSV_COLUMNS: tuple[str, ...] = (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS)
 
-# Plausibility limits (see DESIGN §3).
+# Plausibility limits (see docs/design.md §3.1).
 COMMAND_RANGE_V: tuple[float, float] = (-1.0, 12.0)
 """Commands outside this range (V) are rejected as a unit or channel mix-up."""
 GAUGE_FRACTION = 0.5
@@ -333,7 +333,7 @@ class Run:
         ``p1_Pa``, ``p2_Pa`` and optionally ``x_m``), float64, in that order. SI units, absolute Pa.
     meta : RunMeta
         Conditions and geometry. For a blocked run whose ``meta.x_blocked_m`` is ``None`` the piston is
-        taken to be at x = 0 (DESIGN §3) and ``meta`` is replaced by a copy with ``x_blocked_m = 0.0``.
+        taken to be at x = 0 (docs/design.md §3.1) and ``meta`` is replaced by a copy with ``x_blocked_m = 0.0``.
 
     Notes
     -----

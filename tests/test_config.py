@@ -1,4 +1,4 @@
-"""Plant configuration: defaults of DESIGN §4, TOML round trip, clear errors."""
+"""Plant configuration: defaults of docs/design.md §4, TOML round trip, clear errors."""
 
 from __future__ import annotations
 

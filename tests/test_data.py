@@ -1,4 +1,4 @@
-"""Tests of the logged-run contract (DESIGN §3): round trip, every broken-file case, properties."""
+"""Tests of the logged-run contract (docs/design.md §3.1): round trip, every broken-file case, properties."""
 
 from __future__ import annotations
 

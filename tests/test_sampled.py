@@ -181,3 +181,16 @@ def test_spectral_radius_agrees_with_the_argument_principle_for_whole_sample_del
         lp = an.DelayLoop(g.block(), m.plant_tf(), n * TS, PREDS[0].compensator()).discrete(TS)
         sl = S.sampled_loops(dm, (g, g), PREDS)
         assert an.is_stable(lp).stable == (S.spectral_radius(sl.pressure_state_matrix(0)) < 1.0)
+
+
+def test_sampled_paths_approach_the_continuous_model_at_low_frequency(model: DesignModel) -> None:
+    """Far below the Nyquist frequency the ZOH-sampled plant is the continuous one with the hold's T_s/2 delay."""
+    w = np.array([3.0, 10.0, 30.0])
+    for m in model.pressure:
+        D = m.delay_s - m.hold_s
+        cont = m.plant_delaytf().frequency_response(w) * np.exp(1j * w * m.hold_s)  # P with the delay D alone
+        zoh = np.exp(-1j * w * TS / 2) * np.sinc(w * TS / (2 * math.pi))
+        np.testing.assert_allclose(S.pressure_plant(m, TS).frequency_response(w), cont * zoh, rtol=3e-3)
+        mech = control.tf(*model.mech.coefficients()) * control.tf([1.0], [m.valve_lag_s, 1.0, 0.0])
+        H = mech(1j * w) * np.exp(-1j * w * D) * zoh
+        np.testing.assert_allclose(S.position_path(m, model.mech, TS).frequency_response(w), H, rtol=3e-3)

@@ -161,7 +161,7 @@ def test_integral_objective_maximises_ki_at_the_same_margins(presets: dict[str, 
     assert xg.ki > 1.2 * c3.spec.position.ki
     assert res.reached["gain_margin_db"] >= 9.6 - 0.2 and res.reached["phase_margin_deg"] >= 26.0 - 0.5
     assert res.reached["stable"]
-    assert max(h["ki_N_m_s"] for h in res.history if "ki_N_m_s" in h) == pytest.approx(xg.ki)
+    assert max(h["ki_N_m_s"] for h in res.history if h.get("violation") == 0.0) == pytest.approx(xg.ki)
 
 
 def test_controller_file_holds_gains_and_achieved(presets: dict[str, tuner.TuneResult], tmp_path: Path) -> None:

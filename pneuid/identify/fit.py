@@ -1,6 +1,6 @@
 """``fit_valve``: the valve polynomial NL, cracking and saturation voltages, delay and lag from logs.
 
-The fit (DESIGN §4, issue 3):
+The fit (docs/design.md §5.4):
 
 1. **Checks.** Every run is a :class:`pneuid.data.Run` (the file contract is checked by
    :func:`pneuid.data.load_run`); every valve's command must vary.

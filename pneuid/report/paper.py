@@ -172,9 +172,12 @@ def report_markdown(res: PaperResult) -> str:
     lines = ["# pneuid against the paper: Tables I–III", "",
              "Each case is tuned by `pneuid tune` with its preset on the design model, then proven on the nonlinear",
              "simulator (ISO 6358 valves, delay + lag, polytropic chambers, two-mass stage, sensor noise): the scan",
-             "for Table III, a multisine frequency response for Tables I and II. *model* = exact-delay linear design",
-             "model, *sim* = measured on the nonlinear simulator. The paper's numbers are from a real stage, so",
-             "absolute values differ; the ratios between cases are what a reproduction should match.", ""]
+             "for Table III, a multisine frequency response for Tables I and II. *model* = the linear design model",
+             "of the implemented sampled loop (the discrete controller and predictor at T_s, the plant behind a",
+             "zero-order hold with its delay in whole and fractional samples): every margin and model bandwidth",
+             "below is of the loop that runs, not of a continuous approximation. *sim* = measured on the nonlinear",
+             "simulator. The paper's numbers are from a real stage, so absolute values differ; the ratios between",
+             "cases are what a reproduction should match.", ""]
     if res.meta:
         lines += [f"Plant: {res.meta.get('plant', 'default')}; valve model: {res.meta.get('valve', 'plant law')}; "
                   f"frequency response: {res.meta.get('frf', '')}.", ""]

@@ -16,7 +16,6 @@ line on stderr); 2 when a target cannot be met — the best compromise is then w
 
 from __future__ import annotations
 
-import importlib
 import sys
 import os
 from pathlib import Path
@@ -29,21 +28,6 @@ from pneuid.errors import InputError, PneuidError
 __all__ = ["tune_command", "load_valve_timing"]
 
 EXIT_INFEASIBLE = 2
-
-
-def _load_valve_function() -> Any:
-    """``pneuid.identify.load_valve`` if the identification package provides it (else its valve_model module's)."""
-    try:
-        mod = importlib.import_module("pneuid.identify")
-    except ImportError:
-        return None
-    fn = getattr(mod, "load_valve", None)
-    if fn is None:
-        try:
-            fn = getattr(importlib.import_module("pneuid.identify.valve_model"), "load_valve", None)
-        except ImportError:
-            fn = None
-    return fn
 
 
 def load_valve_timing(valve: str, plant: Any) -> tuple[Any, str, Any]:
@@ -59,12 +43,10 @@ def load_valve_timing(valve: str, plant: Any) -> tuple[Any, str, Any]:
 
     if valve == "plant":
         return valve_timing_from_plant(plant), "plant", None
+    from pneuid.identify.valve_model import load_valve
+
     path = Path(valve)
-    load = _load_valve_function()
-    if load is None:
-        raise InputError("--valve", None, "reading a fitted valve model needs pneuid.identify.load_valve, which "
-                         "this installation does not provide; use --valve plant")
-    vm = load(path)
+    vm = load_valve(path)
     try:
         timing = as_valve_timing(vm)
     except (TypeError, ValueError) as exc:
@@ -86,7 +68,12 @@ def load_valve_timing(valve: str, plant: Any) -> tuple[Any, str, Any]:
 @click.option("--allow-infeasible", is_flag=True, help="Write the best compromise when a target cannot be met (exit status stays 2).")
 def tune_command(valve: str, plant_path: str | None, spec_path: str | None, preset_name: str | None, out_path: str,
                  starts: int | None, allow_infeasible: bool) -> None:
-    """Tune pressure loops (PI, lead, MSP K and ε) and the position loop for target margins, maximising bandwidth."""
+    """Tune pressure loops (PI, lead, notch, MSP K and ε) and the position loop for target margins on the sampled 1 kHz loop.
+
+    Margins, bandwidths and the stability proof are those of the implemented loop (discrete blocks and
+    predictor, ZOH plant with the delay in whole and fractional samples; docs/design.md §9.2).  Exit 2 and
+    nothing written when a target is missed there, unless --allow-infeasible.
+    """
     from dataclasses import replace
 
     from pneuid.config import load_plant

@@ -247,10 +247,19 @@ def pressure_plant(m: PressureModel, ts: float) -> SampledPlant:
 
 
 def _mech_ss(mech: MechanicalModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    num, den = mech.coefficients()
-    A, B, C, D = scipy.signal.tf2ss(num, den)
-    if np.any(np.abs(D) > 0.0):
+    """Controllable canonical form of G_mech = num/den (strictly proper)."""
+    num, den = (np.asarray(c, dtype=float) for c in mech.coefficients())
+    num, den = num / den[0], den / den[0]
+    n = len(den) - 1
+    if len(num) > n:
         raise ValueError("the mechanics must be strictly proper")
+    A = np.zeros((n, n))
+    A[0, :] = -den[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    C = np.zeros((1, n))
+    C[0, n - len(num):] = num
     return A, B, C
 
 

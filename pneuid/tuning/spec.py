@@ -35,7 +35,7 @@ A spec file is TOML::
     objective = "crossover"   # maximise the gain crossover ("crossover"), the −3 dB bandwidth ("bandwidth")
                               # or the integral gain k_i ("integral": least error to load disturbances)
 
-Presets (DESIGN §8, Sec. VI):
+Presets (docs/design.md §9.6; the paper's numbers in §11):
 
 * ``case1`` — conventional system (Fig. 10, no predictor); pressure PI at PM ≥ 35° (and GM ≥ 6 dB);
   position PI + lead tuned for the paper's case-1 margins, GM ≥ 7.0 dB and PM ≥ 22°.

@@ -1,7 +1,11 @@
-"""``tune``: gains of the cascade by nonlinear programming on the exact-delay design model.
+"""``tune``: gains of the cascade by nonlinear programming on the loop that runs (docs/design.md §9).
 
-The inner loops first, then the outer loop (DESIGN §6).  The design model is
-:mod:`pneuid.tuning.model`; every frequency response below is exact in the delay.
+The inner loops first, then the outer loop.  Every frequency response the NLP constrains and every
+number the verification reports is of the *implemented sampled loop* (:mod:`pneuid.tuning.sampled`):
+the discrete controller blocks and predictor as the simulator and ``pneuid export`` run them, and
+the plant through a zero-order hold with its delay in whole and fractional samples, evaluated at
+z = e^{jωT_s} up to the Nyquist frequency.  The continuous exact-delay model
+(:mod:`pneuid.tuning.model`) stays for the Sec. III study and as a cross-check in ``[achieved]``.
 
 1. **Pressure loops** (both chambers in one NLP).  Decision variables, scaled to O(1) (logarithms
    of gains and frequencies, phases in radians): per chamber k_p, the PI zero ω_i = k_i/k_p,
@@ -9,31 +13,30 @@ The inner loops first, then the outer loop (DESIGN §6).  The design model is
    predictor's K and ε unless the spec fixes them, and a gain-crossover frequency ω_c; shared, the
    −90° bandwidth ω_90 of f̂/f_ref.  Objective: maximise ln ω_90.  Constraints, per chamber:
 
-   * gain crossover: |L(jω_c)|² = 1;
-   * phase margin: Re L(jω_c) ≥ −cos PM.  On the unit circle this is exactly "∠L is at least PM
+   * gain crossover: |L(ω_c)|² = 1;
+   * phase margin: Re L(ω_c) ≥ −cos PM.  On the unit circle this is exactly "∠L is at least PM
      away from −180°", written without atan2 (no branch cut, smooth);
-   * a single crossover: |L(jω_c c_j)| ≤ 1 for c_j ∈ [1.15, 40] — without it a lead lets |L|
-     rise above 1 again where the predictor's undelayed path K/(jω) dominates, a fiction of the
-     continuous model that the sampled loop does not survive;
+   * a single crossover: |L| ≤ 1 on points log-spaced from 1.15·ω_c to the top of the grid (they
+     move with ω_c and never pass the Nyquist frequency, above which the sampled response folds);
    * integral action: ω_i ≥ ω_c / integral_ratio (see :mod:`pneuid.tuning.spec`);
-   * the lead's pole f_c·√α below half the Nyquist frequency (the design must survive its Tustin
-     discretisation at T_s);
-   * sensitivity peak: |1 + L(jω_k)|² ≥ 1/M_s² on a fixed log grid ω_k (60 per decade up to the
-     Nyquist frequency), which also keeps other near-crossings away from −1;
-   * gain margin: L(jω_k) stays out of the flat ellipse whose real axis is the segment
+   * the lead's pole f_c·√α below half the Nyquist frequency;
+   * sensitivity peak: |1 + L(ω_k)|² ≥ 1/M_s² on a fixed log grid ω_k (:data:`GRID_PER_DECADE`
+     per decade up to :data:`NYQUIST_FRACTION` of the Nyquist frequency), which also keeps other
+     near-crossings away from −1;
+   * gain margin: L(ω_k) stays out of the flat ellipse whose real axis is the segment
      [−1, −1/GM] (height 0.3 × width: a disc would be more conservative), on the same grid;
 
-   and for f̂/f_ref = (T_1 + T_2)/2: Re F(jω_90) = 0 with Im F(jω_90) < 0, and on c_j ∈ [0.02,
-   0.99]: Re F(jω_90 c_j) ≥ 0 (ω_90 is the *first* −90° crossing), |F(jω_90 c_j)|² ≥ 1/2 (still
+   and for f̂/f_ref = (T_1 + T_2)/2: Re F(ω_90) = 0 with Im F(ω_90) < 0, and on c_j ∈ [0.02,
+   0.99]: Re F(ω_90 c_j) ≥ 0 (ω_90 is the *first* −90° crossing), |F(ω_90 c_j)|² ≥ 1/2 (still
    in the pass band: otherwise a closed-loop resonance, not the bandwidth, sets the −90° point),
    and the same two conditions for each T_i (no chamber is sacrificed to the average); optionally
-   |F(jω_k)| ≤ the peak bound.
+   |F(ω_k)| ≤ the peak bound.
 
 2. **Position loop**, on the closed inner loops just designed (G_x at the fixed grid frequencies
    is computed once, numerically): k_p, ω_i, lead (centre, phase), optionally a notch whose centre,
    depth and width are all variables, a crossover ω_c.  Objective: maximise the gain crossover
    ω_c (``objective = "crossover"``, the default), the closed-loop −3 dB bandwidth ω_b of x/x_ref
-   (``"bandwidth"``: then |x/x_ref(jω_b)|² = 1/2 and ≥ 1/2 below) or the integral gain k_i
+   (``"bandwidth"``: then |x/x_ref(ω_b)|² = 1/2 and ≥ 1/2 below) or the integral gain k_i
    (``"integral"``, the MIGO rule: least integrated error to a load disturbance).  The crossover is the default
    because the −3 dB frequency of a loop with a small gain margin jumps to the phase crossover
    (|x/x_ref| = 1/(GM − 1) there stays above −3 dB for GM < 7.7 dB), which an optimiser exploits.
@@ -41,23 +44,25 @@ The inner loops first, then the outer loop (DESIGN §6).  The design model is
    peak bounds on the grid, which is dense (ζ/3 relative steps) across 0.6–1.6 × the structural
    mode, where |L| < 1 is also required (the mode is gain-stabilised).
 
-Each NLP is solved by IPOPT (exact derivatives from CasADi, output silenced) from several
-deterministic starting points: a Halton sequence over crossover frequency, PI ratio, lead phase, K
-and ε, the first start at the centre of the box; k_p of a start follows from |L(jω_c)| = 1.  Every
-IPOPT result is then **verified** on the exact-delay loop with :mod:`pneuid.analysis` (``margins``
-on a dense refined grid, ``phase_crossover_bandwidth``, ``bandwidth``) and a stability count by the
-argument principle (:mod:`pneuid.tuning.stability`, with ``analysis.is_stable`` beside it as a
-cross-check); a pressure design must also be stable as the sampled loop at T_s (ZOH plant, delay in
-samples, discrete controller and predictor).  Where a margin misses its target between grid
-points, the frequency of the miss becomes an *exchange point* (a parameter of the NLP, with the
-disc rather than the flat ellipse) and the start is re-solved (at most twice).  A start whose
-verification fails is discarded; the best verified start wins.  If none passes, the NLP is solved
-again in *elastic* form (each target relaxed by a non-negative slack, squared slacks penalised
-with weight 10³ against ln(bandwidth)); the result with the least violation is returned as the
-best compromise, the stage is reported **infeasible**, and the report names each target missed.
+Each NLP is built once: the loop response is one SX function of (parameters, ω), evaluated at all
+frequencies by ``map`` inside an MX problem that IPOPT receives expanded (exact derivatives from
+CasADi, output silenced).  It is solved from several deterministic starting points (a Halton
+sequence over crossover frequency, PI ratio, lead phase, K and ε, the first start at the centre of
+the box; k_p of a start follows from |L(ω_c)| = 1), on forked worker processes when several cores
+are usable.  Every IPOPT result is then **verified** on the sampled loop (``analysis.margins`` on a
+refined grid, the bandwidths, and stability as the spectral radius of each closed-loop state matrix
+— of each pressure loop, and of the whole cascade for the position loop).  Where a margin misses
+its target between grid points, the frequency of the miss becomes an *exchange point* (a parameter
+of the NLP, with the disc rather than the flat ellipse) and the start is re-solved (at most twice;
+only for the :data:`EXCHANGE_STARTS` best distinct first-round optima).  A start whose verification
+fails is discarded; the best verified start wins.  If none passes, the NLP is solved again in
+*elastic* form (each target relaxed by a non-negative slack, squared slacks penalised with weight
+10³ against ln(bandwidth)); the result with the least violation is returned as the best
+compromise, the stage is reported **infeasible**, and the report names each target missed.
 
 Tolerances of the verification: phase margins 0.5°, gain margins, sensitivity and peak bounds
-0.2 dB.  Frequencies in the controller file's ``[achieved]`` table are in Hz.
+0.2 dB (a target missed by more is unmet).  Frequencies in the controller file's ``[achieved]``
+table are in Hz.
 """
 
 from __future__ import annotations
@@ -268,7 +273,7 @@ class StageResult:
     ----------
     stage : str
     status : str
-        "ok" (every target met and the exact delay loop proven stable), "infeasible" (no start met
+        "ok" (every target met and the sampled loop proven stable), "infeasible" (no start met
         every target; the result is the best compromise), or "kept" (position gains taken from
         another preset and only evaluated).
     targets : dict
