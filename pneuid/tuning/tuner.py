@@ -54,7 +54,7 @@ refined grid, the bandwidths, and stability as the spectral radius of each close
 — of each pressure loop, and of the whole cascade for the position loop).  Where a margin misses
 its target between grid points, the frequency of the miss becomes an *exchange point* (a parameter
 of the NLP, with the disc rather than the flat ellipse) and the start is re-solved (at most twice;
-only for the :data:`EXCHANGE_STARTS` best distinct first-round optima).  A start whose verification
+best first-round optimum first, until a verified design beats every optimum still open).  A start whose verification
 fails is discarded; the best verified start wins.  If none passes, the NLP is solved again in
 *elastic* form (each target relaxed by a non-negative slack, squared slacks penalised with weight
 10³ against ln(bandwidth)); the result with the least violation is returned as the best
@@ -138,8 +138,6 @@ N_EXCHANGE = 3
 """Parametric frequencies per loop where the verification's worst points are added (exchange method)."""
 MAX_EXCHANGE = 2
 """Re-solves per start with new exchange points."""
-EXCHANGE_STARTS = 3
-"""Starts whose exchange rounds go on after the first solve (the best distinct first-round optima)."""
 PROMISING_VIOLATION = 5.0
 """A first-round result with a larger normalised shortfall (see ``_violation``) is not worth exchange rounds."""
 SAME_OPTIMUM_REL = 0.003
@@ -884,6 +882,7 @@ class _PressureNLP(_Problem):
         s_pk = self.slack("s_pk", 10.0) if t.max_peak_db is not None else 0.0
         pm = math.radians(t.phase_margin_deg) - math.radians(10.0) * s_pm
         self.loop_fns: list[Callable[[Any], dict[str, CX]]] = []
+        on_grid: list[dict[str, CX]] = []
         for i in (0, 1):
             lkp = v.add(f"lkp{i}", math.log(0.5), math.log(5e3))
             lwi = v.add(f"lwi{i}", math.log(0.05), math.log(1e3))
@@ -909,7 +908,8 @@ class _PressureNLP(_Problem):
             c.ge(Lc.re + ca.cos(pm), f"phase_margin{i + 1}")
             c.ge(lwi - lwc + math.log(t.integral_ratio), f"integral{i + 1}")
             c.le(fn(_above(lwc, w_top))["L"].abs2() - 1.0, f"single_crossover{i + 1}")
-            self.nyquist(fn(grid)["L"], tg, str(i + 1), s_gm, s_ms)
+            on_grid.append(fn(grid))  # evaluated once: the peak bound of f̂/f_ref below reuses T on the grid
+            self.nyquist(on_grid[-1]["L"], tg, str(i + 1), s_gm, s_ms)
             self.nyquist(fn(ca.horzcat(*self.params(f"p{i + 1}", N_EXCHANGE)))["L"], tg, str(i + 1), s_gm, s_ms,
                          aspect=1.0)
         lw90 = v.add("lw90", *lnw)
@@ -931,7 +931,7 @@ class _PressureNLP(_Problem):
         if t.max_peak_db is not None:
             pk_db = t.max_peak_db + 3.0 * s_pk
             peak2 = ca.exp(pk_db * (math.log(10.0) / 10.0)) if elastic else 10.0 ** (t.max_peak_db / 10.0)
-            c.le(F(grid)[0].abs2() - peak2, "peak")
+            c.le(force_response_cx(on_grid[0]["T"], on_grid[1]["T"]).abs2() - peak2, "peak")
             c.le(F(ca.horzcat(*self.params("F", N_EXCHANGE)))[0].abs2() - peak2, "peak")
         self.build(-lw90)
 
@@ -1111,8 +1111,8 @@ def _map_starts(task: Callable[[int], Any], n: int, progress: Callable[[int, int
     return out
 
 
-def _promising(tracks: Sequence[_Track], n: int) -> list[int]:
-    """Indices of the (at most) ``n`` open tracks with the best first-round scores, one per distinct local optimum."""
+def _open_by_score(tracks: Sequence[_Track]) -> list[int]:
+    """Open tracks worth more exchange rounds, best first-round score first, one per distinct local optimum."""
     order = sorted((k for k, t in enumerate(tracks) if t.open and t.best is not None and math.isfinite(t.best.score)
                     and t.best.violation < PROMISING_VIOLATION), key=lambda k: -tracks[k].best.score)  # type: ignore[union-attr]
     out: list[int] = []
@@ -1120,18 +1120,22 @@ def _promising(tracks: Sequence[_Track], n: int) -> list[int]:
         sc = tracks[k].best.score  # type: ignore[union-attr]
         if all(abs(sc - tracks[j].best.score) > SAME_OPTIMUM_REL * abs(sc) for j in out):  # type: ignore[union-attr]
             out.append(k)
-        if len(out) == n:
-            break
     return out
+
+
+def _verified_best(tracks: Sequence[_Track]) -> float:
+    return max((t.best.score for t in tracks if t.best is not None and t.best.violation == 0.0), default=-math.inf)
 
 
 def _multistart(nlp: Any, starts: Sequence[Any], evaluate: Any, key: str,
                 progress: Callable[[int, int], None] | None) -> tuple[list[_Candidate], list[dict[str, Any]]]:
     """Solve and verify from every start: the candidates that came back and one history entry per start.
 
-    Every start is solved once; the exchange rounds (re-solves with the verification's offending
-    frequencies) go on only for the :data:`EXCHANGE_STARTS` best distinct first-round optima that
-    still miss a target: the others are either verified already or behind them.
+    Every start is solved once.  The exchange rounds (re-solves with the verification's offending
+    frequencies added) then go on for the open first-round optima, best score first, a batch of one
+    per worker at a time, and stop once a verified design scores at least as well as every optimum
+    still open: an exchange round only adds constraints, so it cannot raise a start's score above
+    its first round's.
     """
 
     def first(k: int) -> _Track:
@@ -1142,10 +1146,17 @@ def _multistart(nlp: Any, starts: Sequence[Any], evaluate: Any, key: str,
         return _run_start(nlp, x0, evaluate, rounds=1)
 
     tracks = _map_starts(first, len(starts), progress)
-    more = _promising(tracks, EXCHANGE_STARTS)
-    for k, t in zip(more, _map_starts(lambda j: _run_start(nlp, None, evaluate, MAX_EXCHANGE, tracks[more[j]]),
-                                       len(more), None)):
-        tracks[k] = t
+    pending = _open_by_score(tracks)
+    jobs = _jobs(len(pending))
+    while pending:
+        bar = _verified_best(tracks)
+        pending = [k for k in pending if tracks[k].best.score > bar]  # type: ignore[union-attr]
+        batch, pending = pending[:jobs], pending[jobs:]
+        if not batch:
+            break
+        for k, t in zip(batch, _map_starts(lambda j: _run_start(nlp, None, evaluate, MAX_EXCHANGE, tracks[batch[j]]),
+                                           len(batch), None)):
+            tracks[k] = t
     results = [t.best for t in tracks]
     history = [_history_entry(k, c, key) for k, c in enumerate(results)]
     return [c for c in results if c is not None], history
