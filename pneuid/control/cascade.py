@@ -17,6 +17,11 @@ The feedforward force M·a_ref in f_ref is what (9) differentiates ((9) comes fr
 pressure references carry the force M·ẍ_ref that the jerk feedforward builds up); without it the
 pressure feedback would fight the feedforward.
 
+With a ``[feedforward]`` table (:class:`FeedforwardSpec`) steps 1 and 3 use the model feedforward
+instead: the force of the stage model along the reference in f_ref, and a pressure-rate feedforward
+(inertia, friction and the chambers' air spring) computed from the reference τ_p ahead, with the
+compensator then driven by the feedback part of Ṗ_i,cmd only.
+
 The controller file (TOML) holds every gain; :func:`load_controller` reads it with one clear line per
 problem, :meth:`CascadeSpec.save` writes it (``pneuid tune`` writes one).
 """
@@ -115,6 +120,95 @@ class PredictorSpec:
         raise ValueError(f"predictor type must be none, smith or msp, got {self.type!r}")
 
 
+FEEDFORWARD_TERMS = ("inertia", "viscous", "coulomb", "air_spring")
+"""Terms the model feedforward may hold (the ``terms`` of a ``[feedforward]`` table)."""
+PREVIEW_COLUMNS = ("x_ref_pre_m", "v_ref_pre_m_s", "a_ref_pre_m_s2", "j_ref_pre_m_s3")
+"""Exogenous inputs of a controller with a model feedforward: the reference at t + τ_p."""
+PREVIEW_MAX_S = 0.1
+"""Largest feedforward preview τ_p [s] a controller file may give (valve delays are milliseconds)."""
+
+
+@dataclass(frozen=True)
+class FeedforwardSpec:
+    """Model-based feedforward with delay preview (the ``[feedforward]`` table of a controller file).
+
+    The force the stage model asks for along the reference r = (x_ref, v_ref, a_ref) is
+
+        f_ff(r) = M·a_ref + c·v_ref + F_c·tanh(v_ref/v_c)
+
+    (each term only when named in ``terms``). It enters the force reference f_ref = f_fb + f_ff(r(t))
+    and so, by (7), the pressure references P_i,ref of the feedback, which are compared with the
+    pressures measured at t. The pressure-rate feedforward is computed from the reference at
+    t + τ_p, so that the valves, a delay τ later, deliver it on time:
+
+        Ṗ_i,ff(t) = ±ḟ_ff(r(t + τ_p))/(2A) + air spring,     ḟ_ff = M·j_ref + c·a_ref + F_c·tanh'(v/v_c)·a/v_c
+
+    and, with ``air_spring``, the compression the chambers owe at the reference position:
+    n·P_i,d·V̇_i/V_i at t + τ_p (what a polytropic chamber needs, with P_i,d = P_set ± f_ff/(2A) and
+    V_i, V̇_i from x_ref, v_ref) less P_i,d·V̇_i/V_i at t (what (8) already supplies through the
+    measured P_i and V̇_i). With a preview the dead-time compensator is driven by the feedback part of
+    Ṗ_i,cmd only: the feedforward's pressure arrives when the reference asks for it, so it is no
+    part of the prediction (driving the predictor with the previewed feedforward too would make it
+    predict the pressure at t + τ and the feedback would cancel the preview).
+
+    Parameters
+    ----------
+    terms : tuple of str
+        Subset of :data:`FEEDFORWARD_TERMS`.
+    preview_s : float
+        Preview τ_p [s], a whole number of samples (the modelled valve delay; 0: none).
+    mass_kg : float
+        Moving mass M [kg] of the design model.
+    viscous_N_s_m : float
+        Viscous friction c [N·s/m].
+    coulomb_N : float
+        Coulomb friction F_c [N].
+    coulomb_velocity_m_s : float
+        Velocity v_c [m/s] over which the Coulomb force changes sign (a smooth sign).
+    polytropic_n : float
+        Polytropic index n [-] of the chambers (1: isothermal, what (8) assumes).
+    """
+
+    terms: tuple[str, ...] = ("inertia", "viscous", "air_spring")
+    preview_s: float = 0.0
+    mass_kg: float = 10.0
+    viscous_N_s_m: float = 0.0
+    coulomb_N: float = 0.0
+    coulomb_velocity_m_s: float = 1.0e-3
+    polytropic_n: float = 1.0
+
+    def __post_init__(self) -> None:
+        bad = [t for t in self.terms if t not in FEEDFORWARD_TERMS]
+        if bad:
+            raise ValueError(f"feedforward terms must be among {FEEDFORWARD_TERMS}, got {bad[0]!r}")
+        if not 0.0 <= self.preview_s <= PREVIEW_MAX_S:
+            raise ValueError(f"preview_s must lie in [0, {PREVIEW_MAX_S}] s, got {self.preview_s!r}")
+        if self.coulomb_velocity_m_s <= 0:
+            raise ValueError("coulomb_velocity_m_s must be positive")
+
+    def preview_samples(self, ts: float) -> int:
+        """τ_p in whole samples of T_s."""
+        return int(round(self.preview_s / ts))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"terms": list(self.terms), "preview_s": self.preview_s, "mass_kg": self.mass_kg,
+                "viscous_N_s_m": self.viscous_N_s_m, "coulomb_N": self.coulomb_N,
+                "coulomb_velocity_m_s": self.coulomb_velocity_m_s, "polytropic_n": self.polytropic_n}
+
+    def force(self, x: Any, v: Any, a: Any, j: Any) -> tuple[Any, Any]:
+        """(f_ff [N], ḟ_ff [N/s]) along a reference (numpy or CasADi), with the terms not named left out."""
+        del x  # no position-dependent force in the stage model (6)
+        M = self.mass_kg if "inertia" in self.terms else 0.0
+        c = self.viscous_N_s_m if "viscous" in self.terms else 0.0
+        fc = self.coulomb_N if "coulomb" in self.terms else 0.0
+        return _ff_force(M, c, fc, self.coulomb_velocity_m_s, v, a, j)
+
+
+def _ff_force(M: Any, c: Any, fc: Any, vc: Any, v: Any, a: Any, j: Any) -> tuple[Any, Any]:
+    th = ca.tanh(v / vc) if isinstance(v, (ca.SX, ca.MX)) else np.tanh(np.asarray(v) / vc)
+    return M * a + c * v + fc * th, M * j + c * a + fc * (1 - th * th) * a / vc
+
+
 @dataclass(frozen=True)
 class CascadeSpec:
     """Everything that defines a cascade controller (the controller file).
@@ -140,6 +234,9 @@ class CascadeSpec:
         "plant" (the simulation plant's own law) or the path of a fitted valve JSON.
     achieved : dict
         Free-form results a tuner recorded (margins, bandwidths); kept through load/save.
+    model_feedforward : FeedforwardSpec or None
+        The model feedforward with preview (the ``[feedforward]`` table); None: the paper's (9),
+        M·a_ref in f_ref with the simulation plant's M.
     """
 
     name: str = "cascade"
@@ -152,8 +249,11 @@ class CascadeSpec:
     velocity_filter_hz: float = 200.0
     valve_model: str = "plant"
     achieved: dict[str, Any] = field(default_factory=dict)
+    model_feedforward: FeedforwardSpec | None = None
 
     def __post_init__(self) -> None:
+        if self.model_feedforward is not None and not self.feedforward:
+            raise ValueError("a model feedforward needs feedforward = true")
         if self.structure not in STRUCTURES:
             raise ValueError(f"structure must be one of {STRUCTURES}, got {self.structure!r}")
         if self.structure == "conventional" and any(p.type != "none" for p in self.predictor):
@@ -178,6 +278,8 @@ class CascadeSpec:
             d = loop(self.pressure[i], "1_s", "1_s2")
             d["predictor"] = asdict(self.predictor[i])
             out[f"pressure{i + 1}"] = d
+        if self.model_feedforward is not None:
+            out["feedforward"] = self.model_feedforward.to_dict()
         if self.achieved:
             out["achieved"] = self.achieved
         return out
@@ -330,6 +432,44 @@ def _predictor(pt: Any, source: str, w: str, structure: str, ts: float) -> Predi
     return PredictorSpec(kind, K, eps, tau)
 
 
+def _feedforward(table: Any, source: str, ts: float) -> FeedforwardSpec:
+    """The ``[feedforward]`` table: every value checked, one :class:`InputError` per problem."""
+    w = "feedforward"
+    if not isinstance(table, dict):
+        raise InputError(source, w, f"must be a table, got {_shown(table)}")
+    _check_keys(table, {"terms", "preview_s", "mass_kg", "viscous_N_s_m", "coulomb_N", "coulomb_velocity_m_s",
+                        "polytropic_n"}, source, w)
+    terms = table.get("terms", list(FeedforwardSpec.terms))
+    if not isinstance(terms, list) or not all(isinstance(t, str) for t in terms):
+        raise InputError(source, f"{w}.terms", f"must be a list of names among {', '.join(FEEDFORWARD_TERMS)}, "
+                         f"got {_shown(terms)}")
+    for t in terms:
+        if t not in FEEDFORWARD_TERMS:
+            raise InputError(source, f"{w}.terms", f"unknown term {t!r} (expected: {', '.join(FEEDFORWARD_TERMS)})")
+    if len(set(terms)) != len(terms):
+        raise InputError(source, f"{w}.terms", "names a term twice")
+    preview = _take(table, "preview_s", source, w, default=0.0, non_negative=True)
+    if preview > PREVIEW_MAX_S:
+        raise InputError(source, f"{w}.preview_s", f"{preview:g} s is beyond {PREVIEW_MAX_S:g} s: a valve delay is "
+                         f"milliseconds (was {preview:g} ms meant, i.e. {preview / 1000:g} s?)")
+    n = preview / ts
+    if abs(n - round(n)) > 1e-6 * max(1.0, n):
+        raise InputError(source, f"{w}.preview_s", f"must be a whole number of samples of ts_s = {ts}")
+    mass = _take(table, "mass_kg", source, w, positive=True, at_most=1.0e4,
+                 default=... if "inertia" in terms else FeedforwardSpec.mass_kg)
+    n_poly = _take(table, "polytropic_n", source, w, default=1.0)
+    if not 1.0 <= n_poly <= 1.4:
+        raise InputError(source, f"{w}.polytropic_n", f"must lie in [1, 1.4] (isothermal to adiabatic), got {n_poly:g}")
+    return FeedforwardSpec(
+        terms=tuple(terms), preview_s=preview, mass_kg=mass,
+        viscous_N_s_m=_take(table, "viscous_N_s_m", source, w, default=0.0, non_negative=True, at_most=1.0e6),
+        coulomb_N=_take(table, "coulomb_N", source, w, default=0.0, non_negative=True, at_most=1.0e5),
+        coulomb_velocity_m_s=_take(table, "coulomb_velocity_m_s", source, w, default=1.0e-3, positive=True,
+                                   at_most=10.0),
+        polytropic_n=n_poly,
+    )
+
+
 def controller_from_dict(data: dict[str, Any], source: str = "controller") -> CascadeSpec:
     """Build a :class:`CascadeSpec` from the TOML layout of :meth:`CascadeSpec.to_dict`.
 
@@ -339,7 +479,8 @@ def controller_from_dict(data: dict[str, Any], source: str = "controller") -> Ca
     """
     if not isinstance(data, dict):
         raise InputError(source, None, "must hold TOML tables")
-    _check_keys(data, {"controller", "position", "pressure1", "pressure2", "achieved"}, source, "file")
+    _check_keys(data, {"controller", "position", "pressure1", "pressure2", "achieved", "feedforward"}, source,
+                "file")
     head = data.get("controller")
     if not isinstance(head, dict):
         raise InputError(source, "controller", "missing table" if head is None else "must be a table")
@@ -371,7 +512,14 @@ def controller_from_dict(data: dict[str, Any], source: str = "controller") -> Ca
         velocity_filter_hz=_take(head, "velocity_filter_hz", source, "controller", default=200.0, positive=True),
         valve_model=_take(head, "valve_model", source, "controller", str, default="plant"),
         achieved=achieved,
+        model_feedforward=None,
     )
+    if "feedforward" in data:
+        ff = _feedforward(data["feedforward"], source, ts)
+        if not spec.feedforward:
+            raise InputError(source, "controller.feedforward",
+                             "is false, but the file has a [feedforward] table (set it true or drop the table)")
+        spec = replace(spec, model_feedforward=ff)
     _check_realisable(spec, source)
     return spec
 
@@ -526,6 +674,29 @@ class CascadeController(Controller):
     def __init__(self, spec: CascadeSpec, valve_inverse: ValveInverse | None = None) -> None:
         self.spec = spec
         self.valve_inverse = valve_inverse
+        if spec.model_feedforward is not None:
+            # The model feedforward reads the reference τ_p ahead as well (an instance attribute:
+            # controllers without it keep the class's inputs, so their files and exports are unchanged).
+            self.ext_names = (*type(self).ext_names, *PREVIEW_COLUMNS)
+
+    def complete_ext(self, frame: Any, plant: PlantConfig) -> Any:
+        """Add the previewed reference columns (the reference τ_p ahead) when they are missing.
+
+        The scan is known in advance, so the reference at t + τ_p is the trajectory shifted by
+        τ_p/T_s samples; past its end the last sample is held (a scan ends at rest).
+        """
+        ff = self.spec.model_feedforward
+        if ff is None or all(c in frame.columns for c in PREVIEW_COLUMNS):
+            return frame
+        missing = [c for c in TRAJECTORY_COLUMNS if c not in frame.columns]
+        if missing:
+            return frame  # the simulator names the missing columns
+        n = ff.preview_samples(plant.timing.ts_s)
+        cols = {}
+        for src, dst in zip(TRAJECTORY_COLUMNS, PREVIEW_COLUMNS):
+            v = frame[src].to_numpy(dtype=float)
+            cols[dst] = np.concatenate([v[n:], np.repeat(v[-1:], min(n, len(v)))]) if len(v) else v
+        return frame.assign(**cols)
 
     def _parts(self, ts: float) -> tuple[Any, ...]:
         cx = self.spec.position.block().discrete(ts)
@@ -557,7 +728,7 @@ class CascadeController(Controller):
         return {"layout": LAYOUT_VERSION, "ts_s": ts,
                 "loops": [cx.n_states, cp[0].n_states, cp[1].n_states],
                 "predictors": [(p.filter.n_states, [n for n, _ in p.taps]) for p in pr],
-                "valve": valve}
+                "valve": valve, **({"model_feedforward": 1} if self.spec.model_feedforward else {})}
 
     def structure_key(self, plant: PlantConfig) -> str:
         d = json.dumps(self._structure(plant), sort_keys=True, default=str)
@@ -578,6 +749,19 @@ class CascadeController(Controller):
             params.add(f"predictor{i + 1}.taps", [g for _, g in pr[i].taps])
         params.add("feedforward", 1.0 if self.spec.feedforward else 0.0)
         params.add("velocity_filter", math.exp(-2 * math.pi * self.spec.velocity_filter_hz * ts))
+        mff = self.spec.model_feedforward
+        if mff is not None:
+            params.add("model_ff.coefficients", [
+                mff.mass_kg if "inertia" in mff.terms else 0.0,
+                mff.viscous_N_s_m if "viscous" in mff.terms else 0.0,
+                mff.coulomb_N if "coulomb" in mff.terms else 0.0,
+                mff.coulomb_velocity_m_s,
+                mff.polytropic_n if "air_spring" in mff.terms else 0.0,
+                1.0 if "air_spring" in mff.terms else 0.0,
+            ])
+            # Weight of Ṗ_ff in the compensator's input: 1 without a preview (the paper's loop, whose
+            # prediction and unpreviewed references agree), 0 with one (see FeedforwardSpec).
+            params.add("model_ff.predictor_weight", 0.0 if mff.preview_samples(ts) > 0 else 1.0)
         inv = self._inverse(plant)
         if _is_fitted(inv):
             for j, vm in enumerate(inv.valves):
@@ -643,20 +827,28 @@ class CascadeController(Controller):
             nf = pr[i].filter.n_states
             pr_mats.append((r.take(nf, nf), r.take(nf, 1), r.take(1, nf), r.take(len(pr[i].taps))))
         ff, a_v = r.take(1), r.take(1)
+        mff = None
+        if self.spec.model_feedforward is not None:
+            mff = ca.vertsplit(r.take(6)) + [r.take(1)]
         nl_inv = self._nl_inverse(plant, r)
         if r.at != n_theta:  # pragma: no cover - a programming error, not a user's
             raise RuntimeError(f"theta layout mismatch: read {r.at} of {n_theta}")
 
-        x_ref, _v_ref, a_ref, j_ref, f_exc = ca.vertsplit(ext)
+        x_ref, v_ref, a_ref, j_ref, f_exc, *pre = ca.vertsplit(ext)
         sizes = [cx.n_states, cp[0].n_states, cp[1].n_states, pr[0].n_states, pr[1].n_states, 1, 1]
         offs = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         part = [xc[offs[i]:offs[i + 1]] for i in range(len(sizes))]
 
         # 1–2: position loop and force split (7)
         sx_next, f_fb = _ss_step(sx_mats, part[0], x_ref - y[2])
-        f_ref = f_fb + ff * M * a_ref + f_exc
+        pred_w = None
+        if mff is None:
+            f_ref = f_fb + ff * M * a_ref + f_exc
+            pdot_ff = [ff * M * j_ref / (2 * A), -ff * M * j_ref / (2 * A)]
+        else:
+            f_ref, pdot_ff, pred_w = self._model_feedforward(plant, mff, f_fb, f_exc, (x_ref, v_ref, a_ref, j_ref),
+                                                             pre)
         p_ref = [pset + f_ref / (2 * A), pset - f_ref / (2 * A)]
-        pdot_ff = [ff * M * j_ref / (2 * A), -ff * M * j_ref / (2 * A)]
 
         # velocity estimate for V̇ in (8): backward difference through a first-order low-pass
         x_prev, v_f = part[5], part[6]
@@ -667,7 +859,7 @@ class CascadeController(Controller):
         nexts, u_out, logs = [sx_next], [], {}
         for i in (0, 1):
             sp_next, w, spr_next, pdot_cmd = self._pressure_loop(
-                pr[i], pr_mats[i], sp_mats[i], part[1 + i], part[3 + i], p_ref[i], y[i], pdot_ff[i])
+                pr[i], pr_mats[i], sp_mats[i], part[1 + i], part[3 + i], p_ref[i], y[i], pdot_ff[i], pred_w)
             mdot_ref = (pdot_cmd * V[i] + y[i] * dV[i]) / RT  # (8)
             u_in_i, u_out_i = nl_inv[i](mdot_ref, y[i])
             nexts += [sp_next]
@@ -679,9 +871,31 @@ class CascadeController(Controller):
         return ca.Function("cascade", [xc, y, ext, theta], [xc_next, ca.vertcat(*u_out), log])
 
     @staticmethod
+    def _model_feedforward(plant: PlantConfig, mff: list[Any], f_fb: Any, f_exc: Any, now: tuple[Any, ...],
+                           pre: list[Any]) -> tuple[Any, list[Any], Any]:
+        """f_ref and Ṗ_i,ff of :class:`FeedforwardSpec` (θ holds M, c, F_c, v_c, n, the air-spring switch)."""
+        g, A, pset = plant.geometry, plant.geometry.area_m2, plant.p_set
+        M, c, fc, vc, n_poly, spring, pred_w = mff
+        f_now, _ = _ff_force(M, c, fc, vc, now[1], now[2], now[3])
+        f_pre, fdot_pre = _ff_force(M, c, fc, vc, pre[1], pre[2], pre[3])
+        f_ref = f_fb + f_now + f_exc
+        V_now, V_pre = g.volumes(now[0]), g.volumes(pre[0])
+        pdot_ff = []
+        for i, sign in ((0, 1.0), (1, -1.0)):
+            # Air spring at the reference position: what a polytropic chamber needs τ_p ahead, less
+            # what (8) supplies now from the measured P_i and V̇_i (approximated by the reference's).
+            need = n_poly * (pset + sign * f_pre / (2 * A)) * sign * A * pre[1] / V_pre[i]
+            given = (pset + sign * f_now / (2 * A)) * sign * A * now[1] / V_now[i]
+            pdot_ff.append(sign * fdot_pre / (2 * A) + need - spring * given)
+        return f_ref, pdot_ff, pred_w
+
+    @staticmethod
     def _pressure_loop(pr: Any, pr_mats: tuple[Any, ...], sp_mats: tuple[Any, ...], xs: Any, xp: Any,
-                       p_ref: Any, p_m: Any, pdot_ff: Any) -> tuple[Any, Any, Any, Any]:
-        """One pressure loop with its dead-time compensator (the taps' delays are structure, weights θ)."""
+                       p_ref: Any, p_m: Any, pdot_ff: Any, pred_w: Any = None) -> tuple[Any, Any, Any, Any]:
+        """One pressure loop with its dead-time compensator (the taps' delays are structure, weights θ).
+
+        The compensator is driven by Ṗ_cmd, or with ``pred_w`` by Ṗ_fb + pred_w·Ṗ_ff.
+        """
         Af, Bf, Cf, gains = pr_mats
         nf, nb = pr.filter.n_states, pr.buffer_length
         if pr.n_states:
@@ -693,11 +907,12 @@ class CascadeController(Controller):
         pdot_cmd = pdot_fb + pdot_ff
         if not pr.n_states:
             return sp_next, w, ca.SX(0, 1), pdot_cmd
+        u_pred = pdot_cmd if pred_w is None else pdot_fb + pred_w * pdot_ff
         v = 0
         for j, (n, _) in enumerate(pr.taps):
-            v = v + gains[j] * (pdot_cmd if n == 0 else buf[n - 1])
+            v = v + gains[j] * (u_pred if n == 0 else buf[n - 1])
         xf_next = ca.mtimes(Af, xf) + ca.mtimes(Bf, v)
-        buf_next = ca.vertcat(pdot_cmd, buf[: nb - 1]) if nb else buf
+        buf_next = ca.vertcat(u_pred, buf[: nb - 1]) if nb else buf
         return sp_next, w, ca.vertcat(xf_next, buf_next), pdot_cmd
 
 

@@ -10,6 +10,7 @@ loop is a single symbolic graph that ``mapaccum`` runs over all samples.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -55,6 +56,22 @@ class Controller(ABC):
     @abstractmethod
     def initial_state(self, plant: PlantConfig, y0: np.ndarray) -> np.ndarray:
         """Controller state at the first sample, given the first measurement ``y0``."""
+
+    def complete_ext(self, frame: Any, plant: PlantConfig) -> Any:
+        """Add the exogenous inputs the controller derives from the given ones (default: none).
+
+        Parameters
+        ----------
+        frame : pandas.DataFrame
+            The exogenous inputs per sample, as given to the simulator.
+        plant : PlantConfig
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``frame`` itself or a copy with the derived columns added.
+        """
+        return frame
 
     def structure_key(self, plant: PlantConfig) -> str:
         """A string that changes whenever the compiled structure changes (names the Function)."""

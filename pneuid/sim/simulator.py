@@ -215,6 +215,7 @@ def simulate(
     """
     cfg = plant or PlantConfig()
     if isinstance(ext, pd.DataFrame):
+        ext = controller.complete_ext(ext, cfg)
         fill = {k: v for k, v in controller.ext_defaults.items() if k not in ext.columns}
         ext = ext.assign(**fill) if fill else ext
         missing = [c for c in controller.ext_names if c not in ext.columns]
