@@ -960,3 +960,40 @@ def controller_for(spec: CascadeSpec, plant: PlantConfig, source: str | Path | N
     from pneuid.identify.valve_model import load_valve
 
     return CascadeController(spec, as_valve_inverse(load_valve(path)))
+
+
+def model_feedforward(plant: PlantConfig, valve_model: Any | None = None,
+                      terms: tuple[str, ...] | None = None) -> FeedforwardSpec:
+    """The ``[feedforward]`` table of the model feedforward for ``plant`` and a fitted valve model.
+
+    Parameters
+    ----------
+    plant : PlantConfig
+        The design plant: M, c (``structure.viscous_N_s_m``), n (``conditions.polytropic_n``) and,
+        where the configuration has one, a Coulomb force ``structure.coulomb_N`` [N].
+    valve_model : ValveModel, optional
+        The fitted valve model; its delay τ + T [s] (transport delay plus lag) sets the preview.
+        Default: the plant's valve delay plus mean lag.
+    terms : tuple of str, optional
+        Default: inertia, viscous (when c > 0), coulomb (when F_c > 0) and air_spring.
+
+    Returns
+    -------
+    FeedforwardSpec
+        With the preview τ_p = τ + T + T_s/2 (the zero-order hold of the command adds half a sample
+        on average) rounded to whole samples of T_s.
+    """
+    ts = plant.timing.ts_s
+    delay = float(valve_model.delay_s) if valve_model is not None else plant.total_delay_s
+    c = float(plant.structure.viscous_N_s_m)
+    fc = float(getattr(plant.structure, "coulomb_N", 0.0))
+    if terms is None:
+        terms = ("inertia",) + (("viscous",) if c > 0 else ()) + (("coulomb",) if fc > 0 else ()) + ("air_spring",)
+    preview = min(round((delay + ts / 2) / ts), int(PREVIEW_MAX_S / ts)) * ts
+    return FeedforwardSpec(terms=tuple(terms), preview_s=float(preview), mass_kg=float(plant.geometry.mass_kg),
+                           viscous_N_s_m=c, coulomb_N=fc, polytropic_n=float(plant.conditions.polytropic_n))
+
+
+def with_model_feedforward(spec: CascadeSpec, plant: PlantConfig, valve_model: Any | None = None) -> CascadeSpec:
+    """``spec`` with the model feedforward of :func:`model_feedforward` (``pneuid tune`` for ``beyond``)."""
+    return replace(spec, feedforward=True, model_feedforward=model_feedforward(plant, valve_model))
