@@ -57,6 +57,8 @@ LAZY_COMMANDS: dict[str, tuple[str, str, str]] = {
                  "Measure f̂/f_ref and the position loop L_x on the simulator; print bandwidths and margins."),
     "export": ("pneuid.export_cli", "export_command",
                "Export the tuned discrete controller for a real-time target (JSON coefficients and C)."),
+    "learn": ("pneuid.learn_cli", "learn_command",
+              "Learn a feedforward table for the repeated scan (ILC, f_{k+1} = Q(f_k + L e_k))."),
 }
 """Commands that live beside the library code they call: (module, attribute, short help).
 

@@ -209,6 +209,40 @@ def _ff_force(M: Any, c: Any, fc: Any, vc: Any, v: Any, a: Any, j: Any) -> tuple
     return M * a + c * v + fc * th, M * j + c * a + fc * (1 - th * th) * a / vc
 
 
+LEARNED_COLUMN = "f_learn_N"
+"""Column of a learned feedforward table (``feedforward.csv``): the force added to f_ref per sample [N]."""
+
+
+@dataclass(frozen=True)
+class LearnedFeedforward:
+    """A feedforward force table learned for one repeated trajectory (``pneuid learn``).
+
+    Sample k of the table is added to the force reference f_ref at the controller's k-th sample
+    after start (the trajectory's sample k); after its end it adds nothing.
+
+    Parameters
+    ----------
+    file : str
+        The CSV (``time_s``, ``f_learn_N``), relative to the controller file or absolute.
+    values : tuple of float
+        f_L[k] [N].
+    """
+
+    file: str
+    values: tuple[float, ...]
+
+    def array(self, n: int) -> np.ndarray:
+        """The first ``n`` samples of the table, zero past its end [N]."""
+        out = np.zeros(n)
+        m = min(n, len(self.values))
+        out[:m] = self.values[:m]
+        return out
+
+    def digest(self) -> str:
+        """SHA-256 of the values (part of the controller's key)."""
+        return hashlib.sha256(np.asarray(self.values, dtype=float).tobytes()).hexdigest()[:16]
+
+
 @dataclass(frozen=True)
 class CascadeSpec:
     """Everything that defines a cascade controller (the controller file).
@@ -237,6 +271,8 @@ class CascadeSpec:
     model_feedforward : FeedforwardSpec or None
         The model feedforward with preview (the ``[feedforward]`` table); None: the paper's (9),
         M·a_ref in f_ref with the simulation plant's M.
+    learned : LearnedFeedforward or None
+        A learned force table added to f_ref (the ``[learned]`` table naming its CSV).
     """
 
     name: str = "cascade"
@@ -250,6 +286,7 @@ class CascadeSpec:
     valve_model: str = "plant"
     achieved: dict[str, Any] = field(default_factory=dict)
     model_feedforward: FeedforwardSpec | None = None
+    learned: LearnedFeedforward | None = None
 
     def __post_init__(self) -> None:
         if self.model_feedforward is not None and not self.feedforward:
@@ -280,6 +317,9 @@ class CascadeSpec:
             out[f"pressure{i + 1}"] = d
         if self.model_feedforward is not None:
             out["feedforward"] = self.model_feedforward.to_dict()
+        if self.learned is not None:
+            out["learned"] = {"file": self.learned.file, "samples": len(self.learned.values),
+                              "sha256": self.learned.digest()}
         if self.achieved:
             out["achieved"] = self.achieved
         return out
@@ -470,6 +510,40 @@ def _feedforward(table: Any, source: str, ts: float) -> FeedforwardSpec:
     )
 
 
+def _learned(table: Any, source: str) -> LearnedFeedforward:
+    """The ``[learned]`` table and its CSV (relative paths from the controller file's folder)."""
+    w = "learned"
+    if not isinstance(table, dict):
+        raise InputError(source, w, f"must be a table, got {_shown(table)}")
+    _check_keys(table, {"file", "samples", "sha256"}, source, w)
+    name = _take(table, "file", source, w, str)
+    path = Path(name)
+    if not path.is_absolute() and source not in ("controller", ""):
+        path = Path(source).parent / path
+    if not path.is_file():
+        raise InputError(source, f"{w}.file", f"feedforward table not found: {path}")
+    import pandas as pd
+
+    try:
+        frame = pd.read_csv(path)
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise InputError(path, None, f"cannot be read as CSV ({exc})") from None
+    if LEARNED_COLUMN not in frame.columns:
+        raise InputError(path, LEARNED_COLUMN, "missing column")
+    values = pd.to_numeric(frame[LEARNED_COLUMN], errors="coerce").to_numpy(dtype=float)
+    if len(values) == 0 or not np.all(np.isfinite(values)):
+        bad = int(np.argmax(~np.isfinite(values))) if len(values) else 0
+        raise InputError(path, f"{LEARNED_COLUMN} row {bad + 2}", "must be a finite number" if len(values) else "no rows")
+    if np.max(np.abs(values)) > 1.0e4:
+        raise InputError(path, LEARNED_COLUMN, f"{np.max(np.abs(values)):g} N is beyond the plausible 1e4 N")
+    learned = LearnedFeedforward(name, tuple(float(v) for v in values))
+    if "samples" in table and table["samples"] != len(values):
+        raise InputError(source, f"{w}.samples", f"says {table['samples']!r}, the table has {len(values)} rows")
+    if "sha256" in table and table["sha256"] != learned.digest():
+        raise InputError(source, f"{w}.sha256", f"does not match {path} (the table was changed)")
+    return learned
+
+
 def controller_from_dict(data: dict[str, Any], source: str = "controller") -> CascadeSpec:
     """Build a :class:`CascadeSpec` from the TOML layout of :meth:`CascadeSpec.to_dict`.
 
@@ -479,8 +553,8 @@ def controller_from_dict(data: dict[str, Any], source: str = "controller") -> Ca
     """
     if not isinstance(data, dict):
         raise InputError(source, None, "must hold TOML tables")
-    _check_keys(data, {"controller", "position", "pressure1", "pressure2", "achieved", "feedforward"}, source,
-                "file")
+    _check_keys(data, {"controller", "position", "pressure1", "pressure2", "achieved", "feedforward", "learned"},
+                source, "file")
     head = data.get("controller")
     if not isinstance(head, dict):
         raise InputError(source, "controller", "missing table" if head is None else "must be a table")
@@ -520,6 +594,8 @@ def controller_from_dict(data: dict[str, Any], source: str = "controller") -> Ca
             raise InputError(source, "controller.feedforward",
                              "is false, but the file has a [feedforward] table (set it true or drop the table)")
         spec = replace(spec, model_feedforward=ff)
+    if "learned" in data:
+        spec = replace(spec, learned=_learned(data["learned"], source))
     _check_realisable(spec, source)
     return spec
 
@@ -680,11 +756,18 @@ class CascadeController(Controller):
             self.ext_names = (*type(self).ext_names, *PREVIEW_COLUMNS)
 
     def complete_ext(self, frame: Any, plant: PlantConfig) -> Any:
-        """Add the previewed reference columns (the reference τ_p ahead) when they are missing.
+        """Add the previewed reference columns (the reference τ_p ahead) when they are missing,
+        and add a learned table's force to ``f_exc_N`` (kept as ``f_learn_N``).
 
         The scan is known in advance, so the reference at t + τ_p is the trajectory shifted by
         τ_p/T_s samples; past its end the last sample is held (a scan ends at rest).
         """
+        if self.spec.learned is not None and LEARNED_COLUMN not in frame.columns:
+            # The learned table plays through the excitation input, which f_ref adds (the exported
+            # C wrapper adds it there too).
+            f_exc = frame["f_exc_N"].to_numpy(dtype=float) if "f_exc_N" in frame.columns else np.zeros(len(frame))
+            f_l = self.spec.learned.array(len(frame))
+            frame = frame.assign(f_exc_N=f_exc + f_l, **{LEARNED_COLUMN: f_l})
         ff = self.spec.model_feedforward
         if ff is None or all(c in frame.columns for c in PREVIEW_COLUMNS):
             return frame
