@@ -401,6 +401,11 @@ def describe_controller(spec: CascadeSpec, plant: PlantConfig, controller: Casca
         "sos_form": SOS_FORM,
         "loops": loops,
         "feedforward": _feedforward_dict(spec, plant),
+        "learned_feedforward": None if spec.learned is None else {
+            "file": spec.learned.file, "samples": len(spec.learned.values), "sha256": spec.learned.digest(),
+            "rms_N": float(np.sqrt(np.mean(np.square(spec.learned.values)))),
+            "equations": "f_exc_effective[k] = f_exc[k] + f_L[k] for k < samples (k counted from init); "
+                         "the C wrapper holds the table (pneuid_ctrl_ff_table)"},
         "force_split": {
             "p_set_Pa": plant.p_set,
             "two_area_m2": 2 * A,
@@ -539,6 +544,7 @@ typedef struct pneuid_ctrl {{
   double x[PNEUID_CTRL_NX];             /* state x_c[k] */
   double x_next[PNEUID_CTRL_NX];        /* state x_c[k+1] while stepping */
   double u_raw[PNEUID_CTRL_NU];         /* commands before clipping */
+  double ext_ff[PNEUID_CTRL_NEXT];      /* ext with the learned table added (when there is one) */
   const casadi_real* arg[PNEUID_CTRL_SZ_ARG];
   casadi_real* res[PNEUID_CTRL_SZ_RES];
   casadi_int iw[PNEUID_CTRL_SZ_IW];
@@ -582,6 +588,20 @@ def _source(banner: str, gen_c: str, controller: CascadeController, x0: np.ndarr
             init_lines.append(f"  ctrl->x[{i}] = {' + '.join(terms)};")
     init = "\n".join(init_lines) or "  /* the initial state is zero */"
     names = ",\n  ".join(_c_string(n) for n in controller.log_names)
+    learned = controller.spec.learned
+    if learned is not None:
+        values = ",\n  ".join(", ".join(_c_float(v) for v in learned.values[i:i + 4])
+                              for i in range(0, len(learned.values), 4))
+        table = (f"/* The learned feedforward table (pneuid learn): f_L[k] [N] is added to the excitation input\n"
+                 f" * f_exc at the k-th step after pneuid_ctrl_init, as the simulator adds it; nothing after its end. */\n"
+                 f"#define PNEUID_CTRL_FF_N {len(learned.values)}\n"
+                 f"#define PNEUID_CTRL_FF_EXT {controller.ext_names.index('f_exc_N')}\n"
+                 f"static const double pneuid_ctrl_ff_table[PNEUID_CTRL_FF_N] = {{\n  {values}\n}};\n")
+        play = ("  for (i = 0; i < PNEUID_CTRL_NEXT; ++i) ctrl->ext_ff[i] = ext[i];\n"
+                "  if (ctrl->k < PNEUID_CTRL_FF_N) ctrl->ext_ff[PNEUID_CTRL_FF_EXT] += pneuid_ctrl_ff_table[ctrl->k];\n"
+                "  ctrl->arg[2] = ctrl->ext_ff;")
+    else:
+        table, play = "", "  ctrl->arg[2] = ext;"
     return f"""{banner}
 #include "{C_NAME}.h"
 
@@ -596,6 +616,7 @@ typedef char pneuid_ctrl_real_is_double[(sizeof(casadi_real) == sizeof(double)) 
 
 #define PNEUID_CTRL_READY 0x70c7u
 
+{table}
 static const char* const pneuid_ctrl_log_names[PNEUID_CTRL_NLOG] = {{
   {names}
 }};
@@ -645,7 +666,7 @@ int pneuid_ctrl_step(pneuid_ctrl_t* ctrl, const double y[PNEUID_CTRL_NY], const 
   }}
   ctrl->arg[0] = ctrl->x;
   ctrl->arg[1] = y;
-  ctrl->arg[2] = ext;
+{play}
   ctrl->res[0] = ctrl->x_next;
   ctrl->res[1] = ctrl->u_raw;
   ctrl->res[2] = log_out;  /* NULL: the generated code skips the log */

@@ -1,0 +1,169 @@
+"""Iterative learning of the feedforward table: the update law, the convergence check, --from-log
+against the online loop, the learned controller file, and the exported C playing the table."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from numpy.testing import assert_allclose
+
+from pneuid.cli import main
+from pneuid.config import PlantConfig
+from pneuid.control.cascade import (
+    LEARNED_COLUMN,
+    LearnedFeedforward,
+    LoopGains,
+    controller_for,
+    load_controller,
+    proposed,
+    with_model_feedforward,
+)
+from pneuid.errors import InputError
+from pneuid.learn import LearnOptions, convergence, design_model, ilc_update, learn, update_from_log
+from pneuid.sim.scan import run_scan
+from pneuid.trajectory import scan_trajectory
+
+CFG = PlantConfig()
+TS = CFG.timing.ts_s
+BASE = with_model_feedforward(proposed(pressure=(LoopGains(150.0, 1500.0),) * 2,
+                                       position=LoopGains(3000.0, 6000.0, 4.0, 40.0, ((80.0, 20.0, 0.3),))), CFG)
+SHORT = scan_trajectory(ts=TS, stroke_m=0.02, dwell_s=0.05)
+
+
+def _trial(spec, seed):  # type: ignore[no-untyped-def]
+    return run_scan(controller_for(spec, CFG), CFG, trajectory=SHORT, seed=seed).sim.frame
+
+
+def test_one_update_inverts_the_design_model_within_q() -> None:
+    """e = −P·S·(f − f*) on the design model: with α = 1, one update gives Q·f*."""
+    model = design_model(BASE, CFG)
+    opts = LearnOptions(gain=1.0, q_cutoff_hz=30.0, q_order=2)
+    n = 4096
+    t = np.arange(n) * TS
+    # M·a of a smooth bump: zero net impulse, so the response has died out long before the end.
+    u = (t - 0.5) / 0.05
+    f_star = 20.0 * (2 * u * u - 1) * np.exp(-u * u)
+    nfft = 8192
+    w = 2 * np.pi * np.fft.rfftfreq(nfft, TS)
+    ps = np.zeros_like(w, dtype=complex)
+    ps[1:] = model.process_sensitivity(w[1:])
+    e = np.fft.irfft(ps * np.fft.rfft(f_star, nfft), nfft)[:n]
+    f1 = ilc_update(np.zeros(n), e, model, opts)
+    q = 1 / (1 + (w / (2 * np.pi * 30.0)) ** 4)
+    want = np.fft.irfft(q * np.fft.rfft(f_star, nfft), nfft)[:n]
+    # (the last samples see the end of the finite trial)
+    assert_allclose(f1[:4000], want[:4000], atol=1e-4 * np.max(f_star))
+    assert np.max(np.abs(f1 - f_star)) < 0.05 * np.max(f_star)
+
+
+def test_convergence_condition_on_the_design_model() -> None:
+    model = design_model(BASE, CFG)
+    opts = LearnOptions(gain=0.5, q_cutoff_hz=15.0)
+    c = convergence(model, opts)
+    q = 1 / (1 + (c.freq_hz / 15.0) ** 4)
+    assert_allclose(c.curves["design"], 0.5 * q, rtol=1e-9)  # L is the design model's inverse
+    assert c.peak() < 1 and set(c.curves) >= {"design", "delay +2 ms", "mass +30 %", "valve gain -20 %"}
+
+
+def test_learning_lowers_the_error_and_from_log_gives_the_online_update(tmp_path: Path) -> None:
+    model = design_model(BASE, CFG)
+    opts = LearnOptions(iterations=1)
+    frames = []
+
+    def trial(spec, seed):  # type: ignore[no-untyped-def]
+        frames.append(_trial(spec, seed))
+        return frames[-1]
+
+    res = learn(BASE, CFG, trial, model, opts)
+    assert len(frames) == 2 and [r["iteration"] for r in res.iterations] == [0, 1]
+    assert res.iterations[1]["rms_position_error_m"] < res.iterations[0]["rms_position_error_m"]
+    online = frames[1]["f_exc_N"].to_numpy()  # the table trial 1 ran with (played through f_exc)
+    offline = update_from_log(frames[0], np.zeros(len(frames[0])), model, opts)
+    assert_allclose(offline, online, rtol=0, atol=1e-12)
+    # The command line's --from-log on the same run, saved as a logged CSV, writes the same table.
+    ctl = BASE.save(tmp_path / "ctl.toml")
+    log = tmp_path / "run.csv"
+    frames[0][["time_s", "x_ref_m", "x_m"]].to_csv(log, index=False, float_format="%.17g")
+    r = CliRunner().invoke(main, ["learn", "--controller", str(ctl), "--from-log", str(log), "--out",
+                                  str(tmp_path / "out")])
+    assert r.exit_code == 0, r.output
+    table = pd.read_csv(tmp_path / "out" / "feedforward.csv")[LEARNED_COLUMN].to_numpy()
+    assert_allclose(table, online, rtol=0, atol=1e-9 * np.max(np.abs(online)))
+    learned = load_controller(tmp_path / "out" / "controller_learned.toml")
+    assert learned.learned is not None and len(learned.learned.values) == len(online)
+
+
+def test_learning_stops_when_the_error_grows() -> None:
+    model = design_model(BASE, CFG)
+    grow = iter([1e-5, 3e-5, 9e-5])
+
+    def trial(spec, seed):  # type: ignore[no-untyped-def]
+        x_ref = np.sin(np.arange(500) * TS * 20)
+        return pd.DataFrame({"time_s": np.arange(500) * TS, "x_ref_m": x_ref, "x_m": x_ref - next(grow)})
+
+    res = learn(BASE, CFG, trial, model, LearnOptions(iterations=5))
+    assert res.status == "diverging" and len(res.iterations) == 2
+    assert np.all(res.table == 0)  # the best table is the first one
+
+
+def test_learned_controller_file_checks_its_table(tmp_path: Path) -> None:
+    (tmp_path / "ff.csv").write_text("time_s,f_learn_N\n0,1.5\n0.001,2.5\n")
+    spec = replace(BASE, learned=LearnedFeedforward("ff.csv", (1.5, 2.5)))
+    path = spec.save(tmp_path / "ctl.toml")
+    assert load_controller(path) == spec
+    frame = controller_for(spec, CFG).complete_ext(SHORT.to_frame(), CFG)
+    assert frame["f_exc_N"].iloc[:3].tolist() == [1.5, 2.5, 0.0]
+    (tmp_path / "ff.csv").write_text("time_s,f_learn_N\n0,1.5\n0.001,2.6\n")
+    with pytest.raises(InputError, match="learned.sha256"):
+        load_controller(path)
+    (tmp_path / "ff.csv").write_text("time_s,f_learn_N\n0,1.5\n0.001,nan\n")
+    with pytest.raises(InputError, match="row 3"):
+        load_controller(path)
+    (tmp_path / "ff.csv").unlink()
+    r = CliRunner().invoke(main, ["simulate", "--controller", str(path)])
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert r.exit_code != 0 and len(lines) == 1 and "learned.file" in lines[0], r.output
+
+
+def test_learn_cli_writes_its_files_and_simulate_reads_the_result(tmp_path: Path) -> None:
+    ctl = BASE.save(tmp_path / "ctl.toml")
+    out = tmp_path / "learn"
+    r = CliRunner().invoke(main, ["learn", "--controller", str(ctl), "--iterations", "2", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    for name in ("learn.json", "feedforward.csv", "controller_learned.toml", "learn.png"):
+        assert (out / name).is_file()
+    d = json.loads((out / "learn.json").read_text())
+    assert {"max_position_error_m", "rms_position_error_m", "converged"} <= set(d["iterations"][0])
+    assert d["convergence_condition"]["design"]["max"] < 1
+    r = CliRunner().invoke(main, ["simulate", "--controller", str(out / "controller_learned.toml")])
+    assert r.exit_code == 0, r.output
+
+
+def test_exported_c_plays_the_learned_table(tmp_path: Path) -> None:
+    from test_export import _c_replay, _compare, _python_replay
+
+    from pneuid.export import export_controller
+
+    rng = np.random.default_rng(3)
+    n = len(SHORT.timepts)
+    values = tuple(float(v) for v in 5.0 * np.sin(np.arange(n - 100) * 0.01) + rng.normal(0, 0.1, n - 100))
+    (tmp_path / "ff.csv").write_text("f_learn_N\n" + "\n".join(repr(v) for v in values) + "\n")
+    spec = replace(BASE, learned=LearnedFeedforward("ff.csv", values))
+    ctl = spec.save(tmp_path / "ctl.toml")
+    ctrl = controller_for(spec, CFG)
+    f = run_scan(ctrl, CFG, trajectory=SHORT).sim.frame
+    y = f[["p1_Pa", "p2_Pa", "x_m"]].to_numpy()
+    plain = ctrl.complete_ext(SHORT.to_frame().assign(f_exc_N=0.0, f_learn_N=0.0), CFG)
+    ext_c = plain[list(ctrl.ext_names)].to_numpy()  # the C wrapper adds the table itself
+    ext_py = ctrl.complete_ext(SHORT.to_frame(), CFG)[list(ctrl.ext_names)].to_numpy()
+    res = export_controller(spec, CFG, tmp_path / "export", source=ctl)
+    assert json.loads(res.json_path.read_text())["learned_feedforward"]["samples"] == len(values)
+    u_py, log_py = _python_replay(spec, y, ext_py, ctl)
+    u_c, log_c = _c_replay(res.out_dir, tmp_path, y, ext_c)
+    _compare(u_c, log_c, u_py, log_py)
