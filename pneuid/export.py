@@ -41,7 +41,14 @@ import scipy.signal
 from pneuid import __version__
 from pneuid.config import R_AIR, VALVE_NAMES, PlantConfig
 from pneuid.control.blocks import DiscreteSS
-from pneuid.control.cascade import CascadeController, CascadeSpec, LoopGains, PredictorSpec, controller_for
+from pneuid.control.cascade import (
+    PREVIEW_COLUMNS,
+    CascadeController,
+    CascadeSpec,
+    LoopGains,
+    PredictorSpec,
+    controller_for,
+)
 from pneuid.control.inverse import PlantValveInverse
 from pneuid.control.predictors import DiscreteCompensator
 from pneuid.errors import InputError, PneuidError
@@ -204,7 +211,8 @@ def _predictor_dict(p: PredictorSpec, comp: DiscreteCompensator, ts: float) -> d
         out["a"] = float(f.A[0, 0])
         out["K_b"] = float(f.B[0, 0] * f.C[0, 0])
         out["equations"] = ("w[k+1] = a*w[k] + K_b*(u[k] - u[k-N_n]); y_fb[k] = P_m[k] + w[k]; "
-                            "u = Pdot_cmd (the whole pressure-derivative command); "
+                            "u = Pdot_cmd (the whole pressure-derivative command; with a previewed model "
+                            "feedforward its feedback part Pdot_fb, see feedforward.predictor_input); "
                             "a = exp(-eps*T_s), K_b = K*(-expm1(-eps*T_s)/eps) (K*T_s at eps = 0), "
                             "N_n = buffer_length = tau_n/T_s")
     return out
@@ -267,6 +275,47 @@ def _valve_inverse_dict(ctrl: CascadeController, spec: CascadeSpec, plant: Plant
     except (TypeError, ValueError):  # pragma: no cover - builtins without a signature
         pass
     return out
+
+
+def _feedforward_dict(spec: CascadeSpec, plant: PlantConfig) -> dict[str, Any]:
+    """The feedforward section: the paper's (9), or the model feedforward with its preview."""
+    A, M = plant.geometry.area_m2, plant.geometry.mass_kg
+    ff = spec.model_feedforward
+    if ff is None:
+        return {
+            "enabled": spec.feedforward,
+            "model": "paper",
+            "force_gain_kg": M,
+            "pdot_gain_kg_m2": M / (2 * A),
+            "equations": "f_ref = f_fb + M*a_ref + f_exc; Pdot1_ff = (M/(2A))*j_ref = -Pdot2_ff (9) "
+                         "(the M terms only when enabled)",
+        }
+    ts = spec.ts_s
+    return {
+        "enabled": True,
+        "model": "model",
+        "terms": list(ff.terms),
+        "preview_s": ff.preview_s,
+        "preview_samples": ff.preview_samples(ts),
+        "preview_inputs": list(PREVIEW_COLUMNS),
+        "coefficients": {
+            "M_kg": ff.mass_kg if "inertia" in ff.terms else 0.0,
+            "c_N_s_m": ff.viscous_N_s_m if "viscous" in ff.terms else 0.0,
+            "F_c_N": ff.coulomb_N if "coulomb" in ff.terms else 0.0,
+            "v_c_m_s": ff.coulomb_velocity_m_s,
+            "n": ff.polytropic_n if "air_spring" in ff.terms else 0.0,
+            "air_spring": 1.0 if "air_spring" in ff.terms else 0.0,
+            "p_set_Pa": plant.p_set, "A_m2": A,
+        },
+        "equations": (
+            "r = (x_ref, v_ref, a_ref, j_ref) at t; r+ = the *_pre inputs, the reference preview_s ahead; "
+            "f(r) = M*a + c*v + F_c*tanh(v/v_c); fdot(r) = M*j + c*a + F_c*(1 - tanh(v/v_c)^2)*a/v_c; "
+            "f_ref = f_fb + f(r) + f_exc; s_i = +1, -1 for chamber 1, 2; "
+            "Pd_i(r) = P_set + s_i*f(r)/(2A); V_i(x) as in mass_flow; "
+            "Pdot_i_ff = s_i*fdot(r+)/(2A) + n*Pd_i(r+)*s_i*A*v+/V_i(x+) - air_spring*Pd_i(r)*s_i*A*v/V_i(x)"),
+        "predictor_input": "Pdot_i_fb (the feedback part of Pdot_i_cmd) when preview_samples > 0, "
+                           "else the whole Pdot_i_cmd",
+    }
 
 
 def _state_layout(spec: CascadeSpec, ts: float) -> list[dict[str, Any]]:
@@ -351,13 +400,12 @@ def describe_controller(spec: CascadeSpec, plant: PlantConfig, controller: Casca
         },
         "sos_form": SOS_FORM,
         "loops": loops,
-        "feedforward": {
-            "enabled": spec.feedforward,
-            "force_gain_kg": M,
-            "pdot_gain_kg_m2": M / (2 * A),
-            "equations": "f_ref = f_fb + M*a_ref + f_exc; Pdot1_ff = (M/(2A))*j_ref = -Pdot2_ff (9) "
-                         "(the M terms only when enabled)",
-        },
+        "feedforward": _feedforward_dict(spec, plant),
+        "learned_feedforward": None if spec.learned is None else {
+            "file": spec.learned.file, "samples": len(spec.learned.values), "sha256": spec.learned.digest(),
+            "rms_N": float(np.sqrt(np.mean(np.square(spec.learned.values)))),
+            "equations": "f_exc_effective[k] = f_exc[k] + f_L[k] for k < samples (k counted from init); "
+                         "the C wrapper holds the table (pneuid_ctrl_ff_table)"},
         "force_split": {
             "p_set_Pa": plant.p_set,
             "two_area_m2": 2 * A,
@@ -436,12 +484,26 @@ def generate_c(controller: CascadeController, plant: PlantConfig) -> dict[str, A
     banner = (f"/* {C_NAME} -- controller '{spec.name}' ({spec.structure}), key {spec.key()}, "
               f"T_s = {ts} s.\n * Generated by pneuid {__version__} with CasADi {ca.__version__}; do not edit. "
               "See README.md. */\n")
-    h = _header(banner, gen_h, nx, n_ext, n_log, ts, work)
+    h = _header(banner, gen_h, nx, _ext_doc(controller), n_ext, n_log, ts, work)
     c = _source(banner, gen_c, controller, x0, G)
     return {"c": c, "h": h, "n_state": nx, "work": work, "n_instructions": int(fun.n_instructions())}
 
 
-def _header(banner: str, gen_h: str, nx: int, n_ext: int, n_log: int, ts: float, work: dict[str, int]) -> str:
+def _ext_doc(controller: CascadeController) -> str:
+    """The exogenous inputs of the step in order, with their units (the header's comment)."""
+    shown = {"x_ref_m": "x_ref [m]", "v_ref_m_s": "v_ref [m/s]", "a_ref_m_s2": "a_ref [m/s^2]",
+             "j_ref_m_s3": "j_ref [m/s^3]", "f_exc_N": "f_exc [N]", "x_ref_pre_m": "x_ref_pre [m]",
+             "v_ref_pre_m_s": "v_ref_pre [m/s]", "a_ref_pre_m_s2": "a_ref_pre [m/s^2]",
+             "j_ref_pre_m_s3": "j_ref_pre [m/s^3]"}
+    doc = "(" + ", ".join(shown.get(n, n) for n in controller.ext_names) + ")"
+    ff = controller.spec.model_feedforward
+    if ff is not None:
+        doc += f"; *_pre: the reference {ff.preview_s:g} s ahead"
+    return doc
+
+
+def _header(banner: str, gen_h: str, nx: int, ext_doc: str, n_ext: int, n_log: int, ts: float,
+            work: dict[str, int]) -> str:
     alloc = {k: max(1, v) for k, v in work.items()}
     return f"""{banner}
 #ifndef PNEUID_CONTROLLER_H
@@ -457,7 +519,7 @@ extern "C" {{
 #define PNEUID_CTRL_TS_S {_c_float(ts)}  /* sample time T_s [s]: call pneuid_ctrl_step once per T_s */
 #define PNEUID_CTRL_NX {nx}      /* length of the controller state */
 #define PNEUID_CTRL_NY 3         /* y = (p1_m [Pa abs], p2_m [Pa abs], x_m [m]) */
-#define PNEUID_CTRL_NEXT {n_ext}       /* ext = (x_ref [m], v_ref [m/s], a_ref [m/s^2], j_ref [m/s^3], f_exc [N]) */
+#define PNEUID_CTRL_NEXT {n_ext}       /* ext = {ext_doc} */
 #define PNEUID_CTRL_NU 4         /* u = (u1_in, u1_out, u2_in, u2_out) [V] */
 #define PNEUID_CTRL_NLOG {n_log}      /* logged signals, names from pneuid_ctrl_log_name() */
 #define PNEUID_CTRL_U_MIN_V 0.0  /* commands are clipped to [U_MIN, U_MAX] */
@@ -482,6 +544,7 @@ typedef struct pneuid_ctrl {{
   double x[PNEUID_CTRL_NX];             /* state x_c[k] */
   double x_next[PNEUID_CTRL_NX];        /* state x_c[k+1] while stepping */
   double u_raw[PNEUID_CTRL_NU];         /* commands before clipping */
+  double ext_ff[PNEUID_CTRL_NEXT];      /* ext with the learned table added (when there is one) */
   const casadi_real* arg[PNEUID_CTRL_SZ_ARG];
   casadi_real* res[PNEUID_CTRL_SZ_RES];
   casadi_int iw[PNEUID_CTRL_SZ_IW];
@@ -525,6 +588,20 @@ def _source(banner: str, gen_c: str, controller: CascadeController, x0: np.ndarr
             init_lines.append(f"  ctrl->x[{i}] = {' + '.join(terms)};")
     init = "\n".join(init_lines) or "  /* the initial state is zero */"
     names = ",\n  ".join(_c_string(n) for n in controller.log_names)
+    learned = controller.spec.learned
+    if learned is not None:
+        values = ",\n  ".join(", ".join(_c_float(v) for v in learned.values[i:i + 4])
+                              for i in range(0, len(learned.values), 4))
+        table = (f"/* The learned feedforward table (pneuid learn): f_L[k] [N] is added to the excitation input\n"
+                 f" * f_exc at the k-th step after pneuid_ctrl_init, as the simulator adds it; nothing after its end. */\n"
+                 f"#define PNEUID_CTRL_FF_N {len(learned.values)}\n"
+                 f"#define PNEUID_CTRL_FF_EXT {controller.ext_names.index('f_exc_N')}\n"
+                 f"static const double pneuid_ctrl_ff_table[PNEUID_CTRL_FF_N] = {{\n  {values}\n}};\n")
+        play = ("  for (i = 0; i < PNEUID_CTRL_NEXT; ++i) ctrl->ext_ff[i] = ext[i];\n"
+                "  if (ctrl->k < PNEUID_CTRL_FF_N) ctrl->ext_ff[PNEUID_CTRL_FF_EXT] += pneuid_ctrl_ff_table[ctrl->k];\n"
+                "  ctrl->arg[2] = ctrl->ext_ff;")
+    else:
+        table, play = "", "  ctrl->arg[2] = ext;"
     return f"""{banner}
 #include "{C_NAME}.h"
 
@@ -539,6 +616,7 @@ typedef char pneuid_ctrl_real_is_double[(sizeof(casadi_real) == sizeof(double)) 
 
 #define PNEUID_CTRL_READY 0x70c7u
 
+{table}
 static const char* const pneuid_ctrl_log_names[PNEUID_CTRL_NLOG] = {{
   {names}
 }};
@@ -588,7 +666,7 @@ int pneuid_ctrl_step(pneuid_ctrl_t* ctrl, const double y[PNEUID_CTRL_NY], const 
   }}
   ctrl->arg[0] = ctrl->x;
   ctrl->arg[1] = y;
-  ctrl->arg[2] = ext;
+{play}
   ctrl->res[0] = ctrl->x_next;
   ctrl->res[1] = ctrl->u_raw;
   ctrl->res[2] = log_out;  /* NULL: the generated code skips the log */
@@ -607,6 +685,18 @@ def _readme(desc: dict[str, Any], gen: dict[str, Any]) -> str:
     ctl = desc["controller"]
     sig = desc["signals"]
     logs = "\n".join(f"| {i} | `{n}` |" for i, n in enumerate(sig["log"]))
+    ext_call = ", ".join(n.rsplit("_", 1)[0] if n.endswith(("_m", "_N")) else n.rsplit("_", 2)[0]
+                         for n in sig["ext"])
+    units = {"m": "m", "m_s": "m/s", "m_s2": "m/s^2", "m_s3": "m/s^3", "N": "N"}
+    ext_units = ", ".join(units[n.split("_", 2)[-1] if "pre" not in n else n.split("_", 3)[-1]]
+                          for n in sig["ext"])
+    ff = desc["feedforward"]
+    v_ref_note = ("`v_ref` is read\n  but unused." if ff.get("model") != "model" else
+                  "`v_ref` feeds the\n  friction and air-spring terms of the model feedforward.")
+    preview_note = ("" if ff.get("model") != "model" else
+                    f"\n- The `*_pre` inputs are the reference {ff['preview_s']:g} s ({ff['preview_samples']} samples) "
+                    "ahead: the trajectory is known in advance, and the model feedforward computes the "
+                    "pressure-rate command from it so that the valves deliver it on time.")
     return f"""# Exported controller `{ctl['name']}` ({ctl['structure']})
 
 Generated by pneuid {desc['generator']['pneuid']} (CasADi {desc['generator']['casadi']}) from
@@ -647,7 +737,7 @@ if (pneuid_ctrl_init(&ctrl, y0) != PNEUID_CTRL_OK) {{ /* handle */ }}
 
 /* every T_s = PNEUID_CTRL_TS_S, right after sampling */
 double y[PNEUID_CTRL_NY]     = {{p1_m, p2_m, x_m}};                   /* Pa abs, Pa abs, m */
-double ext[PNEUID_CTRL_NEXT] = {{x_ref, v_ref, a_ref, j_ref, f_exc}}; /* m, m/s, m/s^2, m/s^3, N */
+double ext[PNEUID_CTRL_NEXT] = {{{ext_call}}}; /* {ext_units} */
 double u[PNEUID_CTRL_NU];                                            /* u1_in, u1_out, u2_in, u2_out [V] */
 double log_buf[PNEUID_CTRL_NLOG];                                    /* or pass NULL */
 int rc = pneuid_ctrl_step(&ctrl, y, ext, u, log_buf);
@@ -657,8 +747,7 @@ if (rc != PNEUID_CTRL_OK) {{ /* e.g. PNEUID_CTRL_ENONFINITE: state and u unchang
 
 - `u` is clipped to {U_MIN_V:g}–{U_MAX_V:g} V, as pneuid's simulator clips it.
 - `y` are the measured chamber pressures (absolute, Pa) and the encoder position (m, 0 = mid-stroke);
-  `f_exc` is an optional excitation force added to f_ref (0 in normal operation); `v_ref` is read
-  but unused.
+  `f_exc` is an optional excitation force added to f_ref (0 in normal operation); {v_ref_note}{preview_note}
 - Return codes: `PNEUID_CTRL_OK` (0), `PNEUID_CTRL_ENULL`, `PNEUID_CTRL_EINIT` (step before init),
   `PNEUID_CTRL_EWORK`, `PNEUID_CTRL_EEVAL`, `PNEUID_CTRL_ENONFINITE` (a NaN or infinite input:
   nothing changed).
