@@ -73,6 +73,7 @@ import math
 import multiprocessing
 import os
 import time
+from types import SimpleNamespace
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -84,7 +85,7 @@ import scipy.optimize
 
 from pneuid import analysis as an
 from pneuid.config import PlantConfig
-from pneuid.control.cascade import CascadeSpec, LoopGains, PredictorSpec
+from pneuid.control.cascade import CascadeSpec, LoopGains, PredictorSpec, with_model_feedforward
 from pneuid.errors import SolverError
 from pneuid.tuning.model import CX, DesignModel, force_response_cx, position_loop_cx
 from pneuid.tuning.sampled import (
@@ -119,6 +120,8 @@ IPOPT_OPTIONS = {
     "ipopt.constr_viol_tol": 1e-8,
     "ipopt.mu_strategy": "adaptive",
 }
+PAPER_PRESETS = ("case1", "case2", "case3")
+"""The paper's configurations: their controllers keep the paper's feedforward (9)."""
 GRID_PER_DECADE = 40
 BW_GRID = np.concatenate([np.geomspace(0.02, 0.5, 12, endpoint=False), np.linspace(0.5, 0.99, 13)])
 """Relative frequencies c_j below a bandwidth variable where the bandwidth condition must not yet hold."""
@@ -1551,13 +1554,22 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
     -------
     TuneResult
         Unreachable targets do not raise: the stage is reported infeasible with the best compromise.
+        For the proposed structure outside the paper's presets (``beyond``, or a spec of one's own),
+        the controller carries the model feedforward with the valve delay as preview
+        (:func:`pneuid.control.cascade.with_model_feedforward`); case 1–3 keep the paper's (9).
     """
     model = _as_model(plant, valve_timing)
     if spec is None:
         spec = preset("case3")
     elif isinstance(spec, str):
         spec = preset(spec)
-    return _tune(model, spec, valve_model, progress)
+    result = _tune(model, spec, valve_model, progress)
+    if isinstance(plant, PlantConfig) and result.spec.structure == "proposed" and spec.preset not in PAPER_PRESETS:
+        # beyond the paper: the model feedforward with the delay as preview (docs/design.md §6); the
+        # paper's cases keep (9) so that their tables stay comparable
+        t = model.timing[0]
+        result.spec = with_model_feedforward(result.spec, plant, SimpleNamespace(delay_s=t.delay_s + t.lag_s))
+    return result
 
 
 def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callable[[int, int], None] | None) -> TuneResult:
