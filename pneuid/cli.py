@@ -13,11 +13,21 @@ from typing import Any
 import click
 
 from pneuid import __version__
-from pneuid.errors import PneuidError
+from pneuid.errors import EXIT_INTERRUPTED, PneuidError
+
+
+def interrupted() -> click.exceptions.Exit:
+    """Print the one line of a Ctrl-C and return the exit (status 130) to raise.
+
+    Click's own answer to a KeyboardInterrupt is "Aborted!" and status 1, which a script cannot tell
+    from bad input; 130 (128 + SIGINT) is what a shell reports for a command stopped by Ctrl-C.
+    """
+    click.echo("interrupted", err=True)
+    return click.exceptions.Exit(EXIT_INTERRUPTED)
 
 
 def reports_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """Turn a :class:`PneuidError` into ``Error: <file>: <field>: <problem>`` and exit 1."""
+    """Turn a :class:`PneuidError` into ``Error: <file>: <field>: <problem>`` and exit 1, Ctrl-C into exit 130."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -25,6 +35,8 @@ def reports_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
             return fn(*args, **kwargs)
         except PneuidError as exc:
             raise click.ClickException(str(exc)) from None
+        except KeyboardInterrupt:
+            raise interrupted() from None
 
     return wrapper
 
@@ -68,6 +80,14 @@ shown by ``pneuid --help`` is kept here (a test checks it against each command's
 
 class LazyGroup(click.Group):
     """A click group whose :data:`LAZY_COMMANDS` are imported on first use."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        # The error policy for every command, the lazily imported ones included: Ctrl-C anywhere
+        # (inside IPOPT too, see pneuid.errors.interruptible) is one line and exit status 130.
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            raise interrupted() from None
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted({*super().list_commands(ctx), *LAZY_COMMANDS})
@@ -125,15 +145,23 @@ def simulate_command(controller_path: str | None, plant_path: str | None, out_di
                      seed: int, no_compile: bool) -> None:
     """Run the scan on the nonlinear simulator and print the tracking metrics (Table III)."""
     from pneuid.config import load_plant
-    from pneuid.io import write_json
+    from pneuid.io import check_outputs, valve_model_file, write_json
     from pneuid.sim.controllers import SimpleCascade
     from pneuid.sim.scan import run_scan
 
-    plant = load_plant(plant_path)
+    spec = None
     if controller_path:
-        from pneuid.control.cascade import controller_for, load_controller
+        from pneuid.control.cascade import load_controller
 
         spec = load_controller(controller_path)
+    if out_dir:
+        check_outputs([controller_path, plant_path,
+                       valve_model_file(spec.valve_model, controller_path) if spec is not None else None],
+                      [Path(out_dir) / n for n in ("timeseries.csv", "scan_metrics.json", "scan.png")])
+    plant = load_plant(plant_path)
+    if spec is not None:
+        from pneuid.control.cascade import controller_for
+
         controller = controller_for(spec, plant, controller_path)
         label = f"{spec.name} ({spec.structure})"
     else:
@@ -168,9 +196,11 @@ def datasets_group() -> None:
 @reports_errors
 def datasets_generate_command(out_dir: str | None, seed: int) -> None:
     """Regenerate the bundled logs from the simulation plant (seeded, deterministic)."""
+    from pneuid.io import check_writable
     from pneuid.sim.bench import default_dataset_dir, generate_datasets
 
     target = Path(out_dir) if out_dir else default_dataset_dir()
+    check_writable(target)  # before the runs are simulated (it reads no file an output could replace)
     for path, n in generate_datasets(target, seed=seed):
         click.echo(f"wrote {path} ({n} samples)")
 

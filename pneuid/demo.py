@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from pneuid.config import PlantConfig
-from pneuid.io import write_json, write_text
+from pneuid.io import check_outputs, write_json, write_text
 from pneuid.sim.bench import default_dataset_dir
 
 FIT_RUNS = ("bench_01",)
@@ -31,6 +31,25 @@ VALIDATION_RUNS = ("bench_02",)
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def demo_inputs(data: Path) -> list[Path]:
+    """The files the demo reads from the dataset folder: each run's CSV and sidecar, the true plant."""
+    return [data / f"{n}{ext}" for n in (*FIT_RUNS, *VALIDATION_RUNS) for ext in (".csv", ".toml")] + [
+        data / "true_plant.toml"]
+
+
+def demo_outputs(out: Path) -> list[Path]:
+    """Every file the demo writes into ``out`` (see :func:`pneuid.report.paper.reproduce_paper`)."""
+    from pneuid.report.paper import CASES
+
+    files = ["valve.json", "valve_fit.txt", "flow_map.png", "REPORT.md", "manifest.json", "paper_tables.json",
+             "table1_pressure.csv", "table2_position.csv", "table3_scan.csv"]
+    for c in CASES:
+        files += [f"controller_{c}.toml", f"scan_{c}.json", f"scan_{c}.png",
+                  *(f"freqresp_{c}/{n}" for n in ("freqresp.csv", "freqresp.json", "bode_pressure.png",
+                                                   "bode_position.png"))]
+    return [out / f for f in files]
 
 
 def versions() -> dict[str, str]:
@@ -74,6 +93,9 @@ def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: 
     data = Path(data_dir) if data_dir else default_dataset_dir()
     if not data.is_dir():
         raise InputError(data, None, "dataset folder not found (run `pneuid datasets generate --out DIR`)")
+    # Before the fit: no output replaces a logged run, its sidecar or the true plant, and every
+    # output folder can be written.
+    check_outputs(demo_inputs(data), demo_outputs(out))
     t_all = time.perf_counter()
     walls: dict[str, float] = {}
 

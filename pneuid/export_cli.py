@@ -5,6 +5,8 @@ Registered in :mod:`pneuid.cli` (``LAZY_COMMANDS``), which imports this module o
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from pneuid.errors import PneuidError
@@ -26,14 +28,21 @@ def export_command(controller_path: str, out_dir: str, plant_path: str | None) -
     """
     from pneuid.config import load_plant
     from pneuid.control.cascade import load_controller
-    from pneuid.export import export_controller
+    from pneuid.export import C_NAME, export_controller
+    from pneuid.io import check_outputs, valve_model_file
 
     try:
-        plant = load_plant(plant_path)
         spec = load_controller(controller_path)
+        check_outputs([controller_path, plant_path, valve_model_file(spec.valve_model, controller_path)],
+                      [Path(out_dir) / n for n in ("controller.json", f"{C_NAME}.c", f"{C_NAME}.h", "README.md")])
+        plant = load_plant(plant_path)
         res = export_controller(spec, plant, out_dir, source=controller_path)
     except PneuidError as err:
         raise click.ClickException(str(err)) from None
+    except KeyboardInterrupt:
+        from pneuid.cli import interrupted
+
+        raise interrupted() from None
     except OSError as err:  # the target folder cannot be written
         raise click.ClickException(f"{err.filename or out_dir}: {err.strerror or err}") from None
     click.echo(f"exported controller '{spec.name}' ({spec.structure}), T_s = {spec.ts_s} s, "

@@ -1,11 +1,12 @@
-"""Atomic writers: every file pneuid writes appears whole or not at all."""
+"""Atomic writers (every file pneuid writes appears whole or not at all) and the checks that an output
+never overwrites an input and that its folder can be written, run before any work starts."""
 
 from __future__ import annotations
 
 import json
 import os
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
@@ -107,3 +108,113 @@ def write_with(path: str | Path, writer: Callable[[IO[Any]], None], binary: bool
     with atomic_open(path, "wb" if binary else "w", encoding=None if binary else "utf-8") as fh:
         writer(fh)
     return Path(path)
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """``a`` and ``b`` are one file: the same path, a hard link or a symlink to it (device and inode)."""
+    try:
+        sa, sb = os.stat(a), os.stat(b)
+    except (OSError, ValueError):  # a file that does not exist yet cannot be an input
+        return False
+    return (sa.st_dev, sa.st_ino) == (sb.st_dev, sb.st_ino)
+
+
+def check_writable(folder: str | Path) -> Path:
+    """Make sure files can be written into ``folder`` before any work starts.
+
+    The folder is created (with its parents) if missing, and a temporary file is created in it and
+    removed again: a path under a regular file, a read-only file system or missing permissions are
+    found now instead of after a fit or a tuning run has been done for nothing.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The output folder (or the folder of an output file).
+
+    Returns
+    -------
+    Path
+        ``folder``.
+
+    Raises
+    ------
+    InputError
+        The folder cannot be created or written.
+    """
+    from pneuid.errors import InputError
+
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".pneuid-write-test.", suffix=".tmp", dir=folder)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        if isinstance(exc, FileExistsError) or (folder.exists() and not folder.is_dir()):
+            why = "exists and is not a folder"
+        elif isinstance(exc, NotADirectoryError):
+            why = "a parent of it is a file, not a folder"
+        else:
+            why = exc.strerror or str(exc)
+        raise InputError(folder, None, f"output folder cannot be written ({why})") from None
+    return folder
+
+
+def check_outputs(inputs: Iterable[str | Path | None], outputs: Iterable[str | Path],
+                  folders: Iterable[str | Path] = ()) -> None:
+    """Refuse outputs that would overwrite an input, and output folders that cannot be written.
+
+    Called by every command before it reads its data or starts a solver, so that a user's file is
+    never replaced by a result and no work is lost to a folder that cannot take the result.
+
+    Parameters
+    ----------
+    inputs : iterable of path or None
+        Every file the command reads (a run's CSV *and* its TOML sidecar, valve model, plant, spec,
+        controller and the valve model it names); ``None`` entries are skipped.
+    outputs : iterable of path
+        Every file the command will write (for an ``--out`` folder: each file it writes there).
+    folders : iterable of path
+        Output folders to check even if no file in ``outputs`` lies in them (e.g. a plot folder).
+
+    Raises
+    ------
+    InputError
+        An output is the same file as an input (same path, hard link or symlink; compared by
+        device and inode), an output is an existing folder, or an output folder cannot be
+        created or written.  The file is not touched.
+    """
+    from pneuid.errors import InputError
+
+    ins = [Path(p) for p in inputs if p is not None]
+    outs = [Path(p) for p in outputs]
+    for out in outs:
+        for inp in ins:
+            if _same_file(out, inp):
+                what = "" if out == inp else " (a link to it)"
+                raise InputError(out, None, f"output is the same file as the input {inp}{what}; "
+                                            "refusing to overwrite it (choose another output path)")
+        if out.is_dir():
+            raise InputError(out, None, "output file is an existing folder")
+    seen: set[Path] = set()
+    for folder in [*[p.parent for p in outs], *map(Path, folders)]:
+        if folder not in seen:
+            seen.add(folder)
+            check_writable(folder)
+
+
+def run_files(paths: Iterable[str | Path]) -> list[Path]:
+    """The CSV and the TOML sidecar of each logged run in ``paths`` (given as CSV, TOML or stem)."""
+    from pneuid.data import run_paths
+
+    return [f for p in paths for f in run_paths(p)]
+
+
+def valve_model_file(valve_model: str, controller_path: str | Path | None) -> Path | None:
+    """The valve model file a controller file names (``None`` for ``"plant"``), relative to its folder."""
+    if valve_model == "plant":
+        return None
+    path = Path(valve_model)
+    if not path.is_absolute() and controller_path is not None:
+        path = Path(controller_path).parent / path
+    return path

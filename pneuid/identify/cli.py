@@ -70,10 +70,20 @@ def fit_valve_command(runs: tuple[str, ...], out_path: str, validate: tuple[str,
     Prints the fit report (coefficients with standard errors, delay, cracking voltages, NRMSE per
     run, warnings) and writes the valve model to --out; pneuid.load_valve reads it back.
     """
-    from pneuid.data import load_run
+    from pneuid.data import load_run, run_paths
     from pneuid.identify.fit import fit_valve
+    from pneuid.io import check_outputs, run_files
 
     try:
+        # Before any run is read or solved: --out (and the plots) never overwrite a run or its
+        # sidecar, and the folders can take the files.
+        plots: list[str] = []
+        if plot_dir:
+            stems = [run_paths(p)[0].stem for p in (*runs, *validate)]
+            plots = [f"{plot_dir}/flow_map.png",
+                     *(f"{plot_dir}/pressure_{''.join(c if c.isalnum() or c in '-_' else '_' for c in s)}.png"
+                       for s in stems)]
+        check_outputs(run_files((*runs, *validate)), [out_path, *plots], folders=[plot_dir] if plot_dir else [])
         fit_runs = [load_run(p) for p in runs]
         val_runs = [load_run(p) for p in validate]
         fit = fit_valve(fit_runs, validate=val_runs, degree=degree, lag=not no_lag, fix=fix,
@@ -91,6 +101,10 @@ def fit_valve_command(runs: tuple[str, ...], out_path: str, validate: tuple[str,
             click.echo("wrote " + ", ".join(str(p) for p in paths))
     except PneuidError as err:
         raise click.ClickException(str(err)) from None
+    except KeyboardInterrupt:
+        from pneuid.cli import interrupted
+
+        raise interrupted() from None
 
 
 __all__ = ["fit_valve_command"]

@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from pneuid.config import VALVE_NAMES
-from pneuid.errors import IdentifiabilityError, SolverError
+from pneuid.errors import IdentifiabilityError, SolverError, interruptible
 from pneuid.identify.chamber import F_RANGE, ChamberKernel, Segment, layout, segment_consts, split_delay
 from pneuid.identify.params import Parameters
 
@@ -402,7 +402,10 @@ def solve_window(prob: OutputErrorProblem, xi0: np.ndarray, lb: np.ndarray, ub: 
                   "bound_push": 1e-6, "bound_frac": 1e-6, **dict(extra or {})},
     }
     solver = ca.nlpsol("pneuid_fit_valve", "ipopt", {"x": x, "f": f_cb(x)}, opts)
-    sol = solver(x0=np.clip(xi0, lb, ub), lbx=lb, ubx=ub)
+    # CasADi reports Ctrl-C as a failed solve ("NonIpopt_Exception_Thrown"), and the best iterate
+    # would then be taken as the fit: make it an interrupt instead.
+    with interruptible():
+        sol = solver(x0=np.clip(xi0, lb, ub), lbx=lb, ubx=ub)
     stats = dict(solver.stats())
     xs = np.asarray(sol["x"]).ravel()
     status = str(stats.get("return_status", "?"))

@@ -31,6 +31,9 @@ QUICK = {"n_lines": 25, "periods": 3, "settle_s": 4.0}
 FULL = {"n_lines": 50, "periods": 5, "settle_s": 5.0}
 """Measurement settings of a normal run."""
 
+OUTPUT_FILES = ("freqresp.csv", "freqresp.json", "bode_pressure.png", "bode_position.png")
+"""The files the command writes into its ``--out`` folder (checked against the inputs first)."""
+
 
 def run_freqresp(
     spec: CascadeSpec,
@@ -119,9 +122,13 @@ def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str,
     from pneuid.control.cascade import load_controller
     from pneuid.tuning.model import DesignModel
 
+    from pneuid.io import check_outputs, valve_model_file
+
     bar: Any = None
     try:
         spec = load_controller(controller_path)
+        check_outputs([controller_path, plant_path, valve_model_file(spec.valve_model, controller_path)],
+                      [Path(out_dir) / n for n in OUTPUT_FILES])
         plant = load_plant(plant_path)
         controller = controller_for(spec, plant, controller_path)
         try:
@@ -137,6 +144,10 @@ def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str,
                                   progress=bar)
     except PneuidError as err:
         raise click.ClickException(str(err)) from None
+    except KeyboardInterrupt:
+        from pneuid.cli import interrupted
+
+        raise interrupted() from None
     finally:
         if bar is not None:
             bar.close()

@@ -77,10 +77,13 @@ def tune_command(valve: str, plant_path: str | None, spec_path: str | None, pres
     from dataclasses import replace
 
     from pneuid.config import load_plant
+    from pneuid.io import check_outputs
     from pneuid.tuning.spec import load_spec
     from pneuid.tuning.tuner import tune
 
     try:
+        # Before the solves: the controller file must not replace an input, and its folder must take it.
+        check_outputs([None if valve == "plant" else valve, plant_path, spec_path], [out_path])
         plant = load_plant(plant_path)
         spec = load_spec(spec_path, preset_name)
         if starts is not None:
@@ -101,6 +104,11 @@ def tune_command(valve: str, plant_path: str | None, spec_path: str | None, pres
                 bar.close()
     except PneuidError as err:
         raise click.ClickException(str(err)) from None
+    except KeyboardInterrupt:
+        # Nothing written: an existing --out stays as it was.
+        from pneuid.cli import interrupted
+
+        raise interrupted() from None
     click.echo(result.report())
     if result.feasible or allow_infeasible:
         try:

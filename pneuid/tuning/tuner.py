@@ -683,8 +683,12 @@ class _Problem:
         return np.full(len(self.p_syms), float(w))
 
     def solve(self, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray | None, str]:
+        from pneuid.errors import interruptible
+
         try:
-            sol = self.solver(x0=x0, p=p, lbx=self.v.lb, ubx=self.v.ub, lbg=self.c.lb, ubg=self.c.ub)
+            # CasADi reports Ctrl-C as a failed solve ("NonIpopt_Exception_Thrown"): make it an interrupt.
+            with interruptible():
+                sol = self.solver(x0=x0, p=p, lbx=self.v.lb, ubx=self.v.ub, lbg=self.c.lb, ubg=self.c.ub)
         except RuntimeError as exc:  # an evaluation error (NaN) aborts the solve
             return None, f"error: {exc}"
         x = np.asarray(sol["x"]).ravel()
@@ -1089,6 +1093,8 @@ def _map_starts(task: Callable[[int], Any], n: int, progress: Callable[[int, int
     The starts are independent and deterministic, so the result does not depend on the number of
     workers; the NLP solver and the verification are inherited by ``fork`` (never pickled).
     """
+    from pneuid.errors import interruptible
+
     global _FORK_TASK
     jobs = _jobs(n)
     out: list[Any] = [None] * n
@@ -1099,15 +1105,25 @@ def _map_starts(task: Callable[[int], Any], n: int, progress: Callable[[int, int
                 progress(i + 1, n)
         return out
     _FORK_TASK = task
-    try:
-        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork")) as pool:
+    # A SIGINT seen here (or a worker's) ends as KeyboardInterrupt, whatever the pool made of it.
+    with interruptible():
+        pool = concurrent.futures.ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"))
+        try:
             futures = {pool.submit(_fork_call, i): i for i in range(n)}
             for done, fut in enumerate(concurrent.futures.as_completed(futures), 1):
                 out[futures[fut]] = fut.result()
                 if progress:
                     progress(done, n)
-    finally:
-        _FORK_TASK = None
+        except BaseException:
+            # Do not wait for the other workers' solves (up to max_cpu_time each): stop them now.
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        else:
+            pool.shutdown(wait=True)
+        finally:
+            _FORK_TASK = None
     return out
 
 
