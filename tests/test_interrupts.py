@@ -120,14 +120,15 @@ def test_tune_interrupt_ends_the_forked_workers(tmp_path: Path, to: str) -> None
     out = tmp_path / "controller.toml"
     out.write_text("# the user's controller, must survive\n")
     before = out.read_bytes()
-    proc, marks = _start(tmp_path, "tune", ["tune", "--valve", "plant", "--preset", "case3", "--starts", "2",
+    # 8 starts on 2 workers: waiting for the running and queued solves would take tens of seconds
+    proc, marks = _start(tmp_path, "tune", ["tune", "--valve", "plant", "--preset", "case3", "--starts", "8",
                                             "--out", str(out)], jobs=2)
     workers = _wait_for_solves(proc, marks, n=2)
     assert proc.pid not in workers, "the solves should run on forked workers"
     (os.kill if to == "process" else os.killpg)(proc.pid, signal.SIGINT)
     code, so, se, took = _finish(proc)
     _interrupted(code, so, se)
-    assert took < 20.0, f"{took:.1f} s: waited for the workers' solves"
+    assert took < 8.0, f"{took:.1f} s: waited for the workers' solves"
     assert out.read_bytes() == before
     deadline = time.monotonic() + 5.0
     while any(_alive(w) for w in workers) and time.monotonic() < deadline:
