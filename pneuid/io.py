@@ -122,8 +122,8 @@ def _same_file(a: Path, b: Path) -> bool:
 def check_writable(folder: str | Path) -> Path:
     """Make sure files can be written into ``folder`` before any work starts.
 
-    The folder is created (with its parents) if missing, and a temporary file is created in it and
-    removed again: a path under a regular file, a read-only file system or missing permissions are
+    The folder is created (with its parents) if missing, a temporary file is created in it, and both
+    are removed again: a path under a regular file, a read-only file system or missing permissions are
     found now instead of after a fit or a tuning run has been done for nothing.
 
     Parameters
@@ -144,11 +144,15 @@ def check_writable(folder: str | Path) -> Path:
     from pneuid.errors import InputError
 
     folder = Path(folder)
+    # The folders made for the test are removed again: a command refused later (bad input) leaves none.
+    made = [p for p in (folder, *folder.parents) if not p.exists()]
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".pneuid-write-test.", suffix=".tmp", dir=folder)
         os.close(fd)
         os.unlink(tmp)
+        for p in made:  # deepest first
+            p.rmdir()
     except OSError as exc:
         if isinstance(exc, FileExistsError) or (folder.exists() and not folder.is_dir()):
             why = "exists and is not a folder"

@@ -219,9 +219,9 @@ def test_check_outputs_accepts_new_and_unrelated_files(tmp_path: Path) -> None:
     inp.write_text("x = 1\n")
     other = tmp_path / "other.toml"
     other.write_text("x = 1\n")  # same bytes, another file: not the input
-    check_outputs([inp, None], [tmp_path / "new" / "out.toml", other])
-    assert (tmp_path / "new").is_dir()
-    assert not list((tmp_path / "new").iterdir()), "the write test left a file behind"
+    check_outputs([inp, None], [tmp_path / "new" / "deeper" / "out.toml", other])
+    assert not (tmp_path / "new").exists(), "the write test left a folder behind"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.toml", "other.toml"], "the write test left a file behind"
 
 
 def test_check_outputs_refuses_an_existing_folder_as_output_file(tmp_path: Path) -> None:
