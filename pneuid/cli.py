@@ -63,8 +63,8 @@ LAZY_COMMANDS: dict[str, tuple[str, str, str]] = {
     "fit-valve": ("pneuid.identify.cli", "fit_valve_command",
                   "Fit the valve polynomial NL, cracking voltages and delay to logged RUNS (CSV + TOML sidecar)."),
     "tune": ("pneuid.tuning.cli", "tune_command",
-             "Tune pressure loops (PI, lead, MSP K and ε) and the position loop for target margins, "
-             "maximising bandwidth."),
+             "Tune pressure loops (PI, lead, notch, MSP K and ε) and the position loop for target margins "
+             "on the sampled 1 kHz loop."),
     "freqresp": ("pneuid.sim.freqresp_cli", "freqresp_command",
                  "Measure f̂/f_ref and the position loop L_x on the simulator; print bandwidths and margins."),
     "export": ("pneuid.export_cli", "export_command",
