@@ -113,7 +113,7 @@ IPOPT_OPTIONS = {
     "ipopt.print_level": 0,
     "print_time": False,
     "ipopt.sb": "yes",
-    "ipopt.max_iter": 250,
+    "ipopt.max_iter": 120,  # a start still far from converged by then rarely wins; the verification judges what it returns
     "ipopt.max_cpu_time": 20.0,
     "ipopt.tol": 1e-7,
     "ipopt.acceptable_tol": 1e-6,
