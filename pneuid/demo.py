@@ -4,7 +4,9 @@
 2. tune cases 1, 2, 3 of the paper and the beyond-the-paper configuration on the design model built
    from that fit, with NL⁻¹ of the fit in every controller;
 3. prove each on the nonlinear simulator: the scan (Table III) and the frequency responses
-   (Tables I, II);
+   (Tables I, II); beyond's row keeps the paper's feedforward (9), and two more scan rows give
+   beyond with the model feedforward ``tune`` writes for it and with a feedforward table learned
+   on the simulator (``learn_beyond/``);
 4. write the report (Markdown with the tables and the plots) and every intermediate file, and a
    ``manifest.json`` recording what produced the folder: versions, inputs with their SHA-256,
    options, solver statistics and wall times.
@@ -111,6 +113,11 @@ def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: 
         figs += [f"### {c.name}", "", f"![scan {c.name}](scan_{c.name}.png)",
                  f"![pressure loop {c.name}](freqresp_{c.name}/bode_pressure.png)",
                  f"![position loop {c.name}](freqresp_{c.name}/bode_position.png)", ""]
+    for v in res.variants:
+        figs += [f"### {v.label}", "", f"![scan {v.label}](scan_{v.name}.png)"]
+        if v.learn is not None:
+            figs.append(f"![learning {v.label}]({v.controller_path.parent.name}/learn.png)")
+        figs.append("")
     write_text(out / "REPORT.md", "\n".join(head) + report.split("\n", 1)[1] + "\n## Plots\n\n" + "\n".join(figs))
     walls["total_s"] = time.perf_counter() - t_all
     inputs = {p.name: _sha256(p) for n in (*FIT_RUNS, *VALIDATION_RUNS) for p in (data / f"{n}.csv", data / f"{n}.toml")}
@@ -123,7 +130,10 @@ def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: 
                                      "pressure": {"status": c.tune.pressure.status, "starts": c.tune.pressure.starts_tried,
                                                   "feasible": c.tune.pressure.starts_feasible},
                                      "position": {"status": c.tune.position.status, "starts": c.tune.position.starts_tried,
-                                                  "feasible": c.tune.position.starts_feasible}} for c in res.cases}},
+                                                  "feasible": c.tune.position.starts_feasible}} for c in res.cases},
+                   "learn": {v.name: {"status": v.learn.status, "updates": len(v.learn.iterations) - 1,
+                                      "convergence_peak": v.learn.convergence.peak()}
+                             for v in res.variants if v.learn is not None}},
         "wall_time": walls,
         "outputs": sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.name != "manifest.json"),
     }

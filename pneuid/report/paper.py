@@ -4,6 +4,11 @@ For each case: tune the cascade with pneuid's tuner (:func:`pneuid.tuning.tune`,
 preset), prove it on the nonlinear simulator — the scan of docs/design.md §10.1 (Table III) and the frequency
 responses of f̂/f_ref and of the position loop (Tables I and II) — and put pneuid's numbers beside
 the paper's. :func:`reproduce_paper` is what the study scripts and ``pneuid demo`` call.
+
+``pneuid tune`` gives ``beyond`` the model feedforward with delay preview; its Table III row keeps
+the paper's feedforward (9) so that it stays comparable with cases 1–3, and two more scan rows show
+what the feedforward adds: beyond with the model feedforward (the controller as ``tune`` writes it)
+and beyond with a feedforward table learned on the simulator (:func:`pneuid.learn.learn`).
 """
 
 from __future__ import annotations
@@ -36,6 +41,15 @@ PAPER: dict[str, dict[str, Any]] = {
 
 CONFIRM_REL = 0.15
 """A measured bandwidth confirms the design model when within this fraction of it."""
+
+LEARN_ITERATIONS = 10
+"""Largest number of learning updates for the learned-feedforward row."""
+QUICK_LEARN_ITERATIONS = 5
+"""The same in quick mode (learning usually levels off within a few trials anyway)."""
+FEEDFORWARD_TARGET_UM = 100.0
+"""Issue 13's target for the model feedforward without learning: max position error [µm]."""
+LEARNED_TARGET_UM = 25.0
+"""Issue 13's target after at most 10 learning iterations: max position error [µm]."""
 
 QUICK_FRF = {"n_lines": 25, "periods": 3, "settle_s": 4.0}
 FULL_FRF = {"n_lines": 50, "periods": 5, "settle_s": 5.0}
@@ -88,11 +102,64 @@ class CaseResult:
 
 
 @dataclass
+class ScanVariant:
+    """A case's gains with another feedforward, proven by the scan only (a Table III row).
+
+    Parameters
+    ----------
+    name : str
+        Row name, e.g. ``beyond_model_ff``.
+    label : str
+        What REPORT.md calls it.
+    base : str
+        The case whose gains it keeps.
+    kind : str
+        ``"model"`` (the model feedforward with preview) or ``"learned"`` (plus a learned table).
+    scan : ScanResult
+        The scan of docs/design.md §10.1 with the same seed as the cases'.
+    controller_path : Path
+        Its controller file.
+    learn : LearnResult, optional
+        The learning run that produced the table (``kind == "learned"``).
+    preview_s : float, optional
+        The model feedforward's preview [s].
+    """
+
+    name: str
+    label: str
+    base: str
+    kind: str
+    scan: Any
+    controller_path: Path
+    learn: Any = None
+    preview_s: float | None = None
+
+    def row(self) -> dict[str, Any]:
+        """The scan numbers, in the columns of :meth:`CaseResult.row` that Table III reads."""
+        m = self.scan.metrics
+        p_err = m["max_pressure_error_Pa"] or [math.nan, math.nan]
+        out: dict[str, Any] = {
+            "case": self.name, "label": self.label, "base": self.base, "kind": self.kind,
+            "max_p1_error_kpa": p_err[0] / 1e3, "max_p2_error_kpa": p_err[1] / 1e3,
+            "max_position_error_um": m["max_position_error_m"] * 1e6,
+            "rms_position_error_cv_um": (m["rms_position_error_cv_m"] or math.nan) * 1e6,
+            "preview_ms": None if self.preview_s is None else self.preview_s * 1e3,
+            "controller": self.controller_path.name,
+        }
+        if self.learn is not None:
+            out.update({"learn_status": self.learn.status, "learn_updates": len(self.learn.iterations) - 1,
+                        "learn_convergence_peak": self.learn.convergence.peak(),
+                        "learn_trials": self.learn.iterations})
+        return out
+
+
+@dataclass
 class PaperResult:
-    """All cases, with the tables in the paper's layout."""
+    """All cases, with the tables in the paper's layout, and the scan-only variants."""
 
     cases: list[CaseResult]
     meta: dict[str, Any] = field(default_factory=dict)
+    variants: list[ScanVariant] = field(default_factory=list)
 
     def to_frame(self) -> pd.DataFrame:
         return pd.DataFrame([c.row() for c in self.cases]).set_index("case")
@@ -119,6 +186,12 @@ class PaperResult:
                        "paper_p2_kpa": p.get("max_p2_error_kpa"), "sim_p2_kpa": r.max_p2_error_kpa,
                        "paper_position_um": p.get("max_position_error_um"), "sim_position_um": r.max_position_error_um,
                        "sim_rms_cv_um": r.rms_position_error_cv_um})
+        for v in self.variants:  # after the cases: the paper has no such rows
+            r = v.row()
+            t3.append({"case": v.name, "paper_p1_kpa": None, "sim_p1_kpa": r["max_p1_error_kpa"],
+                       "paper_p2_kpa": None, "sim_p2_kpa": r["max_p2_error_kpa"],
+                       "paper_position_um": None, "sim_position_um": r["max_position_error_um"],
+                       "sim_rms_cv_um": r["rms_position_error_cv_um"]})
         return {"table1_pressure": pd.DataFrame(t1).set_index("case"),
                 "table2_position": pd.DataFrame(t2).set_index("case"),
                 "table3_scan": pd.DataFrame(t3).set_index("case")}
@@ -134,7 +207,9 @@ class PaperResult:
                 t.to_csv(fh, float_format="%.6g")
             paths[name] = out / f"{name}.csv"
         rows = self.to_frame().reset_index().to_dict(orient="records")
-        paths["json"] = write_json(out / "paper_tables.json", {"cases": _clean(rows), "paper": PAPER, "meta": self.meta})
+        variants = [v.row() for v in self.variants]
+        paths["json"] = write_json(out / "paper_tables.json", {"cases": _clean(rows), "scan_variants": _clean(variants),
+                                                               "paper": PAPER, "meta": self.meta})
         paths["report"] = write_text(out / "REPORT.md", report_markdown(self))
         return paths
 
@@ -198,8 +273,9 @@ def report_markdown(res: PaperResult) -> str:
     lines += ["", "## Table III — scan (max errors)", "",
               "| case | P1 paper [kPa] | P1 sim | P2 paper [kPa] | P2 sim | position paper [µm] | position sim [µm] | rms (const. v) sim [µm] |",
               "|---|---|---|---|---|---|---|---|"]
+    labels = {v.name: v.label for v in res.variants}
     for c, r in t3.iterrows():
-        lines.append(f"| {c} | {_f(r.paper_p1_kpa)} | {_f(r.sim_p1_kpa)} | {_f(r.paper_p2_kpa)} | {_f(r.sim_p2_kpa)} | "
+        lines.append(f"| {labels.get(str(c), c)} | {_f(r.paper_p1_kpa)} | {_f(r.sim_p1_kpa)} | {_f(r.paper_p2_kpa)} | {_f(r.sim_p2_kpa)} | "
                      f"{_f(r.paper_position_um)} | {_f(r.sim_position_um)} | {_f(r.sim_rms_cv_um)} |")
     lines += ["", "## Ratio by ratio", "", "| ratio | paper | pneuid (sim) | pneuid (model) |", "|---|---|---|---|"]
 
@@ -218,6 +294,7 @@ def report_markdown(res: PaperResult) -> str:
                      f"{_ratio(get(tab, a, mc), get(tab, b, mc)) if mc else '–'} |")
     lines += ["", "## Verdicts", ""]
     lines += _verdicts(df)
+    lines += _variant_comments(df, res.variants)
     diff = _differences(df)
     if diff:
         lines += ["", "## Where pneuid and the paper differ, and why", ""] + diff
@@ -309,6 +386,99 @@ def _verdicts(df: pd.DataFrame) -> list[str]:
     return out
 
 
+def _change(new: float, old: float) -> str:
+    """``new`` against ``old`` as "x % lower" or "x % higher"."""
+    if not old or not math.isfinite(old) or not math.isfinite(new):
+        return "–"
+    d = (new / old - 1) * 100
+    return f"{abs(d):.1f} % {'lower' if d <= 0 else 'higher'}"
+
+
+def _variant_comments(df: pd.DataFrame, variants: list[ScanVariant]) -> list[str]:
+    """One sentence per scan variant, from its numbers and those of the row it improves on."""
+    out = []
+    by_kind = {v.kind: v for v in variants}
+    for v in variants:
+        r = v.row()
+        e, rms = r["max_position_error_um"], r["rms_position_error_cv_um"]
+        p = f"{r['max_p1_error_kpa']:.1f} / {r['max_p2_error_kpa']:.1f} kPa"
+        if v.kind == "model" and v.base in df.index:
+            e9 = df.loc[v.base, "max_position_error_um"]
+            rms9 = df.loc[v.base, "rms_position_error_cv_um"]
+            preview = f", preview {r['preview_ms']:.0f} ms" if r["preview_ms"] else ""
+            ok = "yes" if e <= FEEDFORWARD_TARGET_UM else "no"
+            out.append(f"- {v.label} (the controller as `pneuid tune` writes it{preview}): max position error "
+                       f"{e:.1f} µm against {e9:.1f} µm with the paper's (9) ({_change(e, e9)}), rms at "
+                       f"constant velocity {rms:.1f} vs {rms9:.1f} µm, max pressure errors {p}; "
+                       f"≤ {FEEDFORWARD_TARGET_UM:g} µm: {ok}.")
+        elif v.kind == "learned" and v.learn is not None:
+            ref = by_kind.get("model")
+            trials = len(v.learn.iterations) - 1
+            base = ""
+            if ref is not None:
+                em = ref.row()["max_position_error_um"]
+                base = f" against {em:.1f} µm with the model feedforward alone ({_change(e, em)})"
+            ok = "yes" if e <= LEARNED_TARGET_UM and trials <= LEARN_ITERATIONS else "no"
+            out.append(f"- {v.label}: after {trials} learning update{'s' if trials != 1 else ''} on the simulator "
+                       f"({v.learn.status}; |Q(1 − L·P·S)| ≤ {v.learn.convergence.peak():.2f} on the design model) "
+                       f"the max position error is {e:.1f} µm{base}, rms at constant velocity {rms:.1f} µm, max "
+                       f"pressure errors {p}; ≤ {LEARNED_TARGET_UM:g} µm: {ok}.")
+    return out
+
+
+def _scan_variants(case: str, tr: Any, cfg: PlantConfig, valve: Any, out: Path, *, quick: bool, seed: int,
+                   say: Callable[[str], None]) -> list[ScanVariant]:
+    """The rows of ``case``'s gains with the model feedforward and with a learned table.
+
+    ``tr.spec`` is the controller as ``pneuid tune`` wrote it (with the ``[feedforward]`` table);
+    its valve model path is relative to ``out``.
+    """
+    from dataclasses import replace
+
+    from pneuid.control.cascade import controller_for, load_controller
+    from pneuid.learn import LearnOptions, design_model, learn, write_outputs
+    from pneuid.report.plots import plot_scan
+    from pneuid.sim.scan import run_scan
+
+    spec = tr.spec
+    rows = []
+    name = f"{case}_model_ff"
+    path = spec.save(out / f"controller_{name}.toml")
+    say(f"{case} + model feedforward: scan on the nonlinear simulator")
+    scan = run_scan(controller_for(spec, cfg, path), cfg, seed=seed)
+    write_json(out / f"scan_{name}.json", dict(scan.metrics, controller=name))
+    plot_scan(scan.sim.frame, out / f"scan_{name}.png", f"scan, {case} + model feedforward")
+    rows.append(ScanVariant(name, f"{case} + model feedforward", case, "model", scan, path,
+                            preview_s=spec.model_feedforward.preview_s))
+
+    n_it = QUICK_LEARN_ITERATIONS if quick else LEARN_ITERATIONS
+    say(f"{case} + learned feedforward: learning on the simulator ({n_it} updates at most)")
+    model = design_model(spec, cfg, valve if hasattr(valve, "transport_delay_s") else None)
+    opts = LearnOptions(iterations=n_it, seed=seed)
+
+    def trial(sp: Any, trial_seed: int) -> Any:
+        return run_scan(controller_for(sp, cfg, path), cfg, seed=trial_seed).sim.frame
+
+    res = learn(spec, cfg, trial, model, opts, progress=lambda s: say(f"      {s}"))
+    learn_dir = out / f"learn_{case}"
+    learn_dir.mkdir(parents=True, exist_ok=True)
+    # The learned controller lives one folder down: point it at the same valve file, relatively, so
+    # that the output folder can be moved as a whole.
+    vm = spec.valve_model if spec.valve_model == "plant" or Path(spec.valve_model).is_absolute() \
+        else str(Path("..") / spec.valve_model)
+    paths = write_outputs(res, replace(spec, valve_model=vm), learn_dir)
+    spec_l = load_controller(paths["toml"])
+    # Proven like every other row: one scan with the rows' seed (the learning trials ran with seed + k).
+    scan_l = run_scan(controller_for(spec_l, cfg, paths["toml"]), cfg, seed=seed)
+    name_l = f"{case}_learned_ff"
+    write_json(out / f"scan_{name_l}.json", dict(scan_l.metrics, controller=name_l,
+                                                 learn={"status": res.status, "iterations": res.iterations}))
+    plot_scan(scan_l.sim.frame, out / f"scan_{name_l}.png", f"scan, {case} + learned feedforward")
+    rows.append(ScanVariant(name_l, f"{case} + learned feedforward", case, "learned", scan_l, paths["toml"],
+                            learn=res, preview_s=spec.model_feedforward.preview_s))
+    return rows
+
+
 def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_dir: str | Path,
                     valve_path: str | None = None, cases: tuple[str, ...] = CASES, quick: bool = False, seed: int = 0,
                     progress: Callable[[str], None] | None = None) -> PaperResult:
@@ -323,18 +493,24 @@ def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_
         None: the plant's own valve law and timing.
     out_dir : path
         Receives ``controller_<case>.toml``, ``scan_<case>.json``/``.png``, ``freqresp_<case>/``,
-        the table CSVs, ``paper_tables.json`` and ``REPORT.md``.
+        the table CSVs, ``paper_tables.json`` and ``REPORT.md``; for a case that ``tune`` gives the
+        model feedforward (``beyond``) also ``controller_<case>_model_ff.toml`` (as tuned; its
+        ``controller_<case>.toml`` and row have the paper's (9) instead), ``scan_<case>_model_ff.*``,
+        ``learn_<case>/`` (the output of :func:`pneuid.learn.write_outputs`) and
+        ``scan_<case>_learned_ff.*``.
     valve_path : str, optional
         What the controller files name as their valve model (the JSON of ``valve``).
     cases : tuple of str
         Presets to run (``case1`` is needed by ``case2``, which keeps its position gains).
     quick : bool
-        Coarser frequency responses (for the tests).
+        Coarser frequency responses and fewer learning updates (for the tests).
     seed : int
         Sensor-noise seed of every simulation.
     progress : callable(str), optional
         Told what is being done.
     """
+    from dataclasses import replace
+
     from pneuid.control.cascade import controller_for
     from pneuid.report.plots import plot_scan
     from pneuid.sim.freqresp import measure_frequency_response, plot_position_loop, plot_pressure_loop
@@ -345,10 +521,16 @@ def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_
     out = Path(out_dir)
     say = progress or (lambda s: None)
     results = []
+    variants: list[ScanVariant] = []
     frf_opts = QUICK_FRF if quick else FULL_FRF
     for case in cases:
         say(f"{case}: tuning")
         tr = tune(cfg, valve, case, valve_model=valve_path or "plant")
+        if tr.spec.model_feedforward is not None:
+            # beyond: the case's row keeps the paper's (9) so that Table III compares gains with
+            # gains; the controller as tuned (model feedforward) and a learned table get rows of their own
+            variants += _scan_variants(case, tr, cfg, valve, out, quick=quick, seed=seed, say=say)
+            tr.spec = replace(tr.spec, feedforward=True, model_feedforward=None, learned=None)
         ctl_path = tr.save(out / f"controller_{case}.toml")
         ctrl = controller_for(tr.spec, cfg, ctl_path)
         say(f"{case}: scan on the nonlinear simulator")
@@ -366,8 +548,9 @@ def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_
     from pneuid import __version__
 
     meta = {"plant": "default" if plant is None else "given", "valve": valve_path or "plant law",
-            "frf": "quick" if quick else "full", "seed": seed, "version": __version__}
-    res = PaperResult(results, meta)
+            "frf": "quick" if quick else "full", "seed": seed, "version": __version__,
+            "learn_iterations": QUICK_LEARN_ITERATIONS if quick else LEARN_ITERATIONS}
+    res = PaperResult(results, meta, variants)
     res.save(out)
     return res
 
@@ -384,7 +567,9 @@ def ensure_paper_run(out_dir: str | Path, *, quick: bool = False, seed: int = 0,
     from pneuid import __version__
 
     out = Path(out_dir)
-    key = {"version": __version__, "frf": "quick" if quick else "full", "seed": seed}
+    # (a run from before the scan variants has no learn_iterations: recomputed)
+    key = {"version": __version__, "frf": "quick" if quick else "full", "seed": seed,
+           "learn_iterations": QUICK_LEARN_ITERATIONS if quick else LEARN_ITERATIONS}
     j = out / "paper_tables.json"
     if j.is_file():
         meta = json.loads(j.read_text()).get("meta", {})
