@@ -1,7 +1,10 @@
 """Table III: maximum pressure (per chamber) and position errors of the scan, cases 1–3 (and beyond).
 
-Writes ``<out>/table3/table3_scan.csv`` and ``table3_scan.png`` (the errors beside the paper's)
-and ``<out>/REPORT.md``. Run ``python studies/table3_scan.py [--quick] [--out DIR]``.
+Beyond's row has the paper's feedforward (9) like cases 1–3; the rows ``beyond_model_ff`` and
+``beyond_learned_ff`` after it have beyond's gains with the model feedforward and with a learned
+table (:func:`pneuid.report.paper.reproduce_paper`). Writes ``<out>/table3/table3_scan.csv`` and
+``table3_scan.png`` (the errors beside the paper's) and ``<out>/REPORT.md``.
+Run ``python studies/table3_scan.py [--quick] [--out DIR]``.
 """
 
 from __future__ import annotations
@@ -33,9 +36,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                            ("paper_position_um", "sim_position_um", "max position error [µm]")]):
         a.bar(x - 0.2, t[paper].fillna(0.0), 0.4, label="paper")
         a.bar(x + 0.2, t[sim], 0.4, label="pneuid (simulator)")
-        a.set_xticks(x, t.index)
+        a.set_xticks(x, t.index, rotation=30, ha="right")
         a.set_title(label)
         a.grid(True, axis="y", alpha=0.3)
+        if "position" in sim:
+            a.set_yscale("log")  # the feedforward rows are orders of magnitude below the others
     ax[0].legend()
     save_figure(fig, out / "table3_scan.png")
     print(t.to_string(float_format=lambda x: f"{x:.2f}"))

@@ -28,7 +28,9 @@ def test_table_study_quick(name: str, out: Path) -> None:
         sys.path.remove(str(STUDIES))
     short = name.split("_")[0]
     t = pd.read_csv(out / short / f"{name}.csv", index_col="case")
-    assert list(t.index) == ["case1", "case2", "case3", "beyond"]
+    cases = ["case1", "case2", "case3", "beyond"]
+    # Table III adds beyond's gains with the model feedforward and with the learned table
+    assert list(t.index) == cases + (["beyond_model_ff", "beyond_learned_ff"] if name == "table3_scan" else [])
     assert (out / short / f"{name}.png").stat().st_size > 10_000
     report = (out / "REPORT.md").read_text()
     assert report.startswith("# pneuid against the paper")
@@ -54,3 +56,40 @@ def test_table_study_quick(name: str, out: Path) -> None:
         e = t["sim_position_um"]
         assert e["case1"] > e["case2"] > e["case3"]
         assert e["beyond"] < 0.8 * e["case3"]  # beats case 3 by more than 20 % (measured: 38 %)
+        # the model feedforward beats (9) on the same gains, and learning beats the model feedforward
+        assert e["beyond_model_ff"] < e["beyond"]
+        assert e["beyond_learned_ff"] < e["beyond_model_ff"]
+        _check_feedforward_rows(report, out / "paper")
+
+
+def _row_numbers(report: str, label: str) -> list[float]:
+    """The numbers of the Table III row ``label`` of REPORT.md (its "–" cells left out)."""
+    table3 = report.split("## Table III", 1)[1].split("\n## ", 1)[0]
+    rows = [ln for ln in table3.splitlines() if ln.startswith(f"| {label} |")]
+    assert len(rows) == 1, f"no single Table III row {label!r}"
+    return [float(c) for c in rows[0].strip("|").split("|")[1:] if c.strip() != "–"]
+
+
+def _check_feedforward_rows(report: str, paper: Path) -> None:
+    """REPORT.md's two feedforward rows carry numbers, their comments and their files."""
+    model, learned = _row_numbers(report, "beyond + model feedforward"), _row_numbers(report, "beyond + learned feedforward")
+    # P1, P2, max position, rms at constant velocity: all measured, all finite and positive
+    for nums in (model, learned):
+        assert len(nums) == 4 and all(0 < v < 1e4 for v in nums)
+    assert learned[2] < model[2]  # max position error: learning improves on the model feedforward
+    # beyond's row is still the paper's (9), with the larger error
+    assert _row_numbers(report, "beyond")[2] > model[2]
+    assert "- beyond + model feedforward (the controller as `pneuid tune` writes it" in report
+    assert "- beyond + learned feedforward: after " in report
+    js = json.loads((paper / "paper_tables.json").read_text())
+    rows = {r["case"]: r for r in js["scan_variants"]}
+    assert rows["beyond_learned_ff"]["max_position_error_um"] == pytest.approx(learned[2], abs=0.051)
+    assert 1 <= rows["beyond_learned_ff"]["learn_updates"] <= js["meta"]["learn_iterations"] <= 10
+    assert json.loads((paper / "scan_beyond_model_ff.json").read_text())["max_position_error_m"] * 1e6 == \
+        pytest.approx(model[2], abs=0.051)
+    for f in ("controller_beyond_model_ff.toml", "learn_beyond/controller_learned.toml",
+              "learn_beyond/feedforward.csv", "learn_beyond/learn.json"):
+        assert (paper / f).is_file(), f
+    # beyond's own controller file is the row's: no [feedforward] table
+    assert "[feedforward]" not in (paper / "controller_beyond.toml").read_text()
+    assert "[feedforward]" in (paper / "controller_beyond_model_ff.toml").read_text()
