@@ -203,6 +203,9 @@ def _summary(out: Path) -> str:
     lines = ["case     pressure BW [Hz]  position BW [Hz]  max position error [µm]   (paper)"]
     for c in t3.index:
         paper = t3.loc[c, "paper_position_um"]
+        if c not in t1.index:  # a scan-only row (beyond's gains with another feedforward)
+            lines.append(f"{c:<43} {t3.loc[c, 'sim_position_um']:24.1f}")
+            continue
         lines.append(f"{c:<8} {t1.loc[c, 'sim_bandwidth_hz']:16.1f} {t2.loc[c, 'sim_bandwidth_hz']:17.1f} "
                      f"{t3.loc[c, 'sim_position_um']:24.1f}   ({'–' if pd.isna(paper) else f'{paper:.1f}'})")
     return "\n".join(lines)

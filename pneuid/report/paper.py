@@ -419,8 +419,12 @@ def _variant_comments(df: pd.DataFrame, variants: list[ScanVariant]) -> list[str
                 em = ref.row()["max_position_error_um"]
                 base = f" against {em:.1f} µm with the model feedforward alone ({_change(e, em)})"
             ok = "yes" if e <= LEARNED_TARGET_UM and trials <= LEARN_ITERATIONS else "no"
+            status = v.learn.status
+            if status == "diverging":
+                # near the noise floor one noisy trial can trip the growth rule; say what was kept
+                status = "stopped when the rms error grew; the lowest-rms trial's table is kept"
             out.append(f"- {v.label}: after {trials} learning update{'s' if trials != 1 else ''} on the simulator "
-                       f"({v.learn.status}; |Q(1 − L·P·S)| ≤ {v.learn.convergence.peak():.2f} on the design model) "
+                       f"({status}; |Q(1 − L·P·S)| ≤ {v.learn.convergence.peak():.2f} on the design model) "
                        f"the max position error is {e:.1f} µm{base}, rms at constant velocity {rms:.1f} µm, max "
                        f"pressure errors {p}; ≤ {LEARNED_TARGET_UM:g} µm: {ok}.")
     return out
