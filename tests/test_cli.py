@@ -129,3 +129,19 @@ def test_lazy_commands_short_help_matches_their_docstrings() -> None:
     r = CliRunner().invoke(main, ["--help"])
     for name in (*LAZY_COMMANDS, "cache"):
         assert name in r.output
+
+
+def test_demo_summary_prints_the_scan_only_rows(tmp_path: Path) -> None:
+    """Table III has rows (beyond with other feedforwards) that Tables I and II do not."""
+    import pandas as pd
+
+    from pneuid.cli import _summary
+
+    cases = ["case1", "beyond"]
+    pd.DataFrame({"case": cases, "sim_bandwidth_hz": [12.0, 30.0]}).to_csv(tmp_path / "table1_pressure.csv", index=False)
+    pd.DataFrame({"case": cases, "sim_bandwidth_hz": [10.0, 13.0]}).to_csv(tmp_path / "table2_position.csv", index=False)
+    pd.DataFrame({"case": [*cases, "beyond_model_ff", "beyond_learned_ff"],
+                  "paper_position_um": [507.7, None, None, None],
+                  "sim_position_um": [700.0, 170.0, 15.0, 7.0]}).to_csv(tmp_path / "table3_scan.csv", index=False)
+    text = _summary(tmp_path)
+    assert "beyond_model_ff" in text and "15.0" in text and "beyond_learned_ff" in text and "7.0" in text
