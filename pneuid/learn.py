@@ -148,7 +148,8 @@ class LearnOptions:
     tol : float
         Converged when the rms change of the table is below ``tol`` times its rms [-].
     growth : float
-        Diverging when the rms error of a trial exceeds ``growth`` times the previous one [-].
+        Diverging when the rms error of a trial exceeds ``growth`` times the previous one twice in a
+        row, or ``growth``² times the best so far once [-] (a single small rise is noise at the floor).
     plateau : float
         Converged when the rms error of a trial is within ``plateau`` (relative) of the previous
         one (the error has reached what noise and the model allow) [-].
@@ -350,6 +351,7 @@ def learn(spec: CascadeSpec, plant: PlantConfig, run_trial: Callable[[CascadeSpe
     best: tuple[float, np.ndarray] | None = None
     first_e = last_e = time_s = None
     status = "iterations exhausted"
+    rose_before = False
     for k in range(opts.iterations + 1):
         trial = spec if f is None else replace(spec, learned=LearnedFeedforward(table_file, tuple(map(float, f))))
         frame = run_trial(trial, opts.seed + k)
@@ -365,14 +367,21 @@ def learn(spec: CascadeSpec, plant: PlantConfig, run_trial: Callable[[CascadeSpe
         iterations.append(rec)
         if progress is not None:
             progress(f"trial {k}: max {emax * 1e6:.1f} µm, rms {erms * 1e6:.1f} µm")
+        best_before = best[0] if best is not None else erms
         if best is None or erms < best[0]:
             best = (erms, f.copy())
         if k > 0:
             prev = iterations[-2]["rms_position_error_m"]
-            if erms > opts.growth * prev:
+            rising = erms > opts.growth * prev
+            # one rise within growth² of the best trial is taken as sensor noise at the error floor;
+            # a second rise in a row, or a larger one, is divergence
+            if rising and (rose_before or erms > opts.growth ** 2 * best_before):
                 status = "diverging"
                 break
-            if erms >= (1 - opts.plateau) * prev:
+            rose_before = rising
+            if rising:
+                rec["note"] = "rms error rose (noise at the floor?); one more trial decides"
+            elif erms >= (1 - opts.plateau) * prev:
                 rec["converged"] = True
                 status = "converged"
                 break
