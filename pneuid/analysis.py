@@ -47,6 +47,7 @@ from pneuid.errors import SolverError
 __all__ = [
     "QuasiPolynomial",
     "DelayTF",
+    "compensator_correction",
     "FrequencyFunction",
     "as_frequency_function",
     "DelayLoop",
@@ -526,7 +527,7 @@ def as_frequency_function(sys: Any, dt: float | None = None) -> FrequencyFunctio
     if isinstance(sys, DelayTF):
         return FrequencyFunction(sys, None, _limits_from(sys.characteristic_frequencies(), None))
     if isinstance(sys, (Block, DelayCompensator)):
-        return as_frequency_function(DelayTF.from_tf(sys) if isinstance(sys, Block) else sys.correction())
+        return as_frequency_function(DelayTF.from_tf(sys) if isinstance(sys, Block) else compensator_correction(sys))
     if isinstance(sys, control.StateSpace):
         sys = control.ss2tf(sys)
     if isinstance(sys, control.TransferFunction):
@@ -555,8 +556,18 @@ def _default_range(dt: float | None) -> tuple[float, float]:
 
 
 # ====================================================================== loops
+def compensator_correction(comp: DelayCompensator) -> DelayTF:
+    """The correction M(s) = F(s) Σ_j g_j e^{−θ_j s} of a dead-time compensator, with its exact delays."""
+    tf = comp.continuous_filter()
+    F = tf.filter_tf()
+    num = np.atleast_1d(np.squeeze(F.num[0][0])).astype(float)
+    den = np.atleast_1d(np.squeeze(F.den[0][0])).astype(float)
+    terms = [(theta, g * num) for theta, g in tf.taps]
+    return DelayTF(QuasiPolynomial(terms or [(0.0, [0.0])]), QuasiPolynomial([(0.0, den)]))
+
+
 def _compensator_parts(comp: DelayCompensator) -> tuple[QuasiPolynomial, QuasiPolynomial]:
-    M = comp.correction()
+    M = compensator_correction(comp)
     if not M.den.is_polynomial:
         raise ValueError("the compensator's filter denominator must be delay-free")
     return M.num, M.den

@@ -37,6 +37,7 @@ __all__ = [
     "Run",
     "RunMeta",
     "load_run",
+    "run_files",
     "run_paths",
     "save_run",
     "validate_frame",
@@ -577,6 +578,11 @@ def validate_frame(data: pd.DataFrame, meta: RunMeta, source: str | Path = "<fra
 # --------------------------------------------------------------------------------------------------
 # files
 # --------------------------------------------------------------------------------------------------
+def run_files(paths: Any) -> list[Path]:
+    """The CSV and the TOML sidecar of each logged run in ``paths`` (given as CSV, TOML or stem)."""
+    return [f for p in paths for f in run_paths(p)]
+
+
 def run_paths(path: str | Path) -> tuple[Path, Path]:
     """The CSV and sidecar paths of a run given as its CSV, its TOML or its stem.
 

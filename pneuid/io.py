@@ -207,13 +207,6 @@ def check_outputs(inputs: Iterable[str | Path | None], outputs: Iterable[str | P
             check_writable(folder)
 
 
-def run_files(paths: Iterable[str | Path]) -> list[Path]:
-    """The CSV and the TOML sidecar of each logged run in ``paths`` (given as CSV, TOML or stem)."""
-    from pneuid.data import run_paths
-
-    return [f for p in paths for f in run_paths(p)]
-
-
 def valve_model_file(valve_model: str, controller_path: str | Path | None) -> Path | None:
     """The valve model file a controller file names (``None`` for ``"plant"``), relative to its folder."""
     if valve_model == "plant":

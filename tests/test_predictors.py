@@ -149,7 +149,7 @@ def test_another_compensator_sits_beside_the_smith_predictors():
     s = 1j * OMEGA
     assert_allclose(comp.frequency_response(OMEGA), (1 - np.exp(-TAU * s)) / (s * (1e-3 * s + 1)), rtol=1e-10)
     w = 2 * math.pi * 20
-    loop = comp.closed_loop(PI(2 * w, w * w), INTEGRATOR, TAU)
+    loop = DelayLoop(PI(2 * w, w * w), INTEGRATOR, TAU, comp)
     assert isinstance(loop, DelayLoop)
     assert is_stable(loop).stable
     d = comp.discrete(1e-3)

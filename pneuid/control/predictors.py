@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import casadi
 import control
@@ -35,8 +35,6 @@ import numpy as np
 
 from pneuid.control.blocks import Block, DiscreteSS, discretize, is_casadi, zoh_first_order
 
-if TYPE_CHECKING:  # pragma: no cover
-    from pneuid.analysis import DelayLoop, DelayTF
 
 __all__ = [
     "TappedFilter",
@@ -261,20 +259,20 @@ class DelayCompensator(ABC):
         """Continuous realisation of the correction."""
 
     # -------------------------------------------------------------- continuous
-    def correction(self) -> DelayTF:
-        """The correction M(s) with its exact delays, as a :class:`pneuid.analysis.DelayTF`."""
-        from pneuid.analysis import DelayTF, QuasiPolynomial
+    def __call__(self, s: Any) -> np.ndarray:
+        """M(s) = F(s) Σ_j g_j e^{−θ_j s} at complex ``s`` (array), with the exact delays.
 
+        As a delay transfer function for analysis: :func:`pneuid.analysis.compensator_correction`.
+        """
         tf = self.continuous_filter()
+        s = np.asarray(s, dtype=complex)
+        taps = sum((g * np.exp(-theta * s) for theta, g in tf.taps), np.zeros(s.shape, dtype=complex))
+        if tf.n_states == 0:
+            return np.zeros(s.shape, dtype=complex)
         F = tf.filter_tf()
         num = np.atleast_1d(np.squeeze(F.num[0][0])).astype(float)
         den = np.atleast_1d(np.squeeze(F.den[0][0])).astype(float)
-        terms = [(theta, g * num) for theta, g in tf.taps]
-        return DelayTF(QuasiPolynomial(terms or [(0.0, [0.0])]), QuasiPolynomial([(0.0, den)]))
-
-    def __call__(self, s: Any) -> np.ndarray:
-        """M(s) at complex ``s`` (array)."""
-        return self.correction()(s)
+        return np.polyval(num, s) / np.polyval(den, s) * taps
 
     def frequency_response(self, omega: Any) -> np.ndarray:
         """M(jω) for ``omega`` [rad/s]."""
@@ -301,23 +299,6 @@ class DelayCompensator(ABC):
         else:
             filt = discretize((tf.A, tf.B, tf.C, np.zeros((1, 1))), ts, "zoh")
         return DiscreteCompensator(filt, taps)
-
-    # -------------------------------------------------------------- loops
-    def closed_loop(self, C: Block | control.TransferFunction, P: control.TransferFunction, tau: float) -> DelayLoop:
-        """The loop u = C(r − y − M u), y = P e^{−τs}(u + d) with this compensator.
-
-        Parameters
-        ----------
-        C : Block or control.TransferFunction
-            Feedback controller C(s).
-        P : control.TransferFunction
-            Delay-free plant P(s) (strictly proper).
-        tau : float
-            Plant input delay τ [s].
-        """
-        from pneuid.analysis import DelayLoop
-
-        return DelayLoop(C, P, tau, self)
 
 
 @dataclass(frozen=True)

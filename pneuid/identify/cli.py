@@ -72,7 +72,8 @@ def fit_valve_command(runs: tuple[str, ...], out_path: str, validate: tuple[str,
     """
     from pneuid.data import load_run, run_paths
     from pneuid.identify.fit import fit_valve
-    from pneuid.io import check_outputs, run_files
+    from pneuid.data import run_files
+    from pneuid.io import check_outputs
 
     try:
         # Before any run is read or solved: --out (and the plots) never overwrite a run or its

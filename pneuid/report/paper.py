@@ -518,6 +518,7 @@ def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_
     from pneuid.control.cascade import controller_for
     from pneuid.report.plots import plot_scan
     from pneuid.sim.freqresp import measure_frequency_response, plot_position_loop, plot_pressure_loop
+    from pneuid.tuning.sampled import predicted_responses
     from pneuid.sim.scan import run_scan
     from pneuid.tuning import tune
 
@@ -543,7 +544,7 @@ def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_
         plot_scan(scan.sim.frame, out / f"scan_{case}.png", f"scan, {case}")
         say(f"{case}: frequency response on the nonlinear simulator")
         frf = measure_frequency_response(ctrl, cfg, seed=seed, **frf_opts)
-        models = tr.model.predicted_responses(tr.spec)
+        models = predicted_responses(tr.model, tr.spec)
         frf.save(out / f"freqresp_{case}")
         plot_pressure_loop(frf, out / f"freqresp_{case}" / "bode_pressure.png", models=models["pressure_loop"])
         plot_position_loop(frf, out / f"freqresp_{case}" / "bode_position.png", models=models["position_open_loop"],

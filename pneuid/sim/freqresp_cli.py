@@ -4,8 +4,8 @@ Register it in the main group with ``main.add_command(freqresp_command)``.
 
 The linear overlay: :func:`run_freqresp` takes ``linear_models``, a mapping from a response name
 (``"pressure_loop"``, ``"position_open_loop"``, ``"position_closed_loop"``) to ``{label: callable}``
-with callables ω [rad/s] ↦ complex response; the command gets it from :meth:`pneuid.tuning.model.DesignModel.predicted_responses`,
-which returns nothing yet (the hook for the linear design model).
+with callables ω [rad/s] ↦ complex response; the command gets it from :func:`pneuid.tuning.sampled.predicted_responses`
+(the sampled design model the tuner worked on, and the continuous exact-delay model).
 """
 
 from __future__ import annotations
@@ -121,6 +121,7 @@ def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str,
     from pneuid.config import load_plant
     from pneuid.control.cascade import load_controller
     from pneuid.tuning.model import DesignModel
+    from pneuid.tuning.sampled import predicted_responses
 
     from pneuid.io import check_outputs, valve_model_file
 
@@ -139,8 +140,8 @@ def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str,
             bar = None
         frf, paths = run_freqresp(spec, plant, out_dir, quick=quick, method=method, amplitude_N=amplitude_N,
                                   seed=seed, compiled=not no_compile, controller=controller,
-                                  linear_models=DesignModel.from_plant(plant, _valve_timing(controller))
-                                  .predicted_responses(spec),
+                                  linear_models=predicted_responses(
+                                      DesignModel.from_plant(plant, _valve_timing(controller)), spec),
                                   progress=bar)
     except PneuidError as err:
         raise click.ClickException(str(err)) from None

@@ -335,32 +335,6 @@ class DesignModel:
         """x/x_ref = L_x/(1 + L_x); its denominator is the characteristic function of the whole cascade."""
         return self.position_loop_gain(gains, loops).feedback(1.0)
 
-    def predicted_responses(self, spec: Any) -> dict[str, dict[str, Any]]:
-        """What this model predicts for the controller ``spec`` (a CascadeSpec), to overlay on measurements.
-
-        Returns ``{"pressure_loop": {label: H}, "position_open_loop": {...}, "position_closed_loop": {...}}``
-        with H a callable ω [rad/s] ↦ complex response (f̂/f_ref, L_x, x/x_ref): the sampled design model
-        the tuner worked on (:mod:`pneuid.tuning.sampled`) and the continuous exact-delay model beside it.
-        """
-        from pneuid.tuning.sampled import sampled_loops
-
-        loops = self.pressure_loops(spec.pressure, spec.predictor)
-        sl = sampled_loops(self, spec.pressure, spec.predictor)
-        Cx = spec.position.block().discrete(self.ts_s)
-        ts = self.ts_s
-
-        def z(w: Any) -> np.ndarray:
-            return np.exp(1j * np.asarray(w, dtype=float) * ts)
-
-        def lx(w: Any) -> np.ndarray:
-            return Cx(z(w)) * sl.position_plant(z(w))
-
-        tuned, cont = "sampled design model (as tuned)", "exact-delay continuous model"
-        return {"pressure_loop": {tuned: lambda w: sl.force(z(w)), cont: self.force_response(loops).frequency_response},
-                "position_open_loop": {tuned: lx, cont: self.position_loop_gain(spec.position, loops).frequency_response},
-                "position_closed_loop": {tuned: lambda w: lx(w) / (1.0 + lx(w)),
-                                         cont: self.position_closed_loop(spec.position, loops).frequency_response}}
-
 
 # ====================================================================== complex CasADi arithmetic
 class CX:

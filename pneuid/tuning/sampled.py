@@ -64,6 +64,7 @@ __all__ = [
     "sampled_loops",
     "cascade_state_matrix",
     "spectral_radius",
+    "predicted_responses",
 ]
 
 
@@ -528,3 +529,28 @@ def spectral_radius(A: np.ndarray) -> float:
     if A.size == 0:
         return 0.0
     return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+def predicted_responses(model: DesignModel, spec: Any) -> dict[str, dict[str, Any]]:
+    """What the design models predict for the controller ``spec`` (a CascadeSpec), to overlay on measurements.
+
+    Returns ``{"pressure_loop": {label: H}, "position_open_loop": {...}, "position_closed_loop": {...}}``
+    with H a callable ω [rad/s] ↦ complex response (f̂/f_ref, L_x, x/x_ref): the sampled design model
+    the tuner worked on, and the continuous exact-delay model (:mod:`pneuid.tuning.model`) beside it.
+    """
+    loops = model.pressure_loops(spec.pressure, spec.predictor)
+    sl = sampled_loops(model, spec.pressure, spec.predictor)
+    Cx = spec.position.block().discrete(model.ts_s)
+    ts = model.ts_s
+
+    def z(w: Any) -> np.ndarray:
+        return np.exp(1j * np.asarray(w, dtype=float) * ts)
+
+    def lx(w: Any) -> np.ndarray:
+        return Cx(z(w)) * sl.position_plant(z(w))
+
+    tuned, cont = "sampled design model (as tuned)", "exact-delay continuous model"
+    return {"pressure_loop": {tuned: lambda w: sl.force(z(w)), cont: model.force_response(loops).frequency_response},
+            "position_open_loop": {tuned: lx, cont: model.position_loop_gain(spec.position, loops).frequency_response},
+            "position_closed_loop": {tuned: lambda w: lx(w) / (1.0 + lx(w)),
+                                     cont: model.position_closed_loop(spec.position, loops).frequency_response}}
