@@ -138,7 +138,8 @@ def main() -> None:
 @click.option("--plant", "plant_path", type=click.Path(dir_okay=False), default=None,
               help="Plant configuration TOML (default: the built-in plant of docs/design.md §4).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="Folder for timeseries.csv, scan_metrics.json and scan.png.")
+              help="Folder for timeseries.csv, scan_metrics.json, scan.png and the run as a logged run "
+                   "(run.csv + run.toml, the contract of docs/design.md §3.1, with x_m).")
 @click.option("--cycles", type=click.IntRange(1, 100), default=1, show_default=True, help="Back-and-forth scans.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
 @click.option("--no-compile", is_flag=True, help="Use CasADi's virtual machine instead of compiled C.")
@@ -147,6 +148,7 @@ def simulate_command(controller_path: str | None, plant_path: str | None, out_di
                      seed: int, no_compile: bool) -> None:
     """Run the scan on the nonlinear simulator and print the tracking metrics (Table III)."""
     from pneuid.config import load_plant
+    from pneuid.data import save_run
     from pneuid.io import check_outputs, valve_model_file, write_json
     from pneuid.sim.controllers import SimpleCascade
     from pneuid.sim.scan import run_scan
@@ -159,7 +161,8 @@ def simulate_command(controller_path: str | None, plant_path: str | None, out_di
     if out_dir:
         check_outputs([controller_path, plant_path,
                        valve_model_file(spec.valve_model, controller_path) if spec is not None else None],
-                      [Path(out_dir) / n for n in ("timeseries.csv", "scan_metrics.json", "scan.png")])
+                      [Path(out_dir) / n for n in ("timeseries.csv", "scan_metrics.json", "scan.png",
+                                                   "run.csv", "run.toml")])
     plant = load_plant(plant_path)
     if spec is not None:
         from pneuid.control.cascade import controller_for
@@ -183,7 +186,21 @@ def simulate_command(controller_path: str | None, plant_path: str | None, out_di
         scan.sim.save(out / "timeseries.csv")
         write_json(out / "scan_metrics.json", metrics)
         plot_scan(scan.sim.frame, out / "scan.png", f"scan, {label}")
-        click.echo(f"wrote {out / 'timeseries.csv'}, {out / 'scan_metrics.json'}, {out / 'scan.png'}")
+        # The measured signals once more in the logged-run contract, so that a simulated free-piston
+        # run feeds every identification command as a real log would.
+        run_csv = save_run(_as_logged_run(scan, label, seed), None, out / "run.csv")
+        click.echo(f"wrote {out / 'timeseries.csv'}, {out / 'scan_metrics.json'}, {out / 'scan.png'}, "
+                   f"{run_csv}, {run_csv.with_suffix('.toml')}")
+
+
+def _as_logged_run(scan: Any, label: str, seed: int) -> Any:
+    """The scan's measured signals as a :class:`pneuid.data.Run`, with notes saying where it came from."""
+    import dataclasses
+
+    run = scan.sim.to_run()
+    notes = {"generated_by": "pneuid simulate", "controller": label, "seed": seed,
+             "native_simulator": bool(scan.sim.native)}
+    return dataclasses.replace(run, meta=dataclasses.replace(run.meta, notes=notes))
 
 
 @main.group("datasets")

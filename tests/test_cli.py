@@ -129,3 +129,40 @@ def test_lazy_commands_short_help_matches_their_docstrings() -> None:
     r = CliRunner().invoke(main, ["--help"])
     for name in (*LAZY_COMMANDS, "cache"):
         assert name in r.output
+
+
+def test_simulate_out_writes_the_run_in_the_logged_run_contract(tmp_path: Path) -> None:
+    import numpy as np
+    import pandas as pd
+
+    from pneuid.config import PlantConfig
+    from pneuid.data import CSV_COLUMNS, load_run
+    from pneuid.sim.controllers import SimpleCascade
+    from pneuid.sim.scan import run_scan
+
+    out = tmp_path / "scan"
+    r = CliRunner().invoke(main, ["simulate", "--out", str(out), "--seed", "3"])
+    assert r.exit_code == 0, r.output
+    assert "run.csv" in r.output and "run.toml" in r.output
+    run = load_run(out / "run.csv")
+    assert list(run.data.columns) == list(CSV_COLUMNS)  # x_m included: a free-piston run
+    assert not run.blocked
+    plant = PlantConfig()
+    assert run.meta.p_supply_Pa == plant.p_supply and run.meta.area_m2 == plant.area
+    assert run.meta.temperature_K == plant.conditions.temperature_K
+    assert run.meta.notes["generated_by"] == "pneuid simulate" and run.meta.notes["seed"] == 3
+    # The values are the simulator's measured signals, bit for bit (save_run writes round-trip reprs).
+    frame = run_scan(SimpleCascade(), plant, seed=3).sim.frame
+    pd.testing.assert_frame_equal(run.data, frame[list(CSV_COLUMNS)].reset_index(drop=True), check_exact=True)
+    assert np.all(np.diff(run.time_s) > 0)
+
+
+def test_simulate_out_refuses_to_overwrite_an_input_named_run_toml(tmp_path: Path) -> None:
+    from pneuid.config import PlantConfig
+
+    out = tmp_path / "o"
+    out.mkdir()
+    PlantConfig().save(out / "run.toml")
+    r = CliRunner().invoke(main, ["simulate", "--plant", str(out / "run.toml"), "--out", str(out)])
+    assert r.exit_code == 1
+    assert "same file as the input" in r.output and len(r.output.strip().splitlines()) == 1
