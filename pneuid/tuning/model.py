@@ -195,16 +195,21 @@ class PressureModel:
     hold_s : float
         θ_h: the hold delay T_s/2 that the predictor's correction sees too [s] (it filters the held
         controller output, see :class:`pneuid.control.predictors.HeldCompensator`).
+    gain : float
+        k_v: the plant's Ṗ per commanded Ṗ (1, the design assumption of an exact NL⁻¹; a robustness
+        study, :mod:`pneuid.robustness`, sets it to model a valve whose flow differs from the
+        inverse's by that factor). It multiplies P(s) but not the predictor's nominal 1/s.
     """
 
     delay_s: float
     valve_lag_s: float = 0.0
     sensor_lag_s: float = 0.0
     hold_s: float = 0.0
+    gain: float = 1.0
 
     def plant_tf(self) -> control.TransferFunction:
-        """Delay-free part 1/(s (1 + τ_l s)(1 + τ_m s)) as a python-control transfer function."""
-        return control.tf([1.0], np.polymul(_lag_poly(self.valve_lag_s, self.sensor_lag_s), [1.0, 0.0]))
+        """Delay-free part k_v/(s (1 + τ_l s)(1 + τ_m s)) as a python-control transfer function."""
+        return control.tf([self.gain], np.polymul(_lag_poly(self.valve_lag_s, self.sensor_lag_s), [1.0, 0.0]))
 
     def plant_delaytf(self) -> DelayTF:
         """P(s) with its exact delay."""
@@ -498,7 +503,7 @@ def pressure_plant_cx(m: PressureModel, w: Any) -> CX:
     for t in (m.valve_lag_s, m.sensor_lag_s):
         if t > 0.0:
             den = den * _first_order(t, w)
-    return CX.expj(-w * m.delay_s) / den
+    return CX.expj(-w * m.delay_s) * m.gain / den
 
 
 def pressure_loop_cx(m: PressureModel, C: CX, M: CX | None, w: Any) -> dict[str, CX]:

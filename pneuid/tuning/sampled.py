@@ -200,7 +200,8 @@ class SampledPlant:
 def _siso_sampled(A: np.ndarray, B: np.ndarray, C: np.ndarray, ts: float, delay: float) -> SampledPlant:
     full = zoh_delayed(A, B, C, ts, [delay])
     d = int(math.floor(delay / ts + 1e-9))
-    frac = zoh_delayed(A, B, C, ts, [delay - d * ts])
+    # max(…, 0): a delay of whole samples leaves a round-off residue of either sign (0.007 − 7·0.001 < 0).
+    frac = zoh_delayed(A, B, C, ts, [max(delay - d * ts, 0.0)])
     poles = np.linalg.eigvals(frac.A)
     # The numerator from values on the unit circle (a well-conditioned Vandermonde system, a DFT in
     # effect): ss2tf's characteristic-polynomial route loses digits when poles crowd z = 1.
@@ -243,7 +244,7 @@ def pressure_plant(m: PressureModel, ts: float) -> SampledPlant:
     design model's delay without its T_s/2 stand-in for the hold, which is now modelled exactly).
     """
     A, B, C = _lags_ss([m.valve_lag_s, m.sensor_lag_s])
-    return _siso_sampled(A, B, C, ts, max(m.delay_s - m.hold_s, 0.0))
+    return _siso_sampled(A, B * m.gain, C, ts, max(m.delay_s - m.hold_s, 0.0))
 
 
 def _mech_ss(mech: MechanicalModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -272,7 +273,7 @@ def _chamber_to_position(m: PressureModel, mech: MechanicalModel) -> tuple[np.nd
     A[:n1, :n1] = Ap
     A[n1:, n1:] = Am
     A[n1:, :n1] = Bm @ Cp
-    B = np.vstack([Bp, np.zeros((n2, 1))])
+    B = np.vstack([Bp * m.gain, np.zeros((n2, 1))])
     C = np.hstack([np.zeros((1, n1)), Cm])
     return A, B, C
 
@@ -442,7 +443,7 @@ def cascade_state_matrix(model: DesignModel, xgains: LoopGains, gains: Sequence[
     blocks = []
     for m in model.pressure:
         Ap, Bp, Cp = _lags_ss([m.valve_lag_s])
-        blocks.append((Ap, Bp, Cp, m.sensor_lag_s))
+        blocks.append((Ap, Bp * m.gain, Cp, m.sensor_lag_s))
     Am, Bm, Cm = _mech_ss(model.mech)
     sizes = [b[0].shape[0] + (1 if b[3] > 0.0 else 0) for b in blocks]
     n = sum(sizes) + Am.shape[0]
