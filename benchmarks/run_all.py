@@ -19,6 +19,7 @@ sys.path.insert(0, str(HERE))
 
 import bench_analysis  # noqa: E402
 import bench_fit  # noqa: E402
+import bench_robustness  # noqa: E402
 import bench_sim  # noqa: E402
 import bench_tune  # noqa: E402
 
@@ -49,6 +50,8 @@ def main() -> None:
         ("valve fit", bench_fit, "fit-valve (CasADi/IPOPT, exact Jacobian, Gauss-Newton) vs scipy least_squares (finite differences) and the linear least-squares floor, against the number of samples"),
         ("analysis", bench_analysis, "exact-delay margins (pneuid) vs python-control on the same discrete loop"),
         ("tuner", bench_tune, "wall time of pneuid tune per preset"),
+        ("robustness", bench_robustness, "pneuid robustness: wall time for 200 sampled plants (quick: 20), "
+                                         "1 worker against the default number; target 200 plants ≤ 60 s on 2 cores"),
     ]:
         print(f"running {name} …", file=sys.stderr)
         sections[name] = {"what": what, "rows": mod.run(quick)}

@@ -71,6 +71,9 @@ LAZY_COMMANDS: dict[str, tuple[str, str, str]] = {
                "Export the tuned discrete controller for a real-time target (JSON coefficients and C)."),
     "learn": ("pneuid.learn_cli", "learn_command",
               "Learn a feedforward table for the repeated scan (ILC, f_{k+1} = Q(f_k + L e_k))."),
+    "robustness": ("pneuid.robustness_cli", "robustness_command",
+                   "Check a controller on the corners and Monte Carlo plants of a tolerance set (margins, "
+                   "stability, scan)."),
 }
 """Commands that live beside the library code they call: (module, attribute, short help).
 

@@ -1,0 +1,770 @@
+"""How much plant error a controller survives: corners and Monte Carlo over a set of plants.
+
+For each plant of the set :func:`robustness` evaluates
+
+* the **sampled-loop margins and stability** of the controller on that plant's design model
+  (docs/design.md §9.1–§9.2, §8): :class:`~pneuid.tuning.model.DesignModel` of the perturbed plant,
+  :func:`~pneuid.tuning.tuner.verify_pressure` and :func:`~pneuid.tuning.tuner.verify_position`
+  (phase margin PM [deg], gain margin GM [dB] and the spectral-radius verdict per loop, the whole
+  cascade's for the position loop);
+* a **scan on the nonlinear simulator** (docs/design.md §10.1): the maximum position error
+  e_x,max [m] and pressure error [Pa] of the controller, built once for the *nominal* plant (it
+  knows only that one: NL⁻¹, (8) and the feedforward keep their nominal numbers), on the perturbed
+  plant.
+
+The plant set
+-------------
+Parameters (name, what it changes, nominal value):
+
+================  ==========================================================  ===================
+name              changes                                                     nominal
+================  ==========================================================  ===================
+``valve_delay_s`` valve transport delay τ_d [s] (simulator and design model)  the plant's τ_d
+``mass_kg``       moving mass M [kg]                                          the plant's M
+``supply_Pa``     absolute supply pressure P_s [Pa] (simulator only)          the plant's P_s
+``temperature_K`` air temperature T [K] (simulator only)                      the plant's T
+``mode_Hz``       structural-mode frequency f_m [Hz]                          the plant's f_m
+``valve_gain``    factor k_v on every valve's C_max (simulator) and on the    1
+                  design model's pressure plant, Ṗ = k_v Ṗ_cmd
+``fit_delay_s``   offset Δτ [s] on the delay, ±k σ_τ of a fitted valve model  0
+``fit_lag_s``     offset ΔT [s] on the valve lag, ±k σ_T of the fitted model  0
+================  ==========================================================  ===================
+
+Supply pressure and temperature act on the simulator only: the design model assumes an exact NL⁻¹
+(docs/design.md §9.1), and what a wrong supply or temperature does to the inverse is what the
+scan shows. The delay offsets add: the true delay is τ_d + (valve_delay_s − nominal) + Δτ.
+
+Tolerance file (TOML), one table per parameter the user is unsure of, each with exactly one of
+
+* ``rel``: a relative range, either a number r ≥ 0 (nominal × [1 − r, 1 + r]) or a pair
+  [r_lo, r_hi] with r_lo ≤ r_hi (nominal × [1 + r_lo, 1 + r_hi]);
+* ``abs``: an absolute range in the parameter's unit, a number a ≥ 0 (nominal ± a) or a pair
+  [a_lo, a_hi] with a_lo ≤ a_hi (nominal + [a_lo, a_hi]).
+
+An optional ``[fit]`` table sets ``sigmas`` (k ≥ 0, default 2): when the controller's valve model
+is a fitted one (``valve_model`` a valve JSON with the fit's standard errors σ_τ, σ_T of delay and
+lag), ``fit_delay_s`` and ``fit_lag_s`` span ±k σ; k = 0 leaves them out. Example::
+
+    [valve_delay_s]
+    abs = [0.0, 0.003]        # the real delay is 0 … 3 ms longer than the plant file says
+    [mass_kg]
+    rel = 0.2                 # ±20 %
+    [mode_Hz]
+    rel = [-0.25, 0.1]
+    [fit]
+    sigmas = 3.0
+
+Without a file, :data:`DEFAULT_TOLERANCES` (a starting point, not a statement about any rig).
+Missing, unknown or mistyped keys, negative or reversed ranges and ranges that leave the physical
+domain (a non-positive mass, a supply not above the set pressure …) are one
+:class:`~pneuid.errors.InputError` naming the file, the ``[table].key`` and the problem.
+
+The set evaluated: the nominal plant; the corners (each parameter at its low and at its high end,
+the others nominal, then all low and all high at once); N Monte Carlo plants, each parameter
+uniform on its range, drawn by ``numpy.random.default_rng(seed)``. The plants are independent, so
+they run on worker processes (``concurrent.futures``; any executor with that interface, e.g. a
+Dask cluster's); the result does not depend on the number of workers.
+
+The simulator runs on CasADi's virtual machine here: the plant's parameters are compiled into the
+simulator's graph, so every plant would be a new C compilation that costs more than it saves (and
+would fill the compiled-model cache of docs/design.md §4.5).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import math
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pneuid.config import PlantConfig
+from pneuid.errors import InputError
+
+__all__ = [
+    "DEFAULT_TOLERANCES",
+    "PARAMETERS",
+    "ParameterRange",
+    "PlantSet",
+    "RobustnessResult",
+    "load_tolerances",
+    "plant_set",
+    "robustness",
+]
+
+PARAMETERS: dict[str, str] = {
+    "valve_delay_s": "valve transport delay τ_d [s]",
+    "mass_kg": "moving mass M [kg]",
+    "supply_Pa": "supply pressure P_s [Pa abs]",
+    "temperature_K": "air temperature T [K]",
+    "mode_Hz": "structural-mode frequency f_m [Hz]",
+    "valve_gain": "valve gain k_v (× C_max; Ṗ = k_v Ṗ_cmd) [1]",
+}
+"""Parameters a tolerance file may name, with what they mean."""
+
+FIT_PARAMETERS: dict[str, str] = {
+    "fit_delay_s": "offset on the delay from the valve fit's standard error [s]",
+    "fit_lag_s": "offset on the valve lag from the valve fit's standard error [s]",
+}
+"""Parameters taken from a fitted valve model's standard errors."""
+
+DEFAULT_TOLERANCES: dict[str, dict[str, Any]] = {
+    "valve_delay_s": {"abs": 0.001},
+    "mass_kg": {"rel": 0.1},
+    "supply_Pa": {"rel": 0.05},
+    "temperature_K": {"abs": 10.0},
+    "mode_Hz": {"rel": 0.1},
+    "valve_gain": {"rel": 0.1},
+}
+"""The tolerances used without a file (the TOML layout of the module docstring)."""
+
+DEFAULT_SIGMAS = 2.0
+"""Default k of the ±k σ range on a fitted delay and lag."""
+
+MIN_LAG_S = 1e-5
+"""Smallest valve lag [s] a perturbed plant keeps (the plant needs a positive lag)."""
+
+
+@dataclass(frozen=True)
+class ParameterRange:
+    """The range of one uncertain parameter.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`PARAMETERS` or :data:`FIT_PARAMETERS`.
+    nominal, low, high : float
+        Nominal value and the range [low, high] in the parameter's unit.
+    source : str
+        Where the range came from (the tolerance file's key, or the valve fit).
+    """
+
+    name: str
+    nominal: float
+    low: float
+    high: float
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class PlantSet:
+    """The uncertain parameters and the plants to evaluate.
+
+    Parameters
+    ----------
+    ranges : tuple of ParameterRange
+    plants : tuple of (kind, label, values)
+        ``kind`` is ``"nominal"``, ``"corner"`` or ``"sample"``; ``values`` maps every parameter of
+        ``ranges`` to its value in that plant.
+    seed : int
+        Seed of the Monte Carlo draw.
+    """
+
+    ranges: tuple[ParameterRange, ...]
+    plants: tuple[tuple[str, str, dict[str, float]], ...]
+    seed: int = 0
+
+
+# ====================================================================== tolerances
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def _parse_range(source: str, name: str, table: Any) -> tuple[str, float, float]:
+    """(kind, lo, hi) of one parameter table: kind ``rel`` or ``abs``."""
+    if not isinstance(table, Mapping):
+        raise InputError(source, f"[{name}]", "must be a table with one key, rel or abs")
+    unknown = [k for k in table if k not in ("rel", "abs")]
+    if unknown:
+        raise InputError(source, f"[{name}].{unknown[0]}", "unknown key (allowed: rel, abs)")
+    kinds = [k for k in ("rel", "abs") if k in table]
+    if len(kinds) != 1:
+        raise InputError(source, f"[{name}]", "needs exactly one of rel (relative range) or abs (absolute range)")
+    kind = kinds[0]
+    v = table[kind]
+    where = f"[{name}].{kind}"
+    if _number(v):
+        if v < 0:
+            raise InputError(source, where, f"a symmetric range must not be negative, got {v!r}")
+        return kind, -float(v), float(v)
+    if isinstance(v, list) and len(v) == 2 and all(_number(x) for x in v):
+        lo, hi = float(v[0]), float(v[1])
+        if lo > hi:
+            raise InputError(source, where, f"range [{lo:g}, {hi:g}] is reversed (low above high)")
+        return kind, lo, hi
+    raise InputError(source, where, f"must be a number ≥ 0 or a pair [low, high] of numbers, got {v!r}")
+
+
+def _nominals(plant: PlantConfig) -> dict[str, float]:
+    return {"valve_delay_s": plant.timing.valve_delay_s, "mass_kg": plant.geometry.mass_kg,
+            "supply_Pa": plant.p_supply, "temperature_K": plant.conditions.temperature_K,
+            "mode_Hz": plant.structure.mode_Hz, "valve_gain": 1.0}
+
+
+def load_tolerances(path: str | Path | None, plant: PlantConfig,
+                    fit_stderr: Mapping[str, float] | None = None) -> tuple[ParameterRange, ...]:
+    """The parameter ranges of a tolerance file (module docstring), resolved on ``plant``.
+
+    Parameters
+    ----------
+    path : str, Path or None
+        Tolerance TOML; ``None`` takes :data:`DEFAULT_TOLERANCES`.
+    plant : PlantConfig
+        The nominal plant (the values relative and absolute ranges are taken about).
+    fit_stderr : mapping, optional
+        ``{"delay": σ_τ, "lag": σ_T}`` [s] of a fitted valve model; each finite, positive one gives
+        ``fit_delay_s`` / ``fit_lag_s`` = ±k σ.
+
+    Returns
+    -------
+    tuple of ParameterRange
+
+    Raises
+    ------
+    InputError
+        One line naming the file, the ``[table].key`` and the problem.
+    """
+    from pneuid.io import read_toml
+
+    source = str(path) if path is not None else "default tolerances"
+    raw = dict(read_toml(path)) if path is not None else {k: dict(v) for k, v in DEFAULT_TOLERANCES.items()}
+    fit = raw.pop("fit", {})
+    if not isinstance(fit, Mapping):
+        raise InputError(source, "[fit]", "must be a table (key: sigmas)")
+    for k in fit:
+        if k != "sigmas":
+            raise InputError(source, f"[fit].{k}", "unknown key (allowed: sigmas)")
+    sigmas = fit.get("sigmas", DEFAULT_SIGMAS)
+    if not _number(sigmas) or sigmas < 0:
+        raise InputError(source, "[fit].sigmas", f"must be a number ≥ 0, got {sigmas!r}")
+    nominal = _nominals(plant)
+    out: list[ParameterRange] = []
+    for name, table in raw.items():
+        if name not in PARAMETERS:
+            what = f"[{name}]" if isinstance(table, Mapping) else name
+            raise InputError(source, what, f"unknown parameter (allowed: {', '.join([*PARAMETERS, 'fit'])})")
+        kind, a, b = _parse_range(source, name, table)
+        nom = nominal[name]
+        lo, hi = (nom * (1 + a), nom * (1 + b)) if kind == "rel" else (nom + a, nom + b)
+        problem = _domain_problem(name, lo, plant)
+        if problem:
+            raise InputError(source, f"[{name}].{kind}", f"the low end {lo:g} {problem}")
+        problem = _domain_problem(name, hi, plant)
+        if problem:
+            raise InputError(source, f"[{name}].{kind}", f"the high end {hi:g} {problem}")
+        out.append(ParameterRange(name, nom, lo, hi, f"{source} [{name}].{kind}"))
+    for key, name in (("delay", "fit_delay_s"), ("lag", "fit_lag_s")):
+        s = (fit_stderr or {}).get(key)
+        if s is not None and math.isfinite(s) and s > 0 and sigmas > 0:
+            out.append(ParameterRange(name, 0.0, -sigmas * s, sigmas * s, f"valve fit: ±{sigmas:g} σ, σ = {s:.3g} s"))
+    return tuple(out)
+
+
+def _domain_problem(name: str, v: float, plant: PlantConfig) -> str | None:
+    """Why ``v`` is outside the physical domain of parameter ``name`` (None when it is inside)."""
+    if name == "valve_delay_s" and v < 0:
+        return "is a negative delay"
+    if name == "supply_Pa" and not v > plant.p_set:
+        return f"is not above the set pressure {plant.p_set:g} Pa"
+    if name in ("mass_kg", "temperature_K", "mode_Hz", "valve_gain") and not v > 0:
+        return "must be positive"
+    return None
+
+
+def plant_set(ranges: Sequence[ParameterRange], samples: int = 50, seed: int = 0) -> PlantSet:
+    """The nominal plant, the corners and ``samples`` seeded Monte Carlo plants over ``ranges``.
+
+    Parameters
+    ----------
+    ranges : sequence of ParameterRange
+    samples : int
+        Number N of Monte Carlo plants (≥ 0), each parameter uniform on [low, high].
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+    """
+    if samples < 0:
+        raise ValueError(f"samples must be ≥ 0, got {samples}")
+    nominal = {r.name: r.nominal for r in ranges}
+    plants: list[tuple[str, str, dict[str, float]]] = [("nominal", "nominal", dict(nominal))]
+    for r in ranges:
+        for end, v in (("low", r.low), ("high", r.high)):
+            plants.append(("corner", f"{r.name} {end}", {**nominal, r.name: v}))
+    if len(ranges) > 1:
+        plants.append(("corner", "all low", {r.name: r.low for r in ranges}))
+        plants.append(("corner", "all high", {r.name: r.high for r in ranges}))
+    rng = np.random.default_rng(seed)
+    lo = np.array([r.low for r in ranges])
+    hi = np.array([r.high for r in ranges])
+    draws = rng.uniform(size=(samples, len(ranges)))
+    for k in range(samples):
+        vals = lo + (hi - lo) * draws[k]
+        plants.append(("sample", f"sample {k}", {r.name: float(v) for r, v in zip(ranges, vals)}))
+    return PlantSet(tuple(ranges), tuple(plants), seed)
+
+
+# ====================================================================== one plant
+def perturbed_plant(plant: PlantConfig, values: Mapping[str, float]) -> PlantConfig:
+    """``plant`` with the parameters of ``values`` (a plant of the set) applied.
+
+    The delay parameters add: τ_d' = τ_d + (valve_delay_s − τ_d) + fit_delay_s; the lag offset adds
+    to every valve's lag (kept ≥ :data:`MIN_LAG_S`); ``valve_gain`` scales every valve's C_max.
+    """
+    t, c = plant.timing, plant.conditions
+    delay = values.get("valve_delay_s", t.valve_delay_s) + values.get("fit_delay_s", 0.0)
+    dlag = values.get("fit_lag_s", 0.0)
+    k = values.get("valve_gain", 1.0)
+    gauge = c.p_ambient_Pa if c.paper_pressures_are == "gauge" else 0.0
+    supply = values.get("supply_Pa", plant.p_supply)
+    valves = tuple(dataclasses.replace(v, lag_s=max(v.lag_s + dlag, MIN_LAG_S), c_max_m3_s_Pa=v.c_max_m3_s_Pa * k)
+                   for v in plant.valves)
+    out = plant.with_changes(
+        timing={"valve_delay_s": max(delay, 0.0)},
+        geometry={"mass_kg": values.get("mass_kg", plant.geometry.mass_kg)},
+        conditions={"paper_supply_Pa": supply - gauge,
+                    "temperature_K": values.get("temperature_K", c.temperature_K)},
+        structure={"mode_Hz": values.get("mode_Hz", plant.structure.mode_Hz)})
+    return dataclasses.replace(out, valves=valves)
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What every plant's evaluation needs (picklable, so it travels to worker processes)."""
+
+    spec: Any
+    controller_path: str | None
+    plant: PlantConfig
+    valve_timing: Any
+    seed: int
+
+
+class NominalController:
+    """A simulator controller that knows only the nominal plant, whatever plant it runs on.
+
+    The cascade's step reads the plant it is built for — A, M, P_set and R·T in (7)–(9), and the
+    plant's own valve law for ``valve_model = "plant"`` — so built for the perturbed plant it
+    would know that plant's mass, temperature and valve gain exactly. This wrapper builds the step
+    (once: it is the same for every plant, which also saves its construction per plant) and its
+    parameters θ for the nominal plant; the simulator's plant is then the only thing that changes.
+    """
+
+    def __init__(self, inner: Any, nominal: PlantConfig) -> None:
+        self.inner, self.nominal = inner, nominal
+        self.ext_names, self.ext_defaults, self.log_names = inner.ext_names, inner.ext_defaults, inner.log_names
+        self._step: Any = None
+        self._theta: Any = None
+
+    @property
+    def n_ext(self) -> int:
+        return len(self.ext_names)
+
+    def n_state(self, ts: float) -> int:
+        return self.inner.n_state(ts)
+
+    def step_function(self, plant: PlantConfig) -> Any:
+        if self._step is None:
+            self._step = self.inner.step_function(self.nominal)
+        return self._step
+
+    def parameters(self, plant: PlantConfig) -> np.ndarray:
+        if self._theta is None:
+            self._theta = self.inner.parameters(self.nominal)
+        return self._theta
+
+    def initial_state(self, plant: PlantConfig, y0: np.ndarray) -> np.ndarray:
+        return self.inner.initial_state(self.nominal, y0)
+
+    def complete_ext(self, frame: Any, plant: PlantConfig) -> Any:
+        return self.inner.complete_ext(frame, self.nominal)
+
+    def structure_key(self, plant: PlantConfig) -> str:
+        return self.inner.structure_key(self.nominal)
+
+
+_CONTROLLERS: dict[tuple[str | None, str], NominalController] = {}
+
+
+def _controller(ctx: _Context) -> NominalController:
+    # One controller per worker process, built for the nominal plant: what the real controller knows.
+    from pneuid.control.cascade import controller_for
+
+    key = (ctx.controller_path, repr(ctx.spec))
+    if key not in _CONTROLLERS:
+        _CONTROLLERS.clear()
+        _CONTROLLERS[key] = NominalController(controller_for(ctx.spec, ctx.plant, ctx.controller_path), ctx.plant)
+    return _CONTROLLERS[key]
+
+
+def _loop_entry(d: Mapping[str, Any]) -> dict[str, Any]:
+    return {"stable": bool(d.get("stable", False)), "phase_margin_deg": float(d.get("phase_margin_deg", math.nan)),
+            "gain_margin_db": float(d.get("gain_margin_db", math.nan)),
+            "spectral_radius": float(d.get("spectral_radius", math.nan))}
+
+
+def evaluate_plant(ctx: _Context, index: int, kind: str, label: str, values: Mapping[str, float]) -> dict[str, Any]:
+    """Margins, stability and scan errors of the controller on one plant of the set (one CSV row)."""
+    from pneuid.sim.scan import run_scan
+    from pneuid.tuning.tuner import verify_position, verify_pressure
+
+    spec = ctx.spec
+    p = perturbed_plant(ctx.plant, values)
+    timing = None
+    if ctx.valve_timing is not None:
+        from pneuid.tuning.model import ValveTiming
+
+        vt = ctx.valve_timing
+        shift = values.get("valve_delay_s", ctx.plant.timing.valve_delay_s) - ctx.plant.timing.valve_delay_s
+        shift += values.get("fit_delay_s", 0.0)
+        timing = ValveTiming(max(vt.delay_s + shift, 0.0), max(vt.lag_s + values.get("fit_lag_s", 0.0), 0.0),
+                             vt.measured)
+    model = _model(p, timing, values.get("valve_gain", 1.0))
+    row: dict[str, Any] = {"index": index, "kind": kind, "label": label, **{k: float(v) for k, v in values.items()}}
+    loops: dict[str, dict[str, Any]] = {}
+    try:
+        vp = verify_pressure(model, spec.pressure, spec.predictor)
+        loops["pressure1"], loops["pressure2"] = _loop_entry(vp["pressure1"]), _loop_entry(vp["pressure2"])
+        loops["position"] = _loop_entry(verify_position(model, spec.position, spec.pressure, spec.predictor))
+        row["analysis_error"] = ""
+    except Exception as exc:  # noqa: BLE001 - a plant whose analysis fails is recorded, not fatal
+        row["analysis_error"] = f"{type(exc).__name__}: {exc}"
+        for name in ("pressure1", "pressure2", "position"):
+            loops.setdefault(name, _loop_entry({}))
+    for name, d in loops.items():
+        for k, v in d.items():
+            row[f"{name}_{k}"] = v
+    row["stable"] = all(d["stable"] for d in loops.values())
+    # NaN (a margin that could not be found) counts as the worst value, not as a missing one.
+    row["min_phase_margin_deg"] = min(_nan_to(d["phase_margin_deg"], -math.inf) for d in loops.values())
+    # |GM| in dB: a conditionally stable loop's nearest critical gain may lie below (docs/design.md §8).
+    row["min_gain_margin_db"] = min(_nan_to(abs(d["gain_margin_db"]), -math.inf) for d in loops.values())
+    try:
+        scan = run_scan(_controller(ctx), p, seed=ctx.seed, compiled=False)
+        m = scan.metrics
+        row["scan_ok"] = True
+        row["max_position_error_m"] = float(m["max_position_error_m"])
+        row["max_pressure_error_Pa"] = float(max(m["max_pressure_error_Pa"] or [math.nan]))
+        row["rms_position_error_cv_m"] = float(m["rms_position_error_cv_m"] or math.nan)
+        row["scan_error"] = ""
+    except (FloatingPointError, RuntimeError) as exc:  # a diverging run is a result: this plant fails
+        row.update(scan_ok=False, max_position_error_m=math.inf, max_pressure_error_Pa=math.inf,
+                   rms_position_error_cv_m=math.inf, scan_error=str(exc))
+    return row
+
+
+def _model(plant: PlantConfig, timing: Any, gain: float) -> Any:
+    from pneuid.tuning.model import DesignModel
+
+    model = DesignModel.from_plant(plant, timing)
+    if gain != 1.0:
+        model = dataclasses.replace(model, pressure=tuple(dataclasses.replace(m, gain=gain) for m in model.pressure))
+    return model
+
+
+def _evaluate_task(args: tuple[Any, ...]) -> dict[str, Any]:
+    return evaluate_plant(*args)
+
+
+# ====================================================================== the study
+def default_jobs() -> int:
+    """Worker processes by default: ``PNEUID_JOBS`` if set, else the usable cores."""
+    env = os.environ.get("PNEUID_JOBS", "").strip()
+    try:
+        return max(1, int(env) if env else len(os.sched_getaffinity(0)))
+    except (ValueError, AttributeError):
+        return os.cpu_count() or 1
+
+
+def _stats(x: np.ndarray) -> dict[str, float | None]:
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"min": None, "p05": None, "median": None, "p95": None, "max": None, "n_finite": 0}
+    q = np.quantile(x, [0.0, 0.05, 0.5, 0.95, 1.0])
+    return {"min": float(q[0]), "p05": float(q[1]), "median": float(q[2]), "p95": float(q[3]), "max": float(q[4]),
+            "n_finite": int(x.size)}
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.generic):
+        return _clean(v.item())
+    return v
+
+
+@dataclass(frozen=True)
+class RobustnessResult:
+    """The controller on every plant of the set.
+
+    Attributes
+    ----------
+    controller : str
+        The controller's name and structure.
+    plants : PlantSet
+    rows : tuple of dict
+        One per plant, in the order of ``plants.plants`` (the columns of :meth:`to_frame`).
+    options : dict
+        The study's inputs (controller and plant files, tolerance file, samples, seed).
+    """
+
+    controller: str
+    plants: PlantSet
+    rows: tuple[dict[str, Any], ...]
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def stable_fraction(self) -> float:
+        """Fraction of the plants whose sampled cascade is stable (all three loops)."""
+        return float(np.mean([r["stable"] for r in self.rows])) if self.rows else math.nan
+
+    @property
+    def scan_ok_fraction(self) -> float:
+        """Fraction of the plants whose scan on the simulator stayed finite."""
+        return float(np.mean([r["scan_ok"] for r in self.rows])) if self.rows else math.nan
+
+    def worst(self) -> dict[str, dict[str, Any]]:
+        """The worst plant by scan error, by phase margin and by gain margin (an unstable plant ranks first)."""
+        def least(key: str) -> dict[str, Any]:
+            return max(self.rows, key=lambda r: (not r["stable"], -_nan_to(r[key], -math.inf), -r["index"]))
+
+        err = max(self.rows, key=lambda r: (_finite(r["max_position_error_m"], math.inf), -r["index"]))
+        return {"by_error": err, "by_phase_margin": least("min_phase_margin_deg"),
+                "by_gain_margin": least("min_gain_margin_db")}
+
+    def to_frame(self) -> Any:
+        """Every plant as one row of a pandas DataFrame (parameters, margins, stability, scan errors)."""
+        import pandas as pd
+
+        return pd.DataFrame(list(self.rows))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON summary: ranges, counts, the stable fraction, distributions and the worst plants."""
+        f = self.to_frame()
+        params = [r.name for r in self.plants.ranges]
+
+        def brief(r: dict[str, Any]) -> dict[str, Any]:
+            keys = ["index", "kind", "label", *params, "stable", "min_phase_margin_deg", "min_gain_margin_db",
+                    "max_position_error_m", "scan_ok"]
+            return {k: r[k] for k in keys}
+
+        dist = {k: _stats(f[k].to_numpy(dtype=float)) for k in
+                ("min_phase_margin_deg", "min_gain_margin_db", "max_position_error_m", "max_pressure_error_Pa",
+                 *[f"{loop}_{m}" for loop in ("pressure1", "pressure2", "position")
+                   for m in ("phase_margin_deg", "gain_margin_db")])}
+        return _clean({
+            "format": "pneuid.robustness", "version": 1, "controller": self.controller, "options": self.options,
+            "ranges": [dataclasses.asdict(r) for r in self.plants.ranges],
+            "plants": {"total": len(self.rows), "corners": int(sum(r["kind"] == "corner" for r in self.rows)),
+                       "samples": int(sum(r["kind"] == "sample" for r in self.rows)), "seed": self.plants.seed},
+            "stable_fraction": self.stable_fraction, "scan_ok_fraction": self.scan_ok_fraction,
+            "unstable": [r["label"] for r in self.rows if not r["stable"]],
+            "distributions": dist, "worst": {k: brief(v) for k, v in self.worst().items()},
+            "nominal": brief(self.rows[0]) if self.rows else None,
+        })
+
+    def report(self) -> str:
+        """The study in a few lines: the set, the stable fraction, distributions and the worst plants."""
+        d = self.to_dict()
+        lines = [f"robustness of {self.controller}: {d['plants']['total']} plants "
+                 f"({d['plants']['corners']} corners, {d['plants']['samples']} Monte Carlo, seed {self.plants.seed})"]
+        for r in self.plants.ranges:
+            lines.append(f"  {r.name:<14} {r.low:.6g} … {r.high:.6g}   (nominal {r.nominal:.6g}; {r.source})")
+        lines.append(f"stable (sampled cascade): {self.stable_fraction * 100:.1f} %"
+                     f"   scans finite: {self.scan_ok_fraction * 100:.1f} %")
+        failed = [r["label"] for r in self.rows if r["analysis_error"]]
+        if failed:  # counted as not stable: no proof of stability was found for them
+            lines.append(f"analysis failed (counted as not stable): {', '.join(failed[:5])}"
+                         + (" …" if len(failed) > 5 else "") + f" — {self.rows[0]['analysis_error'] or 'see the CSV'}")
+        dist = d["distributions"]
+
+        def rng(key: str, scale: float = 1.0) -> str:
+            s = dist[key]
+            if s["min"] is None:
+                return "–"
+            return f"min {s['min'] * scale:.3g}  median {s['median'] * scale:.3g}  max {s['max'] * scale:.3g}"
+
+        lines.append(f"min phase margin [deg]      {rng('min_phase_margin_deg')}")
+        lines.append(f"min |gain margin| [dB]      {rng('min_gain_margin_db')}")
+        lines.append(f"max position error [µm]     {rng('max_position_error_m', 1e6)}")
+        for what, r in d["worst"].items():
+            e = r["max_position_error_m"]
+            lines.append(f"worst {what.replace('_', ' '):<17} {r['label']:<22} "
+                         f"{'stable' if r['stable'] else 'UNSTABLE'}, PM {_fmt(r['min_phase_margin_deg'])} deg, "
+                         f"|GM| {_fmt(r['min_gain_margin_db'])} dB, error "
+                         f"{'diverged' if e is None else f'{e * 1e6:.1f} µm'}")
+        if d["unstable"]:
+            shown = ", ".join(d["unstable"][:8]) + (" …" if len(d["unstable"]) > 8 else "")
+            lines.append(f"unstable plants: {shown}")
+        return "\n".join(lines)
+
+    def save(self, out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
+        """Write ``robustness.json``, ``robustness_plants.csv`` and (``plots``) the figures; returns the paths."""
+        from pneuid.io import write_json, write_with
+
+        out = Path(out_dir)
+        paths = {"json": write_json(out / "robustness.json", self.to_dict()),
+                 "csv": write_with(out / "robustness_plants.csv",
+                                   lambda fh: self.to_frame().to_csv(fh, index=False, float_format="%.10g"))}
+        if plots:
+            paths.update(self.plot(out))
+        return paths
+
+    def plot(self, out_dir: str | Path) -> dict[str, Path]:
+        """Histograms of the margins and the error, and the error against each parameter (PNG files)."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from pneuid.io import write_with
+
+        out = Path(out_dir)
+        f = self.to_frame()
+        stable = f["stable"].to_numpy(dtype=bool)
+        err_um = f["max_position_error_m"].to_numpy(dtype=float) * 1e6
+        fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+        for ax, (key, label) in zip(axes, (("min_phase_margin_deg", "min phase margin [deg]"),
+                                           ("min_gain_margin_db", "min |gain margin| [dB]"),
+                                           ("max_position_error_m", "max position error [µm]"))):
+            x = f[key].to_numpy(dtype=float) * (1e6 if key.endswith("_m") else 1.0)
+            ok = np.isfinite(x)
+            ax.hist([x[ok & stable], x[ok & ~stable]], bins=20, stacked=True, label=["stable", "unstable"],
+                    color=["tab:blue", "tab:red"])
+            ax.set_xlabel(label)
+            ax.set_ylabel("plants")
+        axes[0].legend()
+        fig.suptitle(f"{self.controller}: {len(f)} plants, {self.stable_fraction * 100:.0f} % stable")
+        fig.tight_layout()
+        hist = write_with(out / "robustness_hist.png", lambda fh: fig.savefig(fh, format="png", dpi=110), binary=True)
+        plt.close(fig)
+        names = [r.name for r in self.plants.ranges]
+        n = max(len(names), 1)
+        cols = min(n, 3)
+        fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(4 * cols, 3.2 * ((n + cols - 1) // cols)),
+                                 squeeze=False)
+        shown = np.where(np.isfinite(err_um), err_um, np.nan)
+        for ax, name in zip(axes.flat, names):
+            x = f[name].to_numpy(dtype=float)
+            ax.scatter(x[stable], shown[stable], s=12, color="tab:blue", label="stable")
+            ax.scatter(x[~stable], shown[~stable], s=16, color="tab:red", marker="x", label="unstable")
+            ax.set_xlabel(name)
+            ax.set_ylabel("max position error [µm]")
+        for ax in list(axes.flat)[len(names):]:
+            ax.axis("off")
+        axes.flat[0].legend()
+        fig.tight_layout()
+        scatter = write_with(out / "robustness_vs_parameters.png", lambda fh: fig.savefig(fh, format="png", dpi=110),
+                             binary=True)
+        plt.close(fig)
+        return {"hist": hist, "scatter": scatter}
+
+
+def _finite(v: float, default: float) -> float:
+    return v if math.isfinite(v) else default
+
+
+def _nan_to(v: float, default: float) -> float:
+    return default if math.isnan(v) else v
+
+
+def _fmt(v: float | None) -> str:
+    return "–" if v is None else f"{v:.3g}"
+
+
+def fit_stderr(valve_model: Any) -> dict[str, float]:
+    """The standard errors σ_τ, σ_T [s] of a fitted valve model's delay and lag (those it stores)."""
+    params = (getattr(valve_model, "fit", None) or {}).get("parameters", {}) or {}
+    out = {}
+    for key in ("delay", "lag"):
+        e = (params.get(key) or {}).get("stderr")
+        if isinstance(e, (int, float)) and math.isfinite(e):
+            out[key] = float(e)
+    return out
+
+
+def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: str | Path | None = None,
+               tolerances: str | Path | None = None, samples: int = 50, seed: int = 0, jobs: int | None = None,
+               executor: concurrent.futures.Executor | None = None,
+               progress: Callable[[int, int], None] | None = None) -> RobustnessResult:
+    """Evaluate the controller ``spec`` on the nominal plant, the corners and N Monte Carlo plants.
+
+    Parameters
+    ----------
+    spec : CascadeSpec
+        The controller (:func:`pneuid.control.cascade.load_controller`).
+    plant : PlantConfig, optional
+        The nominal plant (default: the built-in plant of docs/design.md §4.6).
+    controller_path : str or Path, optional
+        The controller file; a relative ``valve_model`` path is taken from its folder.
+    tolerances : str or Path, optional
+        Tolerance TOML (module docstring); default :data:`DEFAULT_TOLERANCES`. A fitted valve
+        model adds its delay and lag standard errors.
+    samples : int
+        Number N of Monte Carlo plants.
+    seed : int
+        Seed of the draw and of the scans' sensor noise (the same noise on every plant).
+    jobs : int, optional
+        Worker processes (default :func:`default_jobs`; 1 runs in this process).
+    executor : concurrent.futures.Executor, optional
+        Runs the plants instead of a local process pool (e.g. a Dask client's ``get_executor()``);
+        its workers must see the controller's valve model file.
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    RobustnessResult
+
+    Raises
+    ------
+    InputError
+        A bad tolerance file, or a controller that does not fit the plant (sample time, valve model).
+    """
+    from pneuid.control.cascade import controller_for
+    from pneuid.tuning.model import as_valve_timing
+
+    cfg = plant or PlantConfig()
+    ctrl = controller_for(spec, cfg, controller_path)  # checks the sample time and the valve model first
+    valve = ctrl.valve_inverse if hasattr(ctrl.valve_inverse, "transport_delay_s") else None  # a fitted model
+    timing = as_valve_timing(valve) if valve is not None else None
+    ranges = load_tolerances(tolerances, cfg, fit_stderr(valve) if valve is not None else None)
+    pset = plant_set(ranges, samples, seed)
+    ctx = _Context(spec, None if controller_path is None else str(controller_path), cfg, timing, seed)
+    tasks = [(ctx, i, kind, label, values) for i, (kind, label, values) in enumerate(pset.plants)]
+    rows: list[dict[str, Any] | None] = [None] * len(tasks)
+    n_jobs = jobs if jobs is not None else default_jobs()
+    own = None
+    if executor is None and n_jobs > 1 and len(tasks) > 1:
+        import multiprocessing
+
+        # fork: the workers inherit the imported modules (CasADi, the controller) instead of re-importing.
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
+        own = executor = concurrent.futures.ProcessPoolExecutor(
+            min(n_jobs, len(tasks)), mp_context=multiprocessing.get_context(method))
+    done = 0
+    try:
+        if executor is None:
+            for i, t in enumerate(tasks):
+                rows[i] = _evaluate_task(t)
+                done += 1
+                if progress:
+                    progress(done, len(tasks))
+        else:
+            futures = {executor.submit(_evaluate_task, t): t[1] for t in tasks}
+            for fut in concurrent.futures.as_completed(futures):
+                rows[futures[fut]] = fut.result()
+                done += 1
+                if progress:
+                    progress(done, len(tasks))
+    finally:
+        if own is not None:
+            own.shutdown(cancel_futures=True)
+    options = {"controller": ctx.controller_path, "tolerances": None if tolerances is None else str(tolerances),
+               "samples": samples, "seed": seed, "valve_model": spec.valve_model}
+    return RobustnessResult(f"{spec.name} ({spec.structure})", pset, tuple(r for r in rows if r is not None), options)

@@ -1,0 +1,111 @@
+"""pneuid robustness: the plant set, a fragile and a robust controller, determinism, the CLI and its errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from pneuid.cli import main
+from pneuid.config import PlantConfig
+from pneuid.errors import InputError
+from pneuid.robustness import load_tolerances, perturbed_plant, plant_set, robustness
+
+
+def _tol(tmp_path: Path, text: str, name: str = "tol.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_plant_set_has_nominal_corners_and_seeded_samples(tmp_path: Path) -> None:
+    tol = _tol(tmp_path, "[mass_kg]\nrel = 0.1\n[valve_delay_s]\nabs = [0.0, 0.002]\n")
+    ranges = load_tolerances(tol, PlantConfig())
+    assert [(r.name, r.low, r.high) for r in ranges] == [("mass_kg", pytest.approx(9.0), pytest.approx(11.0)),
+                                                          ("valve_delay_s", 0.008, pytest.approx(0.010))]
+    a, b, c = plant_set(ranges, 5, seed=3), plant_set(ranges, 5, seed=3), plant_set(ranges, 5, seed=4)
+    assert a == b and a != c
+    labels = [p[1] for p in a.plants]
+    assert labels[:7] == ["nominal", "mass_kg low", "mass_kg high", "valve_delay_s low", "valve_delay_s high",
+                          "all low", "all high"]
+    assert len(labels) == 7 + 5
+    for _, _, v in a.plants[7:]:
+        assert 9.0 <= v["mass_kg"] <= 11.0 and 0.008 <= v["valve_delay_s"] <= 0.010
+    p = perturbed_plant(PlantConfig(), {"valve_gain": 1.2, "supply_Pa": 550e3, "valve_delay_s": 0.009})
+    assert p.valves[0].c_max_m3_s_Pa == pytest.approx(1.2 * PlantConfig().valves[0].c_max_m3_s_Pa)
+    assert p.p_supply == pytest.approx(550e3) and p.timing.valve_delay_s == pytest.approx(0.009)
+
+
+def test_a_fitted_valve_models_standard_errors_join_the_set(tmp_path: Path) -> None:
+    ranges = load_tolerances(_tol(tmp_path, "[fit]\nsigmas = 3\n[mass_kg]\nrel = 0.1\n"), PlantConfig(),
+                             {"delay": 2e-5, "lag": 3e-5})
+    by = {r.name: r for r in ranges}
+    assert by["fit_delay_s"].high == pytest.approx(6e-5) and by["fit_lag_s"].low == pytest.approx(-9e-5)
+
+
+@pytest.mark.parametrize("text, where", [
+    ("[mass_kg]\nrel = -0.1\n", "[mass_kg].rel"),
+    ("[mass_kg]\nabs = [2.0, 1.0]\n", "[mass_kg].abs"),
+    ("[mass]\nrel = 0.1\n", "[mass]"),
+    ("[mass_kg]\nrel = 0.1\nabs = 1.0\n", "[mass_kg]"),
+    ("[mass_kg]\nrelative = 0.1\n", "[mass_kg].relative"),
+    ("[mass_kg]\nrel = 1.5\n", "[mass_kg].rel"),
+    ("[fit]\nsigmas = -1\n", "[fit].sigmas"),
+])
+def test_bad_tolerance_files_are_one_input_error(tmp_path: Path, text: str, where: str) -> None:
+    tol = _tol(tmp_path, text)
+    with pytest.raises(InputError) as exc:
+        load_tolerances(tol, PlantConfig())
+    assert str(tol) in str(exc.value) and where in str(exc.value)
+
+
+def test_a_fragile_controller_is_shown_failing(tuned_presets: dict, tmp_path: Path) -> None:
+    # case3 is tuned to PM 35°, GM 6 dB on the 8 ms delay; 3 ms more delay takes its pressure loops past that.
+    spec = tuned_presets["case3"].spec
+    r = robustness(spec, PlantConfig(), tolerances=_tol(tmp_path, "[valve_delay_s]\nabs = [0.0, 0.003]\n"),
+                   samples=2, seed=0, jobs=1)
+    assert r.stable_fraction < 1.0
+    assert r.rows[0]["label"] == "nominal" and r.rows[0]["stable"]
+    high = next(row for row in r.rows if row["label"] == "valve_delay_s high")
+    assert not high["stable"]
+    worst = r.worst()
+    assert not worst["by_gain_margin"]["stable"] and not worst["by_phase_margin"]["stable"]
+    text = r.report()
+    assert "UNSTABLE" in text and "valve_delay_s high" in text
+
+
+def test_a_robust_controller_on_a_small_set_is_all_stable_and_deterministic(tuned_presets: dict,
+                                                                           tmp_path: Path) -> None:
+    spec = tuned_presets["case3"].spec
+    tol = _tol(tmp_path, "[mass_kg]\nrel = 0.05\n[valve_gain]\nrel = 0.03\n")
+    a = robustness(spec, PlantConfig(), tolerances=tol, samples=2, seed=5, jobs=1)
+    assert a.stable_fraction == 1.0 and a.scan_ok_fraction == 1.0
+    assert len(a.rows) == 1 + 4 + 2 + 2
+    b = robustness(spec, PlantConfig(), tolerances=tol, samples=2, seed=5, jobs=2)  # worker processes
+    pd.testing.assert_frame_equal(a.to_frame(), b.to_frame())
+    assert a.to_dict() == b.to_dict()
+
+
+def test_cli_writes_the_files_and_refuses_a_bad_tolerance_file(tuned_presets: dict, tmp_path: Path) -> None:
+    ctl = tmp_path / "case3.toml"
+    tuned_presets["case3"].save(ctl)
+    tol = _tol(tmp_path, "[mode_Hz]\nrel = 0.05\n")
+    out = tmp_path / "rob"
+    r = CliRunner().invoke(main, ["robustness", "--controller", str(ctl), "--tolerances", str(tol),
+                                  "--samples", "1", "--jobs", "1", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "stable (sampled cascade): 100.0 %" in r.output
+    for name in ("robustness.json", "robustness_plants.csv", "robustness_hist.png", "robustness_vs_parameters.png"):
+        assert (out / name).stat().st_size > 0
+    d = json.loads((out / "robustness.json").read_text())
+    assert d["stable_fraction"] == 1.0 and d["plants"]["total"] == 4
+    assert len(pd.read_csv(out / "robustness_plants.csv")) == 4
+    bad = _tol(tmp_path, "[mode_Hz]\nrel = -0.05\n", "bad.toml")
+    r = CliRunner().invoke(main, ["robustness", "--controller", str(ctl), "--tolerances", str(bad),
+                                  "--out", str(tmp_path / "rob2")])
+    assert r.exit_code == 1
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and "bad.toml" in lines[0] and "[mode_Hz].rel" in lines[0] and "negative" in lines[0]
