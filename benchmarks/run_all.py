@@ -20,6 +20,7 @@ sys.path.insert(0, str(HERE))
 import bench_analysis  # noqa: E402
 import bench_fit  # noqa: E402
 import bench_learn  # noqa: E402
+import bench_load  # noqa: E402
 import bench_robustness  # noqa: E402
 import bench_sim  # noqa: E402
 import bench_tune  # noqa: E402
@@ -40,6 +41,19 @@ def _table(rows: list[dict]) -> list[str]:
     return out
 
 
+class _LoadRows:
+    """bench_load's measurement as table rows (it returns one dict for both readers)."""
+
+    @staticmethod
+    def run(quick: bool) -> list[dict]:
+        r = bench_load.run(rows=200_000 if quick else 2_000_000, repeat=1 if quick else 3)
+        rows = [{"reader": k, "rows": r["rows"], "file_MB": r["file_MB"], "seconds": r[k]["seconds_best"],
+                 "peak_rss_MB": r[k]["peak_rss_MB"]} for k in ("read_csv", "load_run")]
+        rows[1]["time_ratio"] = r["time_ratio"]
+        rows[1]["within_limits"] = r["ok"]
+        return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller problems (a smoke run)")
@@ -50,7 +64,11 @@ def main() -> None:
         ("simulator", bench_sim, "closed-loop scan at 1 kHz control, 10 kHz RK4: compiled mapaccum vs CasADi VM vs plain Python, and real time"),
         ("valve fit", bench_fit, "fit-valve (CasADi/IPOPT, exact Jacobian, Gauss-Newton) vs scipy least_squares (finite differences) and the linear least-squares floor, against the number of samples"),
         ("analysis", bench_analysis, "exact-delay margins (pneuid) vs python-control on the same discrete loop"),
-        ("tuner", bench_tune, "wall time of pneuid tune per preset"),
+        ("tuner", bench_tune, "wall time of `pneuid tune` per preset and of `pneuid demo`, each a fresh process on the "
+                              "valve it fits from bench_01: this tree against the continuous-model tuner (commit "
+                              f"{bench_tune.BASELINE}) checked out beside it, one after the other in this run"),
+        ("large log", _LoadRows, "load_run against a plain pandas.read_csv of the same 2 000 000-row log (fresh "
+                                 "processes; wall time and peak resident set); limits 3x the time and 500 MB"),
         ("learning", bench_learn, "wall time of one pneuid learn iteration (trial scan + ILC update) against one plain scan of the same controller"),
         ("robustness", bench_robustness, "pneuid robustness: wall time for 200 sampled plants (quick: 20), "
                                          "1 worker against the default number; target 200 plants ≤ 60 s on 2 cores"),
