@@ -170,6 +170,10 @@ def simulate_command(controller_path: str | None, plant_path: str | None, out_di
     if spec is not None:
         from pneuid.control.cascade import controller_for
 
+        from pneuid.tuning.check import unstable_loops
+
+        for msg in unstable_loops(spec, plant, controller_path):  # a hand-edited file: say so before it runs
+            click.echo(f"warning: {controller_path}: {msg}", err=True)
         controller = controller_for(spec, plant, controller_path)
         label = f"{spec.name} ({spec.structure})"
     else:

@@ -36,6 +36,10 @@ def export_command(controller_path: str, out_dir: str, plant_path: str | None) -
         check_outputs([controller_path, plant_path, valve_model_file(spec.valve_model, controller_path)],
                       [Path(out_dir) / n for n in ("controller.json", f"{C_NAME}.c", f"{C_NAME}.h", "README.md")])
         plant = load_plant(plant_path)
+        from pneuid.tuning.check import unstable_loops
+
+        for msg in unstable_loops(spec, plant, controller_path):  # a hand-edited file: say so before it ships
+            click.echo(f"warning: {controller_path}: {msg}", err=True)
         res = export_controller(spec, plant, out_dir, source=controller_path)
     except PneuidError as err:
         raise click.ClickException(str(err)) from None
