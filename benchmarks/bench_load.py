@@ -4,7 +4,7 @@ The log is a blocked-piston valve-bench run of ``--rows`` samples (default 2 000
 the commands and pressures of the bundled ``bench_01`` repeated, the time column a uniform 5 kHz
 grid printed to µs, with a sidecar. Each measurement runs in a fresh Python process (so that one
 does not inherit the other's heap) and reports its wall time and the process's peak resident set
-(``ru_maxrss``, which counts pyarrow's and numpy's buffers, not only Python objects) together with
+(``VmHWM``, which counts pyarrow's and numpy's buffers, not only Python objects) together with
 the resident set after the imports, before the file is touched. ``pandas.read_csv`` is timed with
 its default C engine and no options: the reference the loader is held to (at most 3× its time,
 at most 500 MB peak).
@@ -27,20 +27,30 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
 _CHILD = r"""
-import json, resource, sys, time
+import json, sys, time
 kind, path = sys.argv[1], sys.argv[2]
+
+
+def hwm_kib():
+    # VmHWM is this process's own peak (a new address space at exec); ru_maxrss is not: Linux carries
+    # it over from the parent, so a large parent (benchmarks/run_all.py) would set every child's figure
+    with open("/proc/self/status") as fh:
+        return next(int(ln.split()[1]) for ln in fh if ln.startswith("VmHWM:"))
+
+
+
 import numpy, pandas
 if kind == "load_run":
     import pyarrow, pyarrow.csv  # imported by load_run anyway: counted in the baseline of both
     from pneuid.data import load_run
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+base = hwm_kib()
 t0 = time.perf_counter()
 if kind == "read_csv":
     frame = pandas.read_csv(path)
 else:
     frame = load_run(path).data
 dt = time.perf_counter() - t0
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+peak = hwm_kib()
 print(json.dumps({"seconds": dt, "peak_rss_MB": peak / 1024, "baseline_rss_MB": base / 1024,
                   "rows": int(len(frame)), "columns": list(frame.columns)}))
 """
