@@ -19,14 +19,7 @@ from pneuid.cli import main
 from pneuid.errors import InputError
 from pneuid.io import check_outputs, check_writable
 
-DATA = Path(__file__).resolve().parents[1] / "datasets"
-
-
-def _invoke(args: list[str]) -> tuple[int, list[str]]:
-    r = CliRunner().invoke(main, args)
-    lines = [ln for ln in r.output.splitlines() if ln.strip()]
-    assert "Traceback" not in r.output, r.output
-    return r.exit_code, lines
+from test_hardening import DATA, _invoke  # one CLI runner for the hardening tests
 
 
 @pytest.fixture
