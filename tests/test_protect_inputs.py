@@ -13,9 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from click.testing import CliRunner
 
-from pneuid.cli import main
 from pneuid.errors import InputError
 from pneuid.io import check_outputs, check_writable
 
