@@ -240,3 +240,15 @@ def test_cascade_stability_verdict_where_analysis_aliases() -> None:
             s = s - q(np.array([s]))[0] / d
         assert s.real < 0.0
     assert tuner.verify_position(dm, xg, g, p)["stable"]
+
+
+def test_result_does_not_depend_on_the_number_of_workers(model: DesignModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Starts on one process or on forked workers: the same controller and the same report counts."""
+    spec = replace(preset("case1"), n_starts=3)
+    out = []
+    for jobs in ("1", "2"):
+        monkeypatch.setenv("PNEUID_JOBS", jobs)
+        tuner.clear_cache()
+        out.append(tuner.tune(model, spec=spec))
+    assert out[0].spec == out[1].spec
+    assert out[0].pressure.history == out[1].pressure.history and out[0].position.history == out[1].position.history

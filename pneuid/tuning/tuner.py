@@ -141,6 +141,8 @@ N_EXCHANGE = 3
 """Parametric frequencies per loop where the verification's worst points are added (exchange method)."""
 MAX_EXCHANGE = 2
 """Re-solves per start with new exchange points."""
+EXCHANGE_BATCH = 2
+"""Open first-round optima re-solved together in the exchange phase (in parallel where there are cores)."""
 PROMISING_VIOLATION = 5.0
 """A first-round result with a larger normalised shortfall (see ``_violation``) is not worth exchange rounds."""
 SAME_OPTIMUM_REL = 0.003
@@ -1151,8 +1153,8 @@ def _multistart(nlp: Any, starts: Sequence[Any], evaluate: Any, key: str,
     """Solve and verify from every start: the candidates that came back and one history entry per start.
 
     Every start is solved once.  The exchange rounds (re-solves with the verification's offending
-    frequencies added) then go on for the open first-round optima, best score first, a batch of one
-    per worker at a time, and stop once a verified design scores at least as well as every optimum
+    frequencies added) then go on for the open first-round optima, best score first,
+    :data:`EXCHANGE_BATCH` at a time, and stop once a verified design scores at least as well as every optimum
     still open: an exchange round only adds constraints, so it cannot raise a start's score above
     its first round's.
     """
@@ -1166,11 +1168,11 @@ def _multistart(nlp: Any, starts: Sequence[Any], evaluate: Any, key: str,
 
     tracks = _map_starts(first, len(starts), progress)
     pending = _open_by_score(tracks)
-    jobs = _jobs(len(pending))
     while pending:
         bar = _verified_best(tracks)
         pending = [k for k in pending if tracks[k].best.score > bar]  # type: ignore[union-attr]
-        batch, pending = pending[:jobs], pending[jobs:]
+        # a fixed batch, not one per worker: which starts get exchange rounds must not depend on the machine
+        batch, pending = pending[:EXCHANGE_BATCH], pending[EXCHANGE_BATCH:]
         if not batch:
             break
         for k, t in zip(batch, _map_starts(lambda j: _run_start(nlp, None, evaluate, MAX_EXCHANGE, tracks[batch[j]]),
