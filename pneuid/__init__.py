@@ -27,6 +27,16 @@ _LAZY = {
     "run_scan": "pneuid.sim.scan",
     "measure_frequency_response": "pneuid.sim.freqresp",
     "scan_trajectory": "pneuid.trajectory",
+    "learn": "pneuid.learn",
+    "robustness": "pneuid.robustness",
+    # result types
+    "ValveFit": "pneuid.identify.fit",
+    "TuneResult": "pneuid.tuning.tuner",
+    "StageResult": "pneuid.tuning.tuner",
+    "ScanResult": "pneuid.sim.scan",
+    "MeasuredFRF": "pneuid.sim.freqresp",
+    "LearnResult": "pneuid.learn",
+    "RobustnessResult": "pneuid.robustness",
 }
 
 __all__ = ["__version__", *_LAZY]
