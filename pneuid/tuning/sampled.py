@@ -44,7 +44,6 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 from pneuid.control.blocks import DiscreteSS
 from pneuid.control.cascade import LoopGains, PredictorSpec

@@ -1229,7 +1229,8 @@ def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
             # verified like the others on the sampled loop
             status, n_feasible = "ok", 1
     gains, preds = best.decoded
-    best.reached.update(verify_pressure(model, gains, preds, cross_check=True))
+    for i in (0, 1):  # the kept design is verified already: only the continuous cross-check is added
+        best.reached[f"pressure{i + 1}"]["continuous"] = _continuous_pressure(model, i, gains[i], preds[i])
     best.reached["at_bounds"] = best.at_bounds
     best.reached["active_constraints"] = best.active
     best.reached["exchange_rounds"] = best.rounds
