@@ -22,8 +22,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 LAUNCHER = r"""
-import os, sys
+import os, signal, sys
 from pathlib import Path
+# Ctrl-C as a terminal delivers it: a test runner started in the background (``cmd &`` in a
+# non-interactive shell) passes SIGINT on as ignored, and pneuid rightly keeps ignoring it then
+signal.signal(signal.SIGINT, signal.default_int_handler)
 marks = Path(os.environ["PNEUID_TEST_MARKS"])
 def mark():
     (marks / str(os.getpid())).touch()
