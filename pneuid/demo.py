@@ -161,3 +161,23 @@ def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: 
     }
     write_json(out / "manifest.json", manifest)
     return manifest
+
+
+def summary_table(out_dir: str | Path) -> str:
+    """The demo's summary: per case the simulated pressure and position bandwidths [Hz] and the
+    largest position error of the scan [µm] beside the paper's, read from the tables in ``out_dir``."""
+    import pandas as pd
+
+    out = Path(out_dir)
+    t3 = pd.read_csv(out / "table3_scan.csv", index_col="case")
+    t1 = pd.read_csv(out / "table1_pressure.csv", index_col="case")
+    t2 = pd.read_csv(out / "table2_position.csv", index_col="case")
+    lines = ["case     pressure BW [Hz]  position BW [Hz]  max position error [µm]   (paper)"]
+    for c in t3.index:
+        paper = t3.loc[c, "paper_position_um"]
+        if c not in t1.index:  # a scan-only row (beyond's gains with another feedforward)
+            lines.append(f"{c:<43} {t3.loc[c, 'sim_position_um']:24.1f}")
+            continue
+        lines.append(f"{c:<8} {t1.loc[c, 'sim_bandwidth_hz']:16.1f} {t2.loc[c, 'sim_bandwidth_hz']:17.1f} "
+                     f"{t3.loc[c, 'sim_position_um']:24.1f}   ({'–' if pd.isna(paper) else f'{paper:.1f}'})")
+    return "\n".join(lines)

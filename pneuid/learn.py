@@ -46,6 +46,8 @@ __all__ = [
     "design_model",
     "ilc_update",
     "learn",
+    "learn_from_log",
+    "read_log",
     "update_from_log",
 ]
 
@@ -460,3 +462,63 @@ def _plot(result: LearnResult, path: Path) -> None:
     with atomic_open(path, "wb", encoding=None) as fh:
         fig.savefig(fh, format="png", dpi=100)
     plt.close(fig)
+
+
+def read_log(path: str | Path, ts_s: float) -> pd.DataFrame:
+    """A logged scan (CSV with ``time_s``, the reference ``x_ref_m`` and ``x_m``) sampled at the controller's T_s.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    ts_s : float
+        The controller's sample time T_s [s]; ``time_s`` must step uniformly by it.
+
+    Raises
+    ------
+    InputError
+        The file cannot be read, a column is missing, or the time steps are not T_s.
+    """
+    try:
+        frame = pd.read_csv(path)
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise InputError(path, None, f"cannot be read as CSV ({exc})") from None
+    for col in ("time_s", "x_ref_m", "x_m"):
+        if col not in frame.columns:
+            raise InputError(path, col, "missing column (a logged scan needs time_s, the reference x_ref_m and x_m)")
+    t = pd.to_numeric(frame["time_s"], errors="coerce").to_numpy(dtype=float)
+    if len(t) < 2 or not np.all(np.isfinite(t)):
+        raise InputError(path, "time_s", "needs at least two finite samples")
+    if np.max(np.abs(np.diff(t) - ts_s)) > 1e-6 * ts_s + 1e-9:
+        raise InputError(path, "time_s", f"must step uniformly by the controller's ts_s = {ts_s} s")
+    return frame
+
+
+def learn_from_log(spec: CascadeSpec, log_path: str | Path, model: DesignModel,
+                   opts: LearnOptions | None = None) -> LearnResult:
+    """One learning update from a logged run of ``spec`` instead of trials on the simulator.
+
+    Parameters
+    ----------
+    spec : CascadeSpec
+        The controller that ran the log; its ``[learned]`` table (else zero) is the table it ran with.
+    log_path : str or Path
+        The logged scan (:func:`read_log`).
+    model : DesignModel
+        The design model of ``spec`` (:func:`design_model`).
+    opts : LearnOptions, optional
+
+    Returns
+    -------
+    LearnResult
+        Status ``"updated from log"``, the new table, the logged error as trial 0.
+    """
+    opts = opts or LearnOptions()
+    frame = read_log(log_path, spec.ts_s)
+    conv = convergence(model, opts)
+    f0 = np.zeros(len(frame)) if spec.learned is None else spec.learned.array(len(frame))
+    table = update_from_log(frame, f0, model, opts, str(log_path))
+    e, e_max, e_rms = _errors(frame["x_ref_m"].to_numpy(dtype=float), frame["x_m"].to_numpy(dtype=float))
+    rec = {"iteration": 0, "max_position_error_m": e_max, "rms_position_error_m": e_rms, "converged": False}
+    return LearnResult([rec], table, "updated from log", conv, e, e, frame["time_s"].to_numpy(dtype=float),
+                       opts, {"from_log": str(log_path)})

@@ -135,7 +135,7 @@ def test_demo_summary_prints_the_scan_only_rows(tmp_path: Path) -> None:
     """Table III has rows (beyond with other feedforwards) that Tables I and II do not."""
     import pandas as pd
 
-    from pneuid.cli import _summary
+    from pneuid.demo import summary_table as _summary
 
     cases = ["case1", "beyond"]
     pd.DataFrame({"case": cases, "sim_bandwidth_hz": [12.0, 30.0]}).to_csv(tmp_path / "table1_pressure.csv", index=False)
@@ -182,3 +182,138 @@ def test_simulate_out_refuses_to_overwrite_an_input_named_run_toml(tmp_path: Pat
     r = CliRunner().invoke(main, ["simulate", "--plant", str(out / "run.toml"), "--out", str(out)])
     assert r.exit_code == 1
     assert "same file as the input" in r.output and len(r.output.strip().splitlines()) == 1
+
+
+# ------------------------------------------------------------------ the package
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_pneuid_help_imports_no_command_module_and_no_heavy_library() -> None:
+    # `pneuid --help` lists every command from LAZY_COMMANDS alone: no command module, none of the
+    # libraries they pull in, and little CPU (measured as the child's user + system time, not wall time).
+    import resource
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom pneuid.cli import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "print('MODULES', *sorted(m for m in sys.modules if m.startswith('pneuid')))\n"
+            "print('HEAVY', *[m for m in ('numpy', 'casadi', 'control', 'scipy', 'pandas', 'matplotlib', 'tqdm') "
+            "if m in sys.modules])")
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    assert r.returncode == 0, r.stderr
+    lines = {ln.split(" ", 1)[0]: ln.split()[1:] for ln in r.stdout.splitlines() if ln.startswith(("MODULES", "HEAVY"))}
+    assert lines["MODULES"] == ["pneuid", "pneuid.cli", "pneuid.cli.common", "pneuid.errors"]
+    assert lines["HEAVY"] == []
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    assert cpu_s <= 0.5, f"pneuid --help took {cpu_s:.2f} s of CPU"
+
+
+def test_every_command_is_in_the_lazy_table_and_its_module_is_in_the_cli_package() -> None:
+    import click
+
+    from pneuid.cli import LAZY_COMMANDS
+
+    ctx = click.Context(main)
+    for name, (module, attr, _) in LAZY_COMMANDS.items():
+        assert module.startswith("pneuid.cli."), name
+        assert (ROOT / "pneuid" / "cli" / f"{module.rsplit('.', 1)[1]}.py").is_file(), name
+        assert isinstance(main.get_command(ctx, name), click.Command), name
+    assert set(main.list_commands(ctx)) == set(LAZY_COMMANDS)
+
+
+def test_no_library_module_imports_the_cli() -> None:
+    from test_layers import _graph
+
+    graph = _graph()
+    assert "pneuid.cli" in graph and "pneuid.cli.tune" in graph
+    importers = sorted(m for m, deps in graph.items()
+                       if not (m == "pneuid.cli" or m.startswith("pneuid.cli."))
+                       and any(d == "pneuid.cli" or d.startswith("pneuid.cli.") for d in deps))
+    assert importers == []
+    old_homes = {"pneuid.export_cli", "pneuid.learn_cli", "pneuid.robustness_cli", "pneuid.identify.cli",
+                 "pneuid.tuning.cli", "pneuid.sim.freqresp_cli"}
+    assert old_homes & set(graph) == set()
+
+
+def _all_commands() -> list:
+    import click
+
+    from pneuid.cli import LAZY_COMMANDS
+
+    out = []
+    ctx = click.Context(main)
+    for name in LAZY_COMMANDS:
+        cmd = main.get_command(ctx, name)
+        out += list(cmd.commands.values()) if isinstance(cmd, click.Group) else [cmd]
+    return out
+
+
+def test_the_shared_options_mean_the_same_in_every_command() -> None:
+    import click
+
+    seen: dict[str, int] = {}
+    for cmd in _all_commands():
+        for p in cmd.params:
+            if p.name == "plant_path":
+                assert p.opts == ["--plant"] and p.default is None and not p.required, cmd.name
+                assert isinstance(p.type, click.Path) and not p.type.dir_okay, cmd.name
+            elif p.name == "controller_path" and isinstance(p, click.Option):
+                assert p.opts == ["--controller"] and isinstance(p.type, click.Path) and not p.type.dir_okay, cmd.name
+            elif p.name == "out_dir":
+                assert p.opts == ["--out"] and isinstance(p.type, click.Path) and not p.type.file_okay, cmd.name
+            elif p.name == "no_compile":
+                assert p.opts == ["--no-compile"] and p.is_flag, cmd.name
+            else:
+                continue
+            seen[p.name] = seen.get(p.name, 0) + 1
+    # --plant: simulate, tune, freqresp, export, learn, robustness; --controller: simulate, freqresp, learn,
+    # robustness; --out FOLDER: those but tune, and demo, datasets generate; --no-compile: simulate, freqresp
+    assert seen == {"plant_path": 6, "controller_path": 4, "out_dir": 7, "no_compile": 2}
+
+
+def test_reports_errors_is_one_line_for_each_kind_of_failure() -> None:
+    import click
+
+    from pneuid.cli.common import reports_errors
+    from pneuid.errors import EXIT_INTERRUPTED, InputError
+
+    def command(exc: BaseException, **kw: object) -> click.Command:
+        @click.command()
+        @click.option("--out", "out_dir", default="target")
+        @reports_errors(**kw)
+        def cmd(out_dir: str) -> None:
+            raise exc
+
+        return cmd
+
+    r = CliRunner().invoke(command(InputError("plant.toml", "geometry.mass_kg", "must be positive")), [])
+    assert (r.exit_code, r.output) == (1, "Error: plant.toml: geometry.mass_kg: must be positive\n")
+    r = CliRunner().invoke(command(PermissionError(13, "Permission denied", "/x/y.json")), [])
+    assert (r.exit_code, r.output) == (1, "Error: /x/y.json: Permission denied\n")
+    r = CliRunner().invoke(command(OSError(28, "No space left on device"), output="out_dir"), ["--out", "o"])
+    assert (r.exit_code, r.output) == (1, "Error: o: No space left on device\n")
+    r = CliRunner().invoke(command(KeyboardInterrupt()), [])
+    assert (r.exit_code, r.output) == (EXIT_INTERRUPTED, "interrupted\n")
+    r = CliRunner().invoke(command(ValueError("a bug")), [])
+    assert r.exit_code == 1 and isinstance(r.exception, ValueError)  # a bug is not dressed up as bad input
+
+
+def test_the_console_script_and_python_m_run_the_same_group() -> None:
+    import importlib
+    import subprocess
+    import sys
+
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+
+    target = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]["pneuid"]
+    module, attr = target.split(":")
+    assert getattr(importlib.import_module(module), attr) is main
+    r = subprocess.run([sys.executable, "-m", "pneuid.cli", "--version"], capture_output=True, text=True,
+                       timeout=60, cwd=ROOT)
+    assert r.returncode == 0 and r.stdout.strip() == "pneuid, version 0.1.0", r.stderr

@@ -31,7 +31,7 @@ from pneuid.sim.freqresp import (
     plot_pressure_loop,
     ratio_estimate,
 )
-from pneuid.sim.freqresp_cli import freqresp_command
+from pneuid.cli.freqresp import freqresp_command
 
 TS = 1.0e-3
 FAST = {"n_lines": 30, "periods": 3, "settle_s": 5.0}
@@ -368,7 +368,7 @@ def test_freqresp_command_reports_a_bad_file_in_one_line(tmp_path: Path) -> None
 
 def test_run_freqresp_overlays_the_linear_models(tmp_path: Path) -> None:
     from pneuid.config import PlantConfig
-    from pneuid.sim.freqresp_cli import run_freqresp
+    from pneuid.sim.freqresp import run_freqresp
 
     called: list[str] = []
 

@@ -18,7 +18,7 @@ from click.testing import CliRunner
 from pneuid.config import VALVE_NAMES, load_plant
 from pneuid.data import load_run
 from pneuid.identify import fit_valve, load_valve
-from pneuid.identify.cli import fit_valve_command
+from pneuid.cli.fit_valve import fit_valve_command
 from pneuid.identify.equation_error import delayed
 from pneuid.models.plant import true_valve_flow
 

@@ -34,14 +34,14 @@ def no_work(monkeypatch: pytest.MonkeyPatch) -> list[str]:
     import pneuid.export
     import pneuid.identify.fit
     import pneuid.sim.bench
-    import pneuid.sim.freqresp_cli
+    import pneuid.sim.freqresp
     import pneuid.sim.scan
     import pneuid.tuning.tuner
 
     monkeypatch.setattr(pneuid.identify.fit, "fit_valve", recorder("fit_valve"))
     monkeypatch.setattr(pneuid.tuning.tuner, "tune", recorder("tune"))
     monkeypatch.setattr(pneuid.sim.scan, "run_scan", recorder("run_scan"))
-    monkeypatch.setattr(pneuid.sim.freqresp_cli, "run_freqresp", recorder("run_freqresp"))
+    monkeypatch.setattr(pneuid.sim.freqresp, "run_freqresp", recorder("run_freqresp"))
     monkeypatch.setattr(pneuid.export, "export_controller", recorder("export_controller"))
     monkeypatch.setattr(pneuid.sim.bench, "generate_datasets", recorder("generate_datasets"))
     return called

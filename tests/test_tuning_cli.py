@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from pneuid.control.cascade import load_controller
-from pneuid.tuning.cli import tune_command
+from pneuid.cli.tune import tune_command
 
 
 def _run(*args: str) -> object:

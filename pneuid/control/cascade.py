@@ -1080,3 +1080,13 @@ def model_feedforward(plant: PlantConfig, valve_model: Any | None = None,
 def with_model_feedforward(spec: CascadeSpec, plant: PlantConfig, valve_model: Any | None = None) -> CascadeSpec:
     """``spec`` with the model feedforward of :func:`model_feedforward` (``pneuid tune`` for ``beyond``)."""
     return replace(spec, feedforward=True, model_feedforward=model_feedforward(plant, valve_model))
+
+
+def fitted_valve_model(controller: CascadeController) -> Any | None:
+    """The fitted valve model ``controller`` inverts, or None when it uses the plant's own valve law.
+
+    A fitted model carries its own transport delay and lag τ_v, which then enter the design model;
+    with the plant's law the design model takes the plant's.
+    """
+    inv = controller.valve_inverse
+    return inv if hasattr(inv, "transport_delay_s") else None

@@ -51,8 +51,7 @@ def plot_pressures(fit: Any, runs: list[Any], names: list[str], out_dir: str | P
             ax_e.set_xlabel("t [s]")
             ax_e.grid(True, alpha=0.3)
         fig.tight_layout()
-        safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
-        written.append(_save(fig, out_dir / f"pressure_{safe}.png"))
+        written.append(_save(fig, pressure_plot_path(out_dir, name)))
         plt.close(fig)
     return written
 
@@ -84,6 +83,17 @@ def plot_flow_map(model: Any, out_dir: str | Path, n_pressures: int = 5, truth: 
     fig.suptitle(f"fitted valve map NL{' (true plant dashed)' if truth is not None else ''}; delay τ "
                  f"{model.transport_delay_s * 1e3:.2f} ms + lag {model.lag_s * 1e3:.2f} ms")
     fig.tight_layout()
-    path = _save(fig, Path(out_dir) / "flow_map.png")
+    path = _save(fig, flow_map_path(out_dir))
     plt.close(fig)
     return path
+
+
+def pressure_plot_path(out_dir: str | Path, name: str) -> Path:
+    """Where :func:`plot_pressures` writes the plot of run ``name`` (``pressure_<name>.png``, the name made file-safe)."""
+    safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
+    return Path(out_dir) / f"pressure_{safe}.png"
+
+
+def flow_map_path(out_dir: str | Path) -> Path:
+    """Where :func:`plot_flow_map` writes the flow map."""
+    return Path(out_dir) / "flow_map.png"

@@ -1123,3 +1123,85 @@ def _finish(fig: Any, path: str | Path | None) -> Any:
     from pneuid.report.plots import save_figure
 
     return save_figure(fig, path)
+
+
+# ====================================================================== the experiment with its files
+LinearModels = Mapping[str, ModelMap]
+"""Response name (``pressure_loop``, ``position_open_loop``, ``position_closed_loop``) → {label → callable ω [rad/s] ↦ complex response}."""
+
+QUICK = {"n_lines": 25, "periods": 3, "settle_s": 4.0}
+"""Measurement settings of a quick run (fewer lines, fewer periods, shorter settling)."""
+
+FULL = {"n_lines": 50, "periods": 5, "settle_s": 5.0}
+"""Measurement settings of a normal run."""
+
+OUTPUT_FILES = (CSV_NAME, JSON_NAME, "bode_pressure.png", "bode_position.png")
+"""The files :func:`run_freqresp` writes into its output folder."""
+
+
+def run_freqresp(
+    spec: Any,
+    plant: PlantConfig,
+    out_dir: str | Path,
+    *,
+    quick: bool = False,
+    method: str = "multisine",
+    amplitude_N: float = 2.0,
+    seed: int = 0,
+    compiled: bool = True,
+    controller: Controller | None = None,
+    linear_models: LinearModels | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[MeasuredFRF, dict[str, Path]]:
+    """Measure, save ``freqresp.csv``/``freqresp.json`` and plot ``bode_pressure.png``/``bode_position.png``.
+
+    Parameters
+    ----------
+    spec : CascadeSpec
+        The controller.
+    plant : PlantConfig
+        The simulation plant.
+    out_dir : str or Path
+        Output folder (created).
+    quick : bool
+        :data:`QUICK` settings instead of :data:`FULL`.
+    method : {"multisine", "stepped"}
+    amplitude_N : float
+        Peak excitation on the force command [N].
+    seed : int
+        Seed of the sensor noise.
+    compiled : bool
+        Natively compiled simulator.
+    controller : CascadeController, optional
+        Use this controller instead of building one from ``spec``.
+    linear_models : LinearModels, optional
+        Linear predictions to overlay (keys ``pressure_loop``, ``position_open_loop``,
+        ``position_closed_loop``), e.g. :func:`pneuid.tuning.sampled.predicted_responses`.
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    (MeasuredFRF, dict of the written paths)
+
+    Raises
+    ------
+    InputError
+        The closed loop diverged on the simulator.
+    """
+    if controller is None:
+        from pneuid.control.cascade import controller_for
+
+        controller = controller_for(spec, plant)
+    settings = QUICK if quick else FULL
+    try:
+        frf = measure_frequency_response(controller, plant, amplitude_N=amplitude_N, method=method, seed=seed,
+                                         compiled=compiled, progress=progress, **settings)
+    except FloatingPointError as exc:
+        raise InputError(spec.name, None, f"the closed loop diverged on the simulator ({exc})") from None
+    out = Path(out_dir)
+    paths = dict(frf.save(out))
+    models = linear_models or {}
+    paths["bode_pressure"] = plot_pressure_loop(frf, out / "bode_pressure.png", models=models.get("pressure_loop"))
+    paths["bode_position"] = plot_position_loop(frf, out / "bode_position.png", models=models.get("position_open_loop"),
+                                                closed_loop_models=models.get("position_closed_loop"))
+    return frf, paths

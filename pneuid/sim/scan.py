@@ -98,3 +98,25 @@ def format_metrics(m: dict[str, Any]) -> str:
     if m.get("rms_position_error_cv_m") is not None:
         lines.append(f"rms position error (cv) {m['rms_position_error_cv_m'] * 1e6:10.1f} µm")
     return "\n".join(lines)
+
+
+def as_logged_run(scan: ScanResult, label: str, seed: int) -> Any:
+    """The scan's measured signals as a :class:`pneuid.data.Run` (the logged-run contract, docs/design.md §3.1).
+
+    So that a simulated free-piston run feeds every identification command as a real log would; its
+    notes say where it came from.
+
+    Parameters
+    ----------
+    scan : ScanResult
+    label : str
+        The controller that ran the scan (written to the notes).
+    seed : int
+        Seed of the sensor noise (written to the notes).
+    """
+    import dataclasses
+
+    run = scan.sim.to_run()
+    notes = {"generated_by": "pneuid simulate", "controller": label, "seed": seed,
+             "native_simulator": bool(scan.sim.native)}
+    return dataclasses.replace(run, meta=dataclasses.replace(run.meta, notes=notes))

@@ -3,8 +3,7 @@ position loop, by CasADi/IPOPT on the exact-delay linear design model, verified 
 
 * :mod:`pneuid.tuning.model` -- the linear design model, numeric and symbolic;
 * :mod:`pneuid.tuning.spec` -- the tuning spec (targets, presets case1/case2/case3/beyond);
-* :mod:`pneuid.tuning.tuner` -- :func:`tune`, the optimiser and the verification;
-* :mod:`pneuid.tuning.cli` -- ``pneuid tune``.
+* :mod:`pneuid.tuning.tuner` -- :func:`tune`, the optimiser and the verification (``pneuid tune`` is :mod:`pneuid.cli.tune`).
 """
 
 from __future__ import annotations

@@ -68,6 +68,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -78,11 +79,13 @@ from pneuid.analysis import DelayLoop, DelayTF
 from pneuid.config import PlantConfig
 from pneuid.control.cascade import LoopGains, PredictorSpec
 from pneuid.control.predictors import HeldCompensator
+from pneuid.errors import InputError
 
 __all__ = [
     "ValveTiming",
     "as_valve_timing",
     "valve_timing_from_plant",
+    "load_valve_timing",
     "PressureModel",
     "MechanicalModel",
     "DesignModel",
@@ -526,3 +529,41 @@ def position_loop_cx(Cx: CX, Gx: CX) -> dict[str, CX]:
     L = Cx * Gx
     one_plus = L + 1.0
     return {"L": L, "T": L / one_plus, "S": 1.0 / one_plus}
+
+
+def load_valve_timing(valve: str | Path, plant: PlantConfig) -> tuple[Any, str, Any]:
+    """The valve timing of the design model, from the plant or from a fitted valve model file.
+
+    Parameters
+    ----------
+    valve : str or Path
+        ``"plant"`` (the plant configuration's valve delay and lags, and its own valve law), or the
+        path of a fitted valve model (JSON, as ``pneuid fit-valve`` writes it).
+    plant : PlantConfig
+
+    Returns
+    -------
+    timing
+        Per-chamber :class:`ValveTiming` (``"plant"``) or one for both chambers (a fitted model:
+        its transport delay and lag τ_v).
+    valve_model : str
+        ``valve_model`` of the controller file: ``"plant"`` or the valve model's path.
+    model : ValveModel or None
+        The loaded valve model (None for ``"plant"``).
+
+    Raises
+    ------
+    InputError
+        The file cannot be read as a valve model, or it has no usable delay.
+    """
+    if str(valve) == "plant":
+        return valve_timing_from_plant(plant), "plant", None
+    from pneuid.identify.valve_model import load_valve
+
+    path = Path(valve)
+    vm = load_valve(path)
+    try:
+        timing = as_valve_timing(vm)
+    except (TypeError, ValueError) as exc:
+        raise InputError(path, "delay", f"no usable delay in the valve model ({exc})") from None
+    return timing, str(path), vm

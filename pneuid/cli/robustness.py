@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from pneuid.cli import Progress, reports_errors
+from pneuid.cli.common import Progress, reports_errors
 
 OUTPUTS = ("robustness.json", "robustness_plants.csv", "robustness_hist.png", "robustness_vs_parameters.png")
 """The files ``--out`` receives."""

@@ -1,15 +1,13 @@
-"""``pneuid fit-valve``: fit the valve model NL (+ delay) to logged runs and write it as JSON.
-
-Registered in the main group by :mod:`pneuid.cli` (``main.add_command(fit_valve_command)``).
-"""
+"""``pneuid fit-valve``: fit the valve model NL (+ delay) to logged runs and write it as JSON."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import click
 
-from pneuid.errors import PneuidError
+from pneuid.cli.common import reports_errors
 
 
 def _parse_degree(ctx: click.Context, param: click.Parameter, text: str) -> tuple[int, int]:
@@ -62,6 +60,7 @@ def _parse_fix(ctx: click.Context, param: click.Parameter, items: tuple[str, ...
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for measured-vs-simulated pressure plots and the flow map.")
 @click.option("-v", "--verbose", is_flag=True, help="One progress line per solver iteration on stderr.")
+@reports_errors
 def fit_valve_command(runs: tuple[str, ...], out_path: str, validate: tuple[str, ...], degree: tuple[int, int],
                       pressure_variable: str, no_lag: bool, max_delay_ms: float, fix: dict[str, float],
                       plot_dir: str | None, verbose: bool) -> None:
@@ -70,42 +69,31 @@ def fit_valve_command(runs: tuple[str, ...], out_path: str, validate: tuple[str,
     Prints the fit report (coefficients with standard errors, delay, cracking voltages, NRMSE per
     run, warnings) and writes the valve model to --out; pneuid.load_valve reads it back.
     """
-    from pneuid.data import load_run, run_paths
+    from pneuid.data import load_run, run_files, run_paths
     from pneuid.identify.fit import fit_valve
-    from pneuid.data import run_files
     from pneuid.io import check_outputs
 
-    try:
-        # Before any run is read or solved: --out (and the plots) never overwrite a run or its
-        # sidecar, and the folders can take the files.
-        plots: list[str] = []
-        if plot_dir:
-            stems = [run_paths(p)[0].stem for p in (*runs, *validate)]
-            plots = [f"{plot_dir}/flow_map.png",
-                     *(f"{plot_dir}/pressure_{''.join(c if c.isalnum() or c in '-_' else '_' for c in s)}.png"
-                       for s in stems)]
-        check_outputs(run_files((*runs, *validate)), [out_path, *plots], folders=[plot_dir] if plot_dir else [])
-        fit_runs = [load_run(p) for p in runs]
-        val_runs = [load_run(p) for p in validate]
-        fit = fit_valve(fit_runs, validate=val_runs, degree=degree, lag=not no_lag, fix=fix,
-                        pressure_variable=pressure_variable, max_delay_s=max_delay_ms * 1e-3,
-                        progress=True if verbose else None)
-        click.echo(fit.report())
-        fit.save(out_path)
-        click.echo(f"\nwrote {out_path}")
-        if plot_dir:
-            from pneuid.identify.plots import plot_flow_map, plot_pressures
+    # Before any run is read or solved: --out (and the plots) never overwrite a run or its
+    # sidecar, and the folders can take the files.
+    plots: list[Path] = []
+    if plot_dir:
+        from pneuid.identify.plots import flow_map_path, pressure_plot_path
 
-            names = fit.stats["runs"] + fit.stats["validation_runs"]
-            paths = plot_pressures(fit, fit_runs + val_runs, names, plot_dir)
-            paths.append(plot_flow_map(fit.model, plot_dir))
-            click.echo("wrote " + ", ".join(str(p) for p in paths))
-    except PneuidError as err:
-        raise click.ClickException(str(err)) from None
-    except KeyboardInterrupt:
-        from pneuid.cli import interrupted
+        plots = [flow_map_path(plot_dir),
+                 *(pressure_plot_path(plot_dir, run_paths(p)[0].stem) for p in (*runs, *validate))]
+    check_outputs(run_files((*runs, *validate)), [out_path, *plots], folders=[plot_dir] if plot_dir else [])
+    fit_runs = [load_run(p) for p in runs]
+    val_runs = [load_run(p) for p in validate]
+    fit = fit_valve(fit_runs, validate=val_runs, degree=degree, lag=not no_lag, fix=fix,
+                    pressure_variable=pressure_variable, max_delay_s=max_delay_ms * 1e-3,
+                    progress=True if verbose else None)
+    click.echo(fit.report())
+    fit.save(out_path)
+    click.echo(f"\nwrote {out_path}")
+    if plot_dir:
+        from pneuid.identify.plots import plot_flow_map, plot_pressures
 
-        raise interrupted() from None
-
-
-__all__ = ["fit_valve_command"]
+        names = fit.stats["runs"] + fit.stats["validation_runs"]
+        paths = plot_pressures(fit, fit_runs + val_runs, names, plot_dir)
+        paths.append(plot_flow_map(fit.model, plot_dir))
+        click.echo("wrote " + ", ".join(str(p) for p in paths))

@@ -1,0 +1,161 @@
+"""What every ``pneuid`` command shares: one error policy, the progress bar, the options they have in common.
+
+The error policy (:func:`reports_errors`): a :class:`~pneuid.errors.PneuidError` (bad input, a solver
+that did not converge) is one line ``Error: <file>: <field>: <problem>`` on stderr and exit status 1;
+a file that cannot be written is one line naming it and exit status 1; Ctrl-C is ``interrupted`` and
+exit status 130.  This module imports only click and :mod:`pneuid.errors`, so that ``pneuid --help``
+stays fast.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar, overload
+
+import click
+
+from pneuid.errors import EXIT_INTERRUPTED, PneuidError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+PLANT_HELP = "Plant configuration TOML (default: the built-in plant of docs/design.md §4)."
+"""The help of ``--plant`` where a command says nothing more about the plant file."""
+
+
+def interrupted() -> click.exceptions.Exit:
+    """Print the one line of a Ctrl-C and return the exit (status 130) to raise.
+
+    Click's own answer to a KeyboardInterrupt is "Aborted!" and status 1, which a script cannot tell
+    from bad input; 130 (128 + SIGINT) is what a shell reports for a command stopped by Ctrl-C.
+    """
+    click.echo("interrupted", err=True)
+    return click.exceptions.Exit(EXIT_INTERRUPTED)
+
+
+@overload
+def reports_errors(fn: F) -> F: ...
+
+
+@overload
+def reports_errors(fn: None = None, *, output: str | None = None) -> Callable[[F], F]: ...
+
+
+def reports_errors(fn: Callable[..., Any] | None = None, *, output: str | None = None) -> Any:
+    """The error policy of a command: input errors and unwritable files in one line, Ctrl-C as exit 130.
+
+    Parameters
+    ----------
+    fn : callable
+        The command's function (``@reports_errors``).
+    output : str, optional
+        Name of the command's parameter that holds its output path; an :class:`OSError` that names
+        no file is reported against it (``@reports_errors(output="out_dir")``).
+    """
+
+    def decorate(f: Callable[..., Any]) -> Callable[..., Any]:
+        @functools.wraps(f)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            try:
+                return f(*args, **kwargs)
+            except PneuidError as exc:
+                raise click.ClickException(str(exc)) from None
+            except KeyboardInterrupt:
+                raise interrupted() from None
+            except OSError as exc:  # an output that cannot be written (inputs are checked as PneuidError)
+                where = exc.filename or (kwargs.get(output) if output else None)
+                text = str(exc.strerror or exc)
+                raise click.ClickException(f"{where}: {text}" if where else text) from None
+
+        return wrapper
+
+    return decorate(fn) if fn is not None else decorate
+
+
+class Progress:
+    """A tqdm bar on stderr, silent when stderr is not a terminal unless forced.
+
+    Parameters
+    ----------
+    desc : str
+        The bar's label (the command's name).
+    total : int
+        Steps expected; the library's ``progress(done, total)`` callback may change it.
+    enabled : bool, optional
+        Force the bar on or off; default: on when stderr is a terminal.
+    """
+
+    def __init__(self, desc: str, total: int, enabled: bool | None = None) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc=desc, unit="", leave=False, file=sys.stderr,
+                        disable=(not sys.stderr.isatty()) if enabled is None else not enabled)
+
+    def __call__(self, done: int, total: int) -> None:
+        self.bar.total = total
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def warn_unstable(spec: Any, plant: Any, controller_path: str) -> None:
+    """Print one warning line per loop of a (hand-edited) controller file that is not stable on its design model."""
+    from pneuid.tuning.check import unstable_loops
+
+    for msg in unstable_loops(spec, plant, controller_path):
+        click.echo(f"warning: {controller_path}: {msg}", err=True)
+
+
+# ---------------------------------------------------------------- shared options
+# Each option is declared once (name, destination, type, default); a command whose help says more
+# about its file passes its own help text.
+
+def plant_option(help: str = PLANT_HELP) -> Callable[[F], F]:
+    """``--plant PLANT.toml`` → ``plant_path`` (default None: the built-in plant)."""
+    return click.option("--plant", "plant_path", type=click.Path(dir_okay=False), default=None, help=help)
+
+
+def controller_option(help: str, *, required: bool = True) -> Callable[[F], F]:
+    """``--controller CONTROLLER.toml`` → ``controller_path``."""
+    return click.option("--controller", "controller_path", type=click.Path(dir_okay=False), required=required,
+                        default=None, help=help)
+
+
+def valve_option(help: str) -> Callable[[F], F]:
+    """``--valve VALVE.json|plant`` → ``valve``."""
+    return click.option("--valve", "valve", required=True, metavar="VALVE.json|plant", help=help)
+
+
+def out_dir_option(help: str, *, required: bool = True, default: str | None = None) -> Callable[[F], F]:
+    """``--out FOLDER`` → ``out_dir``."""
+    return click.option("--out", "out_dir", type=click.Path(file_okay=False), required=required and default is None,
+                        default=default, show_default=default is not None, help=help)
+
+
+def out_file_option(help: str) -> Callable[[F], F]:
+    """``--out FILE`` (required) → ``out_path``."""
+    return click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True, help=help)
+
+
+def seed_option(help: str | None = "Seed of the sensor noise.", default: int = 0) -> Callable[[F], F]:
+    """``--seed N`` → ``seed``."""
+    return click.option("--seed", type=int, default=default, show_default=True, help=help)
+
+
+def quick_option(help: str) -> Callable[[F], F]:
+    """``--quick`` → ``quick``."""
+    return click.option("--quick", is_flag=True, help=help)
+
+
+def no_compile_option() -> Callable[[F], F]:
+    """``--no-compile`` → ``no_compile``."""
+    return click.option("--no-compile", is_flag=True, help="Use CasADi's virtual machine instead of compiled C.")
+
+
+def jobs_option() -> Callable[[F], F]:
+    """``--jobs N`` → ``jobs`` (default None: $PNEUID_JOBS or the usable cores)."""
+    return click.option("--jobs", type=click.IntRange(1, 1024), default=None,
+                        help="Worker processes (default: $PNEUID_JOBS or the usable cores).")

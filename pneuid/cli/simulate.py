@@ -1,0 +1,73 @@
+"""``pneuid simulate``: the scan on the nonlinear simulator and its tracking metrics (Table III)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from pneuid.cli.common import (
+    Progress,
+    controller_option,
+    no_compile_option,
+    out_dir_option,
+    plant_option,
+    reports_errors,
+    seed_option,
+    warn_unstable,
+)
+
+OUTPUTS = ("timeseries.csv", "scan_metrics.json", "scan.png", "run.csv", "run.toml")
+"""The files ``--out`` receives."""
+
+
+@click.command("simulate")
+@controller_option("Controller file (TOML, as `pneuid tune` writes it); default: a simple PI + lead cascade.",
+                   required=False)
+@plant_option()
+@out_dir_option("Folder for timeseries.csv, scan_metrics.json, scan.png and the run as a logged run "
+                "(run.csv + run.toml, the contract of docs/design.md §3.1, with x_m).", required=False)
+@click.option("--cycles", type=click.IntRange(1, 100), default=1, show_default=True, help="Back-and-forth scans.")
+@seed_option()
+@no_compile_option()
+@reports_errors
+def simulate_command(controller_path: str | None, plant_path: str | None, out_dir: str | None, cycles: int,
+                     seed: int, no_compile: bool) -> None:
+    """Run the scan on the nonlinear simulator and print the tracking metrics (Table III)."""
+    from pneuid.config import load_plant
+    from pneuid.control.cascade import controller_for, load_controller
+    from pneuid.data import save_run
+    from pneuid.io import check_outputs, valve_model_file, write_json
+    from pneuid.sim.controllers import SimpleCascade
+    from pneuid.sim.scan import as_logged_run, run_scan
+
+    spec = load_controller(controller_path) if controller_path else None
+    if out_dir:
+        check_outputs([controller_path, plant_path,
+                       valve_model_file(spec.valve_model, controller_path) if spec is not None else None],
+                      [Path(out_dir) / n for n in OUTPUTS])
+    plant = load_plant(plant_path)
+    if spec is not None and controller_path:
+        warn_unstable(spec, plant, controller_path)  # a hand-edited file: say so before it runs
+        controller = controller_for(spec, plant, controller_path)
+        label = f"{spec.name} ({spec.structure})"
+    else:
+        controller, label = SimpleCascade(), "simple PI + lead cascade"
+    bar = Progress("simulate", 1)
+    try:
+        scan = run_scan(controller, plant, cycles=cycles, seed=seed, compiled=not no_compile, progress=bar)
+    finally:
+        bar.close()
+    traj, metrics = scan.trajectory, dict(scan.metrics, controller=label)
+    click.echo(f"scan: {traj.duration:.2f} s, {traj.timepts.size} samples, controller: {label}")
+    click.echo(scan.report())
+    if out_dir:
+        from pneuid.report.plots import plot_scan
+
+        out = Path(out_dir)
+        scan.sim.save(out / "timeseries.csv")
+        write_json(out / "scan_metrics.json", metrics)
+        plot_scan(scan.sim.frame, out / "scan.png", f"scan, {label}")
+        run_csv = save_run(as_logged_run(scan, label, seed), None, out / "run.csv")
+        click.echo(f"wrote {out / 'timeseries.csv'}, {out / 'scan_metrics.json'}, {out / 'scan.png'}, "
+                   f"{run_csv}, {run_csv.with_suffix('.toml')}")

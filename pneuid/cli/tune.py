@@ -1,0 +1,91 @@
+"""``pneuid tune``: tune the cascade on the design model and write the controller file.
+
+    pneuid tune --valve valve.json [--plant plant.toml] [--spec spec.toml] [--preset case2] --out controller.toml
+
+``--valve plant`` takes the valve delay and lags from the plant configuration and makes the
+controller use the plant's own valve law (``valve_model = "plant"``); otherwise the fitted valve
+model (``pneuid fit-valve``) is read with :func:`pneuid.identify.load_valve` and its transport delay
+and lag enter the design model, and the controller file points at it
+(:func:`pneuid.tuning.model.load_valve_timing`).
+
+Exit status: 0 when every target is met and both loops are proven stable; 1 for bad input (one
+line on stderr); 2 when a target cannot be met — the best compromise is then written only with
+``--allow-infeasible``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import click
+
+from pneuid.cli.common import Progress, out_file_option, plant_option, reports_errors, valve_option
+
+__all__ = ["EXIT_INFEASIBLE", "tune_command"]
+
+EXIT_INFEASIBLE = 2
+"""Exit status of a tuning whose targets cannot be met."""
+
+
+@click.command("tune")
+@valve_option("Fitted valve model (pneuid fit-valve), or 'plant' for the plant configuration's delays and valve law.")
+@plant_option("Plant configuration TOML: geometry, mass, friction, mode, sensor lag, sample time (default: built-in).")
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False), default=None,
+              help="Tuning spec TOML (targets; default: the preset).")
+@click.option("--preset", "preset_name", type=click.Choice(["case1", "case2", "case3", "beyond"]), default=None,
+              help="Preset (overrides the spec file's 'preset'; default case3).")
+@out_file_option("Controller file to write (TOML).")
+@click.option("--starts", type=click.IntRange(1, 64), default=None, help="Starting points per NLP (overrides the spec).")
+@click.option("--allow-infeasible", is_flag=True, help="Write the best compromise when a target cannot be met (exit status stays 2).")
+@reports_errors
+def tune_command(valve: str, plant_path: str | None, spec_path: str | None, preset_name: str | None, out_path: str,
+                 starts: int | None, allow_infeasible: bool) -> None:
+    """Tune pressure loops (PI, lead, notch, MSP K and ε) and the position loop for target margins on the sampled 1 kHz loop.
+
+    Margins, bandwidths and the stability proof are those of the implemented loop (discrete blocks and
+    predictor, ZOH plant with the delay in whole and fractional samples; docs/design.md §9.2).  Exit 2 and
+    nothing written when a target is missed there, unless --allow-infeasible.
+    """
+    from dataclasses import replace
+
+    from pneuid.config import load_plant
+    from pneuid.io import check_outputs
+    from pneuid.tuning.model import load_valve_timing
+    from pneuid.tuning.spec import load_spec
+    from pneuid.tuning.tuner import tune
+
+    # Before the solves: the controller file must not replace an input, and its folder must take it.
+    check_outputs([None if valve == "plant" else valve, plant_path, spec_path], [out_path])
+    plant = load_plant(plant_path)
+    spec = load_spec(spec_path, preset_name)
+    if starts is not None:
+        spec = replace(spec, n_starts=starts)
+    timing, valve_model, vm = load_valve_timing(valve, plant)
+    if vm is not None:
+        # The controller file names its valve model relative to its own folder.
+        valve_model = os.path.relpath(Path(valve_model).resolve(), Path(out_path).resolve().parent)
+        ps = getattr(vm, "p_supply_Pa", None)
+        if ps is not None and abs(ps - plant.p_supply) > 0.02 * plant.p_supply:
+            click.echo(f"warning: the valve model was identified at {ps:.0f} Pa supply, the plant has "
+                       f"{plant.p_supply:.0f} Pa", err=True)
+    bar = Progress("tune", 2 * spec.n_starts)
+    try:
+        # Ctrl-C here leaves nothing written: an existing --out stays as it was.
+        result = tune(plant, timing, spec, progress=bar, valve_model=valve_model)
+    finally:
+        bar.close()
+    click.echo(result.report())
+    if result.feasible or allow_infeasible:
+        try:
+            path = result.save(out_path)
+        except OSError as err:
+            raise click.ClickException(f"{out_path}: cannot write ({err})") from None
+        click.echo(f"wrote {path}" + ("" if result.feasible else " (best compromise: targets not met)"))
+    if not result.feasible:
+        unmet = result.pressure.unmet + result.position.unmet
+        why = "; ".join(unmet) if unmet else "a loop is not proven stable"
+        hint = "" if allow_infeasible else " (nothing written; --allow-infeasible writes the best compromise)"
+        click.echo(f"Error: targets not met: {why}{hint}", err=True)
+        sys.exit(EXIT_INFEASIBLE)
