@@ -274,7 +274,7 @@ def cache_group() -> None:
 @reports_errors
 def cache_clear_command() -> None:
     """Remove every compiled library from the cache (they are rebuilt when next needed)."""
-    from pneuid.sim.compile import cache_dir, clear_cache
+    from pneuid.runtime.compile import cache_dir, clear_cache
 
     try:
         n = clear_cache()
@@ -287,7 +287,7 @@ def cache_clear_command() -> None:
 @reports_errors
 def cache_info_command() -> None:
     """Print the cache folder, its number of entries, their size and the bound on their number."""
-    from pneuid.sim.compile import cache_dir, cache_entries, max_entries
+    from pneuid.runtime.compile import cache_dir, cache_entries, max_entries
 
     libs = cache_entries()
     size = sum(p.stat().st_size for p in libs)

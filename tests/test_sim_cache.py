@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-import pneuid.sim.compile as comp
+import pneuid.runtime.compile as comp
 import pneuid.sim.simulator as simmod
 from pneuid.config import VALVE_NAMES, PlantConfig
 from pneuid.control.cascade import CascadeController, LoopGains, PredictorSpec, conventional, proposed
@@ -151,7 +151,7 @@ def _only_entry(d: Path) -> Path:
 
 _RECOMPILE = """
 import sys, casadi as ca
-from pneuid.sim.compile import compile_function
+from pneuid.runtime.compile import compile_function
 x = ca.SX.sym("x")
 f, native = compile_function(ca.Function("pneuid_test_tiny", [x], [x * float(sys.argv[1]) + 1.0]))
 print(native, float(f(2.0)))

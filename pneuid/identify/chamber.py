@@ -29,7 +29,7 @@ of length h = Δt:
   with the lag at rest at the delayed command.
 
 The step is one CasADi Function; ``mapaccum`` runs it over a chunk of samples and the chunk
-function is compiled to native code (:func:`pneuid.sim.compile.compile_function`, cached on disk).
+function is compiled to native code (:func:`pneuid.runtime.compile.compile_function`, cached on disk).
 A second variant carries the forward sensitivities S = ∂z/∂θ (z_{k+1} = F(z_k, θ),
 S_{k+1} = F_z S_k + F_θ, exact derivatives by CasADi), which gives the residual Jacobian of the
 Gauss–Newton fit in the same sweep.
@@ -50,7 +50,7 @@ from scipy.signal import savgol_filter
 from pneuid.config import R_AIR
 from pneuid.identify import basis
 from pneuid.models.ops import CASADI
-from pneuid.sim.compile import compile_function
+from pneuid.runtime.compile import compile_function
 
 CHUNK = 4096
 """Samples per compiled ``mapaccum`` call; longer segments call it repeatedly."""

@@ -5,7 +5,7 @@ quantisation), (ii) runs the controller's discrete step, (iii) clips the command
 pushes them into the valve-delay ring buffer, and (iv) integrates the plant with ``substeps`` RK4
 steps, applying each valve's command as it was τ_d earlier (resolved to one sub-step). All four
 stages are one CasADi Function, run over the samples with ``mapaccum`` and, when a C compiler is
-present, compiled to native code (:mod:`pneuid.sim.compile`).
+present, compiled to native code (:mod:`pneuid.runtime.compile`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import pandas as pd
 
 from pneuid.config import VALVE_NAMES, PlantConfig
 from pneuid.models.plant import N_STATE, STATE_NAMES, Plant, build_plant
-from pneuid.sim.compile import compile_function
+from pneuid.runtime.compile import compile_function
 from pneuid.sim.interface import MEASUREMENT_NAMES, CommandSequence, Controller
 
 U_MAX_V = 10.0
