@@ -40,11 +40,11 @@ import numpy as np
 
 from pneuid.config import R_AIR, PlantConfig
 from pneuid.control.blocks import PI, Block, DiscreteSS, Lead, Notch, Series
+from pneuid.control.interface import Controller
 from pneuid.control.inverse import PlantValveInverse, ValveInverse, as_valve_inverse
 from pneuid.control.predictors import DelayCompensator, ModifiedSmithPredictor, NoPredictor, SmithPredictor
 from pneuid.errors import InputError
 from pneuid.io import read_toml, write_toml
-from pneuid.sim.interface import Controller
 
 TRAJECTORY_COLUMNS = ("x_ref_m", "v_ref_m_s", "a_ref_m_s2", "j_ref_m_s3")
 STRUCTURES = ("conventional", "proposed")
@@ -725,7 +725,7 @@ def _is_fitted(inv: Any) -> bool:
 
 
 class CascadeController(Controller):
-    """The cascade of :class:`CascadeSpec` as a :class:`~pneuid.sim.interface.Controller`.
+    """The cascade of :class:`CascadeSpec` as a :class:`~pneuid.control.interface.Controller`.
 
     The compiled step depends only on the controller's *structure* (which blocks exist, so the
     number of states of each loop; the predictors' buffer lengths; the fitted valve polynomial's
