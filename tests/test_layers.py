@@ -1,5 +1,9 @@
-"""The package's layers are acyclic: no module imports (at module level or inside a function) one
-that imports it back, directly or through others."""
+"""The package's layers are acyclic and ordered.
+
+No module imports (at module level or inside a function) one that imports it back, directly or through
+others; and imports run one way between the layers: ``pneuid.lti`` < ``pneuid.control`` <
+``pneuid.analysis`` < ``pneuid.tuning``, ``pneuid.runtime`` below both ``pneuid.identify`` and
+``pneuid.sim`` (which meet only there), and no library module imports the command line."""
 
 from __future__ import annotations
 
@@ -93,9 +97,119 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+# lower layers never import higher ones
+ORDER = ("pneuid.lti", "pneuid.control", "pneuid.analysis", "pneuid.tuning")
+# the compiled-function machinery that identification and simulation share
+RUNTIME = "pneuid.runtime"
+RUNTIME_USERS = ("pneuid.identify", "pneuid.sim")
+# (lower, higher) pairs besides ORDER: the controllers are given to the simulator, not the reverse
+BELOW = tuple((ORDER[i], ORDER[j]) for i in range(len(ORDER)) for j in range(i + 1, len(ORDER))) + (
+    (RUNTIME, "pneuid.identify"),
+    (RUNTIME, "pneuid.sim"),
+    ("pneuid.lti", "pneuid.sim"),
+    ("pneuid.control", "pneuid.sim"),
+)
+# what the dependency-free layer may import from pneuid
+LTI_ALLOWED = {"pneuid.errors"}
+
+
+def _in(module: str, package: str) -> bool:
+    return module == package or module.startswith(package + ".")
+
+
+def _is_cli(module: str) -> bool:
+    """A command-line module: ``pneuid.cli`` (module or package) and the ``cli`` / ``*_cli`` modules of the commands."""
+    last = module.rpartition(".")[2]
+    return _in(module, "pneuid.cli") or last == "cli" or last.endswith("_cli")
+
+
+def _violations(graph: dict[str, set[str]]) -> list[str]:
+    """Every import that runs against the layer order, as "importer -> imported: rule"."""
+    out: list[str] = []
+    for src in sorted(graph):
+        for dst in sorted(graph[src]):
+            for low, high in BELOW:
+                if _in(src, low) and _in(dst, high):
+                    out.append(f"{src} -> {dst}: {low} is below {high}")
+            if _in(src, "pneuid.lti") and dst not in LTI_ALLOWED:
+                out.append(f"{src} -> {dst}: pneuid.lti imports nothing from pneuid but {sorted(LTI_ALLOWED)}")
+            for a, b in (RUNTIME_USERS, RUNTIME_USERS[::-1]):
+                if _in(src, a) and _in(dst, b) and not _is_cli(src):
+                    out.append(f"{src} -> {dst}: {a} and {b} share only {RUNTIME} and the layers below")
+            if _is_cli(dst) and not _is_cli(src):
+                out.append(f"{src} -> {dst}: only the command line imports the command line")
+    return out
+
+
 def test_the_checker_finds_a_cycle() -> None:
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 
+def test_imports_inside_functions_count_and_type_checking_ones_do_not(tmp_path: Path) -> None:
+    src = tmp_path / "mod.py"
+    src.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "import pneuid.errors\n"
+        "if TYPE_CHECKING:\n"
+        "    from pneuid.tuning import tuner\n"
+        "def f():\n"
+        "    from pneuid.analysis.frequency import margins\n"
+        "    return margins\n",
+        encoding="utf-8",
+    )
+    mods = set(_graph())
+    assert _imports(src, "pneuid.lti", mods) == {"pneuid.errors", "pneuid.analysis.frequency"}
+
+
+def test_the_checker_finds_each_backwards_import() -> None:
+    graph = {
+        "pneuid.lti": {"pneuid.errors"},
+        "pneuid.control.blocks": {"pneuid.lti"},
+        "pneuid.analysis.frequency": {"pneuid.control.blocks", "pneuid.lti"},
+        "pneuid.tuning.model": {"pneuid.analysis.frequency"},
+        "pneuid.runtime.compile": set(),
+        "pneuid.sim.simulator": {"pneuid.runtime.compile"},
+        "pneuid.identify.chamber": {"pneuid.runtime.compile"},
+        "pneuid.cli": {"pneuid.tuning.model", "pneuid.sim.simulator"},
+        "pneuid.tuning.cli": {"pneuid.cli"},
+    }
+    assert _violations(graph) == []
+    backwards = {
+        ("pneuid.lti", "pneuid.control.blocks"): "pneuid.lti is below pneuid.control",
+        ("pneuid.control.blocks", "pneuid.analysis.frequency"): "pneuid.control is below pneuid.analysis",
+        ("pneuid.analysis.frequency", "pneuid.tuning.model"): "pneuid.analysis is below pneuid.tuning",
+        ("pneuid.control.blocks", "pneuid.tuning.model"): "pneuid.control is below pneuid.tuning",
+        ("pneuid.runtime.compile", "pneuid.sim.simulator"): "pneuid.runtime is below pneuid.sim",
+        ("pneuid.runtime.compile", "pneuid.identify.chamber"): "pneuid.runtime is below pneuid.identify",
+        ("pneuid.control.blocks", "pneuid.sim.simulator"): "pneuid.control is below pneuid.sim",
+        ("pneuid.identify.chamber", "pneuid.sim.simulator"): "share only pneuid.runtime",
+        ("pneuid.sim.simulator", "pneuid.identify.chamber"): "share only pneuid.runtime",
+        ("pneuid.tuning.model", "pneuid.cli"): "only the command line imports the command line",
+        ("pneuid.sim.simulator", "pneuid.cli.tune"): "only the command line imports the command line",
+    }
+    for (src, dst), rule in backwards.items():
+        bad = {k: set(v) for k, v in graph.items()}
+        bad.setdefault(src, set()).add(dst)
+        found = _violations(bad)
+        assert len(found) >= 1, (src, dst)
+        assert all(f.startswith(f"{src} -> {dst}: ") for f in found), found
+        assert any(rule in f for f in found), (rule, found)
+
+
+def test_the_checker_finds_a_backwards_import_added_to_the_package() -> None:
+    graph = _graph()
+    graph["pneuid.control.blocks"] = graph["pneuid.control.blocks"] | {"pneuid.analysis.stability"}
+    assert _violations(graph) == [
+        "pneuid.control.blocks -> pneuid.analysis.stability: pneuid.control is below pneuid.analysis"
+    ]
+
+
 def test_no_import_cycles() -> None:
     assert _cycles(_graph()) == []
+
+
+def test_imports_follow_the_layer_order() -> None:
+    graph = _graph()
+    for pkg in {p for pair in BELOW for p in pair}:
+        assert pkg in graph, f"{pkg} is gone: the layer rules name it"
+    assert _violations(graph) == []
