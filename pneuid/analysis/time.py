@@ -76,10 +76,8 @@ def step_response(
     propagate through the delays (t = 0, τ, 2τ, …) fall on grid points.  Delayed values at the RK4
     half steps come from cubic Hermite interpolation of the stored history using the one-sided
     derivatives at the interval ends; each step therefore integrates a smooth piece and the global
-    error is O(h⁴).  On the Sec. III Smith loop (closed form y(t) = y_0(t − τ), checked by the tests)
-    the largest error on a unit step is 1.0e-5 at τ/h = 10, 5.8e-7 at τ/h = 20 and 3.5e-8 at
-    τ/h = 40.  Output at requested ``timepts`` between grid points uses the same Hermite
-    interpolation.
+    error is O(h⁴) (the tests check it against the closed form y(t) = y_0(t − τ) of the Sec. III Smith
+    loop).  Output at requested ``timepts`` between grid points uses the same Hermite interpolation.
 
     Parameters
     ----------

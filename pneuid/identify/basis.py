@@ -14,7 +14,7 @@ Two pressure variables x (``variable``):
   variable is σ = √(1 − P_down/P_up) (P_up = P_s, P_down = P for a supply valve; P_up = P,
   P_down = P_a for an exhaust valve) and φ = P_up/P_ref. Φ has a square-root zero at equal
   pressures that no polynomial in P follows, but Φ is smooth in σ, so the polynomial in σ fits
-  it far better (on the simulation plant: 0.5 % against 11 % worst-case error at degree 3). The
+  it far better at the same degree (a worst-case error more than an order of magnitude smaller). The
   range is [0, σ_hi] and a_i0 = 0: no flow without a pressure difference. Below 1 − r = 0.005
   (the ISO laminar region) σ is continued by a C¹ polynomial with a finite slope, which keeps
   the chamber ODE non-stiff at P → P_s.

@@ -52,7 +52,7 @@ Position loop: from f_ref to the table position x (encoder)::
     G_x(s) = (f/f_ref)(s) · G_mech(s),   (f/f_ref) = (f̂/f_ref)·(1 + τ_m s)
 
 The force that moves the stage is made by the *true* pressures, which lead the measured ones by
-the sensor lag (at 30 Hz and τ_m = 0.3 ms this is 3°; it is kept because it is exact).  (8)
+the sensor lag (a few degrees at the position crossover; it is kept because it is exact).  (8)
 compensates the air spring through V̇, so G_mech is the bare mechanics of (6): the piston (mass
 M·φ) carries the force and the viscous friction b, the rod couples it to the table (mass
 M·(1 − φ)) with stiffness k = μω_m² and damping 2ζ_mμω_m (μ the reduced mass, ω_m = 2π·mode_Hz),

@@ -49,25 +49,26 @@ Presets (docs/design.md §9.6; the paper's numbers in §11):
   case 3, tuned for the largest integral gain k_i (``objective = "integral"``) instead of the
   largest crossover.
 
-Why beyond is set up so (each measured on the scan of the default plant, max position error):
+Why beyond is set up so (each judged by the max position error on the scan of the default plant;
+the figures are in ``benchmarks/RESULTS.md`` and the tuning reports):
 
 * ``objective = "integral"`` is the MIGO rule (Åström and Hägglund): under a robustness constraint,
   the largest k_i gives the least integrated error to a load disturbance, and the scan's error at
   constant velocity is a load-disturbance error (the air-spring residual of the polytropic chambers,
-  friction, the force the delayed pressures owe the feedforward).  On case 3's inner loops it takes
-  the error from 289 to 195 µm, at the same PM 26° and GM 9.6 dB;
+  friction, the force the delayed pressures owe the feedforward).  On case 3's inner loops it lowers
+  the error at the same phase and gain margins;
 * ε ≥ 2π rad/s (the paper's value as the floor): a free ε runs to its lower bound for bandwidth,
   and a small ε slows the convergence after a disturbance (Sec. III of the paper: at ε = 1 rad/s
   the predictor's correction decays with a 1 s time constant, longer than a scan stroke);
-* the peak bound of 14 dB is what case 2 and 3 have anyway (13.4–13.7 dB).  A bound of 6 dB
-  flattens |f̂/f_ref| but left 290–302 µm (the smoother force loop comes with a lower position k_i);
+* the peak bound of 14 dB is one that case 2 and 3 meet anyway.  A much tighter bound flattens
+  |f̂/f_ref| but leaves the error at case 3's (the smoother force loop comes with a lower position k_i);
   no bound at all gave, with the fitted valve model, pressure loops whose sampled loop could not be
   proven stable.
 
 The pressure notch has no resonance to cancel: with the MSP, |L| stays close to 1 over a wide band
 above the crossover, and a shallow notch at the phase crossover buys the gain margin that a higher
 crossover needs (on the default plant, with the valve model fitted to ``bench_01``, it raises the
-case-2 bandwidth from 29.3 to 31.8 Hz).
+case-2 bandwidth).
 
 Case 1 has no pressure lead: it is the paper's "low gain" configuration.  (``lead = true`` is one
 line in a spec file; on the default plant it roughly doubles the conventional loop's −90° bandwidth,
