@@ -52,11 +52,6 @@ def _poly(c: Any) -> np.ndarray:
     return arr if arr.size else np.zeros(1)
 
 
-def _polyadd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    n = max(len(a), len(b))
-    return _poly(np.pad(a, (n - len(a), 0)) + np.pad(b, (n - len(b), 0)))
-
-
 @dataclass(frozen=True, eq=False)
 class QuasiPolynomial:
     """Δ(s) = Σ_j p_j(s) e^{−θ_j s}.
@@ -81,7 +76,7 @@ class QuasiPolynomial:
                 raise ValueError("quasi-polynomial coefficients must be finite")
             for i, (t, p) in enumerate(merged):
                 if abs(t - theta) <= _DELAY_TOL:
-                    merged[i] = (t, _polyadd(p, c))
+                    merged[i] = (t, _poly(np.polyadd(p, c)))
                     break
             else:
                 merged.append((theta, c))

@@ -388,3 +388,15 @@ def test_delaytf_algebra_and_dcgain():
     # (1 - e^{-τs})/s → τ at s = 0
     assert DelayTF((1 - QuasiPolynomial.poly([1.0], TAU)), QuasiPolynomial.poly([1.0, 0.0])).dcgain() == pytest.approx(TAU)
     assert DelayTF.from_tf(control.tf([1.0], [1.0, 0.0])).dcgain() == math.inf
+
+
+def test_quasi_polynomial_derivative_matches_central_differences() -> None:
+    from pneuid.analysis.stability import _derivative
+
+    q = QuasiPolynomial(((0.0, [1.0, 2.0, 3.0]), (0.01, [5.0]), (0.02, [2.0, 1.0])))
+    s = np.array([0.3 + 2.0j, -1.0 + 5.0j, 4.0 - 30.0j])
+    h = 1e-6
+    assert_allclose(_derivative(q)(s), (q(s + h) - q(s - h)) / (2.0 * h), rtol=1e-7)
+    # a constant delayed term differentiates to −θ p e^{−θs} alone
+    c = QuasiPolynomial.poly([5.0], 0.01)
+    assert_allclose(_derivative(c)(s), -0.05 * np.exp(-0.01 * s), rtol=1e-12)

@@ -18,7 +18,7 @@ import numpy as np
 from pneuid.analysis.frequency import DelayLoop, DiscreteDelayLoop
 from pneuid.control.blocks import DiscreteSS
 from pneuid.errors import SolverError
-from pneuid.lti import DelayTF, QuasiPolynomial, _poly, _polyadd
+from pneuid.lti import DelayTF, QuasiPolynomial
 
 __all__ = ["StabilityResult", "is_stable", "count_rhp_zeros"]
 
@@ -92,11 +92,7 @@ def _refine_path(path: Callable[[np.ndarray], np.ndarray], f: Callable[[np.ndarr
 
 def _derivative(q: QuasiPolynomial) -> QuasiPolynomial:
     """Δ'(s): d/ds [p(s) e^{−θs}] = (p'(s) − θ p(s)) e^{−θs}, term by term."""
-    terms = []
-    for theta, p in q.terms:
-        dp = p[:-1] * np.arange(len(p) - 1, 0, -1, dtype=float)
-        terms.append((theta, _polyadd(_poly(dp), -theta * p)))
-    return QuasiPolynomial(tuple(terms))
+    return QuasiPolynomial(tuple((theta, np.polyadd(np.polyder(p), -theta * p)) for theta, p in q.terms))
 
 
 _MAX_CONTOUR_POINTS = 4_000_000
