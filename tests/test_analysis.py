@@ -400,3 +400,36 @@ def test_quasi_polynomial_derivative_matches_central_differences() -> None:
     # a constant delayed term differentiates to −θ p e^{−θs} alone
     c = QuasiPolynomial.poly([5.0], 0.01)
     assert_allclose(_derivative(c)(s), -0.05 * np.exp(-0.01 * s), rtol=1e-12)
+
+
+KNOWN_RHP = [
+    (QuasiPolynomial.poly(np.poly([-1.0, -2.0, -3.0])), 0),
+    (QuasiPolynomial.poly(np.real(np.poly([0.01 + 5j, 0.01 - 5j, -1.0]))), 2),
+    (QuasiPolynomial.poly(np.poly([-1e-3, 1e-3, -2e3])), 1),  # slow roots near s = 0
+    # s + a e^{−s}: stable iff a < π/2
+    (QuasiPolynomial(((0.0, [1.0, 0.0]), (1.0, [1.5]))), 0),
+    (QuasiPolynomial(((0.0, [1.0, 0.0]), (1.0, [1.6]))), 2),
+]
+
+
+@pytest.mark.parametrize(("q", "n"), KNOWN_RHP)
+def test_count_rhp_zeros_agrees_with_an_independent_count(q: QuasiPolynomial, n: int) -> None:
+    """The analysis count and the tests' own count (another contour sampling) both give the known number."""
+    from rhp_count import count_rhp_roots
+
+    assert count_rhp_zeros(q)[0] == n
+    assert count_rhp_roots(q).count == n
+
+
+def test_independent_count_agrees_on_msp_loops() -> None:
+    """Both counts on the characteristic quasi-polynomial of MSP loops, stable and not."""
+    from rhp_count import count_rhp_roots
+
+    P = control.tf([1.0], [1.0, 0.0])
+    for kp, want in ((20.0, 0), (400.0, 2)):
+        loop = DelayLoop(PI(kp, 0.1 * kp), P, 0.01, ModifiedSmithPredictor(K=0.3, eps=2 * math.pi, tau_n=0.01))
+        q = loop.characteristic
+        ours = count_rhp_roots(q, indent_zero=True)
+        assert ours.count == want
+        assert count_rhp_zeros(q, loop.rational_axis_poles())[0] == want
+        assert is_stable(loop).stable == (want == 0)

@@ -216,11 +216,13 @@ def test_altered_plant_still_verified_stable() -> None:
 
 def test_cascade_stability_verdict_where_analysis_aliases() -> None:
     """A cascade whose roots all lie in the left half-plane (Newton), which an earlier
-    analysis.count_rhp_zeros miscounted; the independent count gets it right on the continuous model,
-    and the sampled cascade the tuner decides on is stable too.
+    analysis.count_rhp_zeros miscounted; analysis and the independent count of the tests get it right
+    on the continuous model, and the sampled cascade the tuner decides on is stable too.
     """
+    from rhp_count import count_rhp_roots
+
+    from pneuid.analysis import count_rhp_zeros
     from pneuid.control.cascade import LoopGains, PredictorSpec
-    from pneuid.tuning.stability import count_rhp_roots
 
     plant = PlantConfig().with_changes(geometry={"mass_kg": 15.0}, timing={"valve_delay_s": 0.012})
     dm = DesignModel.from_plant(plant)
@@ -230,6 +232,7 @@ def test_cascade_stability_verdict_where_analysis_aliases() -> None:
     xg = LoopGains(5490.404026443184, 30493.54992455134, 1.6634814877339363, 80.0)
     Tx = dm.position_closed_loop(xg, dm.pressure_loops(g, p))
     assert count_rhp_roots(Tx.den).count == 0
+    assert count_rhp_zeros(Tx.den)[0] == 0
     # Newton from right-half-plane and near-axis starts ends in the left half-plane
     q = Tx.den
     for s0 in (1 + 508j, 50 + 300j, 5 + 50j, 0.5 + 2j):

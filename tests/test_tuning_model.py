@@ -29,7 +29,6 @@ from pneuid.tuning.model import (
     pressure_plant_cx,
     valve_timing_from_plant,
 )
-from pneuid.tuning.stability import count_rhp_roots
 
 W = 2 * math.pi * np.array([0.3, 2.0, 9.4, 31.0, 80.0, 210.0])
 
@@ -232,13 +231,3 @@ def test_valve_timing_sources() -> None:
         as_valve_timing(object())
     dm = DesignModel.from_plant(PlantConfig(), (ValveTiming(0.006, 0.001), ValveTiming(0.007, 0.0)))
     assert dm.pressure[0].delay_s == pytest.approx(0.0065) and dm.pressure[1].valve_lag_s == 0.0
-
-
-def test_rhp_count_on_known_cases() -> None:
-    Q = an.QuasiPolynomial
-    assert count_rhp_roots(Q.poly(np.poly([-1.0, -2.0, -3.0]))).count == 0
-    assert count_rhp_roots(Q.poly(np.real(np.poly([0.01 + 5j, 0.01 - 5j, -1.0])))).count == 2
-    assert count_rhp_roots(Q.poly(np.poly([-1e-3, 1e-3, -2e3]))).count == 1  # slow roots near s = 0
-    # s + a e^{−s}: stable iff a < π/2
-    assert count_rhp_roots(Q(((0.0, [1.0, 0.0]), (1.0, [1.5])))).count == 0
-    assert count_rhp_roots(Q(((0.0, [1.0, 0.0]), (1.0, [1.6])))).count == 2

@@ -1,15 +1,15 @@
 """A second, independent count of right-half-plane zeros of a characteristic quasi-polynomial.
 
-The tuner's stability verdicts rest on the argument principle applied to the characteristic
-function Δ(s) = Σ_j p_j(s) e^{−θ_j s} of the exact-delay loop (:mod:`pneuid.analysis`).  That count
-is only as good as the sampling of the contour: samples whose phase difference is more than π apart
-alias, and the refinement (which splits steps of more than π/8) cannot see it.  A root close to the
-imaginary axis *relative to the sample spacing* — the slow closed-loop roots of a position loop
-near s = 0, with a uniform axis grid of spacing R/4096 — makes exactly that happen (found on the
-15 kg / 12 ms plant: an earlier :func:`pneuid.analysis.count_rhp_zeros` counted one right-half-plane
-root of a cascade whose roots, located by Newton's method, all lie in the left half-plane; analysis
-now refines its contour adaptively and agrees). The tuner keeps this count as a second, independent
-verdict beside analysis'.
+The stability verdicts of :mod:`pneuid.analysis` rest on the argument principle applied to the
+characteristic function Δ(s) = Σ_j p_j(s) e^{−θ_j s} of the exact-delay loop
+(:func:`pneuid.analysis.count_rhp_zeros`).  That count is only as good as the sampling of the
+contour: samples whose phase difference is more than π apart alias, and a refinement that only
+splits steps of more than π/8 cannot see it.  A root close to the imaginary axis *relative to the
+sample spacing* (the slow closed-loop roots of a position loop near s = 0, with a uniform axis grid
+of spacing R/4096) makes exactly that happen: an earlier analysis count miscounted such a cascade,
+and analysis now refines its contour with the logarithmic derivative Δ'/Δ.  This count, sampled
+another way and with the plain phase-step refinement only, is kept in the tests as a cross-check of
+analysis' (the tuner itself decides stability by the spectral radius of the sampled loop).
 
 This module samples the contour so that no root can hide between samples:
 
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pneuid.analysis import QuasiPolynomial
+from pneuid.lti import QuasiPolynomial
 from pneuid.errors import SolverError
 
 __all__ = ["RHPCount", "count_rhp_roots"]
