@@ -84,3 +84,59 @@ def test_native_simulator_leaves_the_process_floating_point_state_alone() -> Non
     assert tiny > 0.0 and tiny * 0.5 == 0.0 and np.float64(5e-324) > 0.0
     assert np.finfo(float).smallest_subnormal > 0.0
     assert float(np.array([2.2250738585072014e-308])[0] / 4.0) > 0.0
+
+
+def test_simple_cascade_is_the_blocks_pi_and_lead() -> None:
+    """The controller's step reproduces the blocks' discrete PI and lead: f_ref, pressure references, commands."""
+    import math
+
+    from pneuid.control.blocks import PI, Lead, discretize
+
+    cfg = PlantConfig()
+    ts = cfg.timing.ts_s
+    ctrl = SimpleCascade()
+    step, theta = ctrl.step_function(cfg), ctrl.parameters(cfg)
+    rng = np.random.default_rng(5)
+    n = 400
+    ext = np.column_stack([rng.normal(0.0, 1e-3, n), np.zeros(n), rng.normal(0.0, 1.0, n), np.zeros(n)])
+    y = np.column_stack([cfg.p_set + rng.normal(0.0, 5e3, n), cfg.p_set + rng.normal(0.0, 5e3, n), rng.normal(0.0, 1e-3, n)])
+    xc = ctrl.initial_state(cfg, y[0])
+    logs, cmds = [], []
+    for k in range(n):
+        xn, u, lg = step(xc, y[k], ext[k], theta)
+        xc = np.asarray(xn).ravel()
+        cmds.append(np.asarray(u).ravel())
+        logs.append(np.asarray(lg).ravel())
+    logs, cmds = np.array(logs), np.array(cmds)
+    # the reference blocks, built here from their definitions: a unit-DC-gain lead (Tustin) and ZOH PIs
+    e_x = ext[:, 0] - y[:, 2]
+    a = ctrl.lead_ratio
+    lead = Lead(ctrl.lead_hz, math.degrees(math.asin((a - 1) / (a + 1))))
+    assert lead.alpha == pytest.approx(a, rel=1e-12)
+    lead_d = discretize(lead.tf() * math.sqrt(a), ts, "tustin")
+    assert lead_d.dcgain() == pytest.approx(1.0, rel=1e-12)
+    f_ref = (ctrl.kp_x * lead_d.simulate(e_x).ravel() + PI(0.0, ctrl.ki_x).discrete(ts).simulate(e_x).ravel()
+             + cfg.geometry.mass_kg * ext[:, 2])
+    assert_allclose(logs[:, 0], f_ref, rtol=1e-12, atol=1e-9)
+    assert_allclose(logs[:, 1] - logs[:, 2], f_ref / cfg.area, rtol=1e-12)
+    # chamber 1: v = PI(e_1) (no clamp reached here); supply valve when v > 0, exhaust when v < 0
+    v1 = PI(ctrl.kp_p, ctrl.ki_p).discrete(ts).simulate(logs[:, 1] - y[:, 0]).ravel()
+    assert np.max(np.abs(ctrl.ki_p * np.cumsum(logs[:, 1] - y[:, 0]) * ts)) < 10.0
+    assert_allclose(cmds[:, 0], np.where(v1 > 0, ctrl.u_bias_V + v1, 0.0), rtol=1e-12, atol=1e-12)
+    assert_allclose(cmds[:, 1], np.where(v1 < 0, ctrl.u_bias_V - v1, 0.0), rtol=1e-12, atol=1e-12)
+
+
+def test_simple_cascade_clamps_the_pressure_integral_at_the_command_range() -> None:
+    cfg = PlantConfig()
+    ctrl = SimpleCascade()
+    step, theta = ctrl.step_function(cfg), ctrl.parameters(cfg)
+    xc = ctrl.initial_state(cfg, np.zeros(3))
+    # chamber 1 far below its reference for long enough that k_i ∫e alone would pass 10 V many times over
+    y = np.array([cfg.p_set - 1e5, cfg.p_set, 0.0])
+    ext = np.zeros(4)
+    for _ in range(int(50.0 / (ctrl.ki_p * 1e5 * cfg.timing.ts_s))):
+        xn, u, lg = step(xc, y, ext, theta)
+        xc = np.asarray(xn).ravel()
+    e1 = float(np.asarray(lg).ravel()[1]) - y[0]
+    v1 = float(np.asarray(u).ravel()[0]) - ctrl.u_bias_V
+    assert v1 - ctrl.kp_p * e1 == pytest.approx(10.0, rel=1e-12)

@@ -4,6 +4,7 @@
 feedforward → force split (7) → one pressure PI per chamber whose output drives the supply valve
 (positive) or the exhaust valve (negative), offset by a nominal cracking voltage. It has no
 predictor, no inverse valve model and no jerk feedforward; the cascade of Fig. 10/11 replaces it.
+Its PI and lead are those of :mod:`pneuid.control.blocks`, discretised there.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import casadi as ca
 import numpy as np
 
 from pneuid.config import PlantConfig
+from pneuid.control.blocks import PI, DiscreteSS, Lead, discretize
 from pneuid.sim.interface import Controller
 
 TRAJECTORY_COLUMNS = ("x_ref_m", "v_ref_m_s", "a_ref_m_s2", "j_ref_m_s3")
@@ -22,22 +24,29 @@ TRAJECTORY_COLUMNS = ("x_ref_m", "v_ref_m_s", "a_ref_m_s2", "j_ref_m_s3")
 
 @dataclass(frozen=True)
 class SimpleCascade(Controller):
-    """Position PI + lead over per-chamber pressure PIs (discretised by Tustin at T_s).
+    """Position PI + lead over per-chamber pressure PIs, built from :mod:`pneuid.control.blocks`.
+
+    Position: f_ref = k_p,x · L(e_x) + k_i,x ∫e_x + M·a_ref, with the lead L of unit DC gain
+    (the :class:`~pneuid.control.blocks.Lead` of centre ``lead_hz`` and pole/zero ratio
+    ``lead_ratio``, times √α) discretised by plain Tustin at T_s.  Pressure: one
+    :class:`~pneuid.control.blocks.PI` per chamber in its default discretisation (ZOH: the exact
+    integral of the held error), its integral term clamped to the command range ±10 V (a simple
+    anti-windup); the output drives the supply valve (positive) or the exhaust valve (negative).
 
     Parameters
     ----------
     kp_x : float
-        Position proportional gain [N/m].
+        Position proportional gain k_p,x [N/m].
     ki_x : float
-        Position integral gain [N/(m·s)].
+        Position integral gain k_i,x [N/(m·s)].
     lead_hz : float
-        Centre frequency of the position lead [Hz].
+        Centre frequency f_c of the position lead [Hz].
     lead_ratio : float
-        Pole/zero ratio of the lead (max phase asin((r − 1)/(r + 1))); unit gain at DC.
+        Pole/zero ratio α of the lead (max phase asin((α − 1)/(α + 1))); unit gain at DC.
     kp_p : float
-        Pressure proportional gain [V/Pa].
+        Pressure proportional gain k_p,P [V/Pa].
     ki_p : float
-        Pressure integral gain [V/(Pa·s)].
+        Pressure integral gain k_i,P [V/(Pa·s)].
     u_bias_V : float
         Command offset added to the active valve (nominal cracking voltage) [V].
     feedforward : bool
@@ -56,41 +65,54 @@ class SimpleCascade(Controller):
     ext_names = TRAJECTORY_COLUMNS
     log_names = ("f_ref_N", "p1_ref_Pa", "p2_ref_Pa")
 
+    _U_MAX_V = 10.0  # the integral terms stay within the valves' command range
+
     def n_state(self, ts: float) -> int:
         return 4  # position integrator, lead state, two pressure integrators
 
+    def blocks(self, ts: float) -> dict[str, DiscreteSS]:
+        """The discrete blocks at sampling period ``ts`` [s]: ``lead``, ``position_integral``, ``pressure``."""
+        a = float(self.lead_ratio)
+        lead = Lead(self.lead_hz, math.degrees(math.asin((a - 1.0) / (a + 1.0))))
+        return {
+            # unit DC gain, and Tustin without prewarping (the lead's default prewarps at f_c)
+            "lead": discretize(lead.tf() * math.sqrt(lead.alpha), ts, "tustin"),
+            "position_integral": PI(0.0, self.ki_x).discrete(ts),
+            "pressure": PI(self.kp_p, self.ki_p).discrete(ts),
+        }
+
     def parameters(self, plant: PlantConfig) -> np.ndarray:
-        ts = plant.timing.ts_s
-        wc = 2 * math.pi * self.lead_hz
-        wz, wp = wc / math.sqrt(self.lead_ratio), wc * math.sqrt(self.lead_ratio)
-        # Tustin of (1 + s/wz)/(1 + s/wp): y[k] = b0 e[k] + b1 e[k-1] - a1 y[k-1]
-        c = 2.0 / ts
-        den = 1 + c / wp
-        b0, b1, a1 = (1 + c / wz) / den, (1 - c / wz) / den, (1 - c / wp) / den
+        b = self.blocks(plant.timing.ts_s)
+        mats = [m.ravel() for name in ("lead", "position_integral", "pressure")
+                for m in (b[name].A, b[name].B, b[name].C, b[name].D)]
         m_ff = plant.geometry.mass_kg if self.feedforward else 0.0
-        return np.array([self.kp_x, self.ki_x * ts, b0, b1, a1, self.kp_p, self.ki_p * ts,
-                         self.u_bias_V, m_ff, plant.p_set, plant.area])
+        # the pressure integrator's state is ∫e; its term k_i ∫e is clamped, so the state is clamped at U/k_i
+        x_max = self._U_MAX_V / abs(self.ki_p) if self.ki_p else math.inf
+        return np.concatenate(mats + [np.array([self.kp_x, self.u_bias_V, m_ff, plant.p_set, plant.area, x_max])])
 
     def step_function(self, plant: PlantConfig) -> ca.Function:
         xc = ca.SX.sym("xc", 4)
         y = ca.SX.sym("y", 3)
         ext = ca.SX.sym("ext", 4)
-        th = ca.SX.sym("theta", 11)
-        kp, ki_t, b0, b1, a1, kpp, kip_t, ub, m_ff, pset, area = ca.vertsplit(th)
+        th = ca.SX.sym("theta", 18)
+        lead, pos_int, pres = (tuple(th[4 * i + j] for j in range(4)) for i in range(3))
+        kp, ub, m_ff, pset, area, x_max = ca.vertsplit(th[12:])
         ix, lead_s, ip1, ip2 = ca.vertsplit(xc)
+
+        def ss(m: tuple[ca.SX, ...], x: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:
+            return m[0] * x + m[1] * u, m[2] * x + m[3] * u  # one-state blocks: x' = A x + B u, y = C x + D u
+
         e = ext[0] - y[2]
-        # Lead in direct form II transposed: one state.
-        lead = b0 * e + lead_s
-        lead_next = b1 * e - a1 * lead
-        f_ref = kp * lead + ix + m_ff * ext[2]
-        ix_next = ix + ki_t * e
+        lead_next, lead_out = ss(lead, lead_s, e)
+        ix_next, i_out = ss(pos_int, ix, e)
+        f_ref = kp * lead_out + i_out + m_ff * ext[2]
         p1_ref = pset + f_ref / (2 * area)
         p2_ref = pset - f_ref / (2 * area)
         e1, e2 = p1_ref - y[0], p2_ref - y[1]
-        # Integrators clamped to the command range (simple anti-windup).
-        ip1_next = ca.fmin(ca.fmax(ip1 + kip_t * e1, -10.0), 10.0)
-        ip2_next = ca.fmin(ca.fmax(ip2 + kip_t * e2, -10.0), 10.0)
-        v1, v2 = kpp * e1 + ip1, kpp * e2 + ip2
+        ip1_next, v1 = ss(pres, ip1, e1)
+        ip2_next, v2 = ss(pres, ip2, e2)
+        ip1_next = ca.fmin(ca.fmax(ip1_next, -x_max), x_max)
+        ip2_next = ca.fmin(ca.fmax(ip2_next, -x_max), x_max)
         u = ca.vertcat(ca.if_else(v1 > 0, ub + v1, 0.0), ca.if_else(v1 < 0, ub - v1, 0.0),
                        ca.if_else(v2 > 0, ub + v2, 0.0), ca.if_else(v2 < 0, ub - v2, 0.0))
         return ca.Function("simple_cascade", [xc, y, ext, th],
