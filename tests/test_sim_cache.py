@@ -255,3 +255,23 @@ def test_predictor_spec_still_builds_its_compensator() -> None:
     ctl = CascadeController(replace(proposed(), predictor=(PredictorSpec("smith", 1.0, 0.0, 0.010),
                                                            PredictorSpec("msp", 0.3, 6.28, 0.010))))
     assert ctl.structure_key(CFG).startswith("cascade_")
+
+
+@needs_cc
+def test_code_is_generated_without_changing_the_working_directory(cache: Path, tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """Generation writes into its own folder: the process's working directory is neither changed nor written."""
+    def refuse(path: object) -> None:
+        raise AssertionError(f"os.chdir({path!r}) called while generating code")
+
+    here = tmp_path / "cwd"
+    here.mkdir()
+    monkeypatch.chdir(here)
+    monkeypatch.setattr(os, "chdir", refuse)
+    x = ca.SX.sym("x", 2)
+    fun = ca.Function("pneuid_cwd_probe", [x], [ca.sin(x) * 3.0])
+    native, compiled = comp.compile_function(fun)
+    assert compiled
+    assert_allclose(np.asarray(native([0.2, 0.4])).ravel(), 3.0 * np.sin([0.2, 0.4]), rtol=1e-12)
+    assert Path.cwd() == here
+    assert list(here.iterdir()) == []

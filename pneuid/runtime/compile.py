@@ -196,14 +196,11 @@ def compile_function(fun: ca.Function, enabled: bool = True) -> tuple[ca.Functio
     cc = compiler()
     if not enabled or cc is None:
         return fun, False
+    # generated into its own folder, not the working directory (which is process-wide state)
     with tempfile.TemporaryDirectory() as tmp:
-        cwd = os.getcwd()
-        try:
-            os.chdir(tmp)
-            src_name = fun.generate(f"{fun.name()}.c", {"with_header": False})
-            src = Path(tmp, src_name).read_text()
-        finally:
-            os.chdir(cwd)
+        gen = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
+        gen.add(fun)
+        src = Path(gen.generate(tmp + os.sep)).read_text()
     key = hashlib.sha256("\n".join([src, cc, *_FLAGS, *_LINK, platform.machine(), ca.__version__]).encode()).hexdigest()[:20]
     with _LOCK:
         if key in _LOADED:
