@@ -433,3 +433,33 @@ def test_independent_count_agrees_on_msp_loops() -> None:
         assert ours.count == want
         assert count_rhp_zeros(q, loop.rational_axis_poles())[0] == want
         assert is_stable(loop).stable == (want == 0)
+
+
+def test_step_metrics_of_known_responses() -> None:
+    from pneuid.analysis import TimeResponse
+
+    h = 1e-3
+    t = np.arange(0.0, 8.0, h)
+    first = 1.0 - np.exp(-t)  # y∞ = 1, no overshoot
+    m = step_metrics(TimeResponse(t, first, first, "r", "test", h), 1.0)
+    t10, t90 = t[np.argmax(first >= 0.1)], t[np.argmax(first >= 0.9)]
+    assert m.rise_time_s == pytest.approx(t90 - t10, abs=1e-12)
+    assert m.rise_time_s == pytest.approx(math.log(9.0), abs=h)
+    assert m.overshoot_pct == 0.0
+    assert m.settling_time_s == pytest.approx(-math.log(0.02), abs=h)
+    # a negative step with 10 % overshoot: y = −(1 + 0.1 sin) shape, overshoot measured away from zero
+    wave = -(1.0 - np.exp(-2.0 * t) * np.cos(4.0 * t))
+    mw = step_metrics(TimeResponse(t, wave, wave, "r", "test", h), -1.0)
+    assert mw.peak == pytest.approx(np.min(wave))
+    assert mw.overshoot_pct == pytest.approx(100.0 * (-np.min(wave) - 1.0), rel=1e-12)
+    # never within 10 % of y∞: no rise time, not settled
+    low = 0.5 * first
+    ml = step_metrics(TimeResponse(t, low, low, "r", "test", h), 1.0)
+    assert ml.rise_time_s is None and ml.settling_time_s is None and ml.overshoot_pct == 0.0
+    # a disturbance response back to y∞ = 0: the band is 2 % of the largest deviation
+    bump = t * np.exp(-t)
+    md = step_metrics(TimeResponse(t, bump, bump, "d", "test", h), 0.0)
+    assert md.peak == pytest.approx(math.exp(-1.0), rel=1e-6)
+    assert md.overshoot_pct is None and md.rise_time_s is None
+    last_out = t[np.nonzero(bump > 0.02 * np.max(bump))[0][-1]]
+    assert md.settling_time_s == pytest.approx(last_out + h, abs=1e-12)

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import control
 import numpy as np
 
 from pneuid.control.predictors import delay_samples
@@ -241,7 +242,8 @@ class StepMetrics:
     overshoot_pct : float or None
         100·(peak − y∞)/|y∞| clipped at 0 [%]; None if y∞ = 0.
     rise_time_s : float or None
-        10 %–90 % rise time [s]; None if y∞ = 0 or not reached.
+        10 %–90 % rise time [s] between the first samples at those levels (python-control's
+        definition); None if y∞ = 0 or not reached.
     settling_time_s : float or None
         Time after which |y − y∞| stays within ``band`` of the reference size (|y∞|, or the peak
         deviation when y∞ = 0) [s]; None if it has not settled within the horizon.
@@ -258,41 +260,37 @@ class StepMetrics:
 def step_metrics(resp: TimeResponse, final_value: float, band: float = 0.02) -> StepMetrics:
     """Overshoot, rise and settling time of ``resp`` towards the exact ``final_value``.
 
-    For a disturbance response that returns to y∞ = 0 the settling band is ``band`` times the
-    largest deviation |y − y∞|.
+    For y∞ ≠ 0 these are python-control's ``step_info`` figures with y∞ as its final output: rise
+    time between the first samples at or beyond 10 % and 90 % of y∞, settling time at the sample
+    after the last one outside ``band``·|y∞|.  ``step_info`` takes a zero final value for "not
+    given" (and normalises by the last sample), so for a disturbance response that returns to
+    y∞ = 0 the settling band here is ``band`` times the largest deviation |y − y∞|.
     """
     t, y = resp.time, resp.y
     ok = np.isfinite(y)
     t, y = t[ok], y[ok]
     yf = float(final_value)
     sign = 1.0 if yf >= 0.0 else -1.0
+    # the signed peak (step_info reports max |y|)
     i_pk = int(np.argmax(sign * y)) if yf != 0.0 else int(np.argmax(np.abs(y)))
     peak, t_pk = float(y[i_pk]), float(t[i_pk])
-    over = None if yf == 0.0 else max(0.0, 100.0 * (peak - yf) / abs(yf) * sign)
-    rise = None
+    over = rise = settle = None
     if yf != 0.0:
-        z = y / yf
-
-        def first(level: float) -> float | None:
-            idx = np.nonzero(z >= level)[0]
-            if not idx.size:
-                return None
-            j = int(idx[0])
-            if j == 0:
-                return float(t[0])
-            return float(t[j - 1] + (level - z[j - 1]) * (t[j] - t[j - 1]) / (z[j] - z[j - 1]))
-
-        a, b = first(0.1), first(0.9)
-        rise = None if a is None or b is None else b - a
-    dev = np.abs(y - yf)
-    ref = abs(yf) if yf != 0.0 else float(np.max(dev, initial=0.0))
-    settle = None
-    if resp.diverged or not len(t):
+        if np.any(y / yf >= 0.9):  # step_info needs both rise levels reached
+            info = control.step_info(y, t, yfinal=yf, SettlingTimeThreshold=band)
+            over, rise, settle = info["Overshoot"], info["RiseTime"], info["SettlingTime"]
+            settle = settle if math.isfinite(settle) else None
+        else:  # never within 10 % of y∞: no overshoot, no rise, not settled
+            over = 0.0
+    elif len(t):
+        dev = np.abs(y)
+        ref = float(np.max(dev, initial=0.0))
+        if ref > 0.0:
+            outside = np.nonzero(dev > band * ref)[0]
+            if not outside.size:
+                settle = float(t[0])
+            elif outside[-1] < len(t) - 1:
+                settle = float(t[outside[-1] + 1])
+    if resp.diverged:
         settle = None
-    elif ref > 0.0:
-        outside = np.nonzero(dev > band * ref)[0]
-        if not outside.size:
-            settle = float(t[0])
-        elif outside[-1] < len(t) - 1:
-            settle = float(t[outside[-1] + 1])
     return StepMetrics(yf, peak, t_pk, over, rise, settle)
