@@ -388,3 +388,78 @@ def test_delaytf_algebra_and_dcgain():
     # (1 - e^{-τs})/s → τ at s = 0
     assert DelayTF((1 - QuasiPolynomial.poly([1.0], TAU)), QuasiPolynomial.poly([1.0, 0.0])).dcgain() == pytest.approx(TAU)
     assert DelayTF.from_tf(control.tf([1.0], [1.0, 0.0])).dcgain() == math.inf
+
+
+def test_quasi_polynomial_derivative_matches_central_differences() -> None:
+    from pneuid.analysis.stability import _derivative
+
+    q = QuasiPolynomial(((0.0, [1.0, 2.0, 3.0]), (0.01, [5.0]), (0.02, [2.0, 1.0])))
+    s = np.array([0.3 + 2.0j, -1.0 + 5.0j, 4.0 - 30.0j])
+    h = 1e-6
+    assert_allclose(_derivative(q)(s), (q(s + h) - q(s - h)) / (2.0 * h), rtol=1e-7)
+    # a constant delayed term differentiates to −θ p e^{−θs} alone
+    c = QuasiPolynomial.poly([5.0], 0.01)
+    assert_allclose(_derivative(c)(s), -0.05 * np.exp(-0.01 * s), rtol=1e-12)
+
+
+KNOWN_RHP = [
+    (QuasiPolynomial.poly(np.poly([-1.0, -2.0, -3.0])), 0),
+    (QuasiPolynomial.poly(np.real(np.poly([0.01 + 5j, 0.01 - 5j, -1.0]))), 2),
+    (QuasiPolynomial.poly(np.poly([-1e-3, 1e-3, -2e3])), 1),  # slow roots near s = 0
+    # s + a e^{−s}: stable iff a < π/2
+    (QuasiPolynomial(((0.0, [1.0, 0.0]), (1.0, [1.5]))), 0),
+    (QuasiPolynomial(((0.0, [1.0, 0.0]), (1.0, [1.6]))), 2),
+]
+
+
+@pytest.mark.parametrize(("q", "n"), KNOWN_RHP)
+def test_count_rhp_zeros_agrees_with_an_independent_count(q: QuasiPolynomial, n: int) -> None:
+    """The analysis count and the tests' own count (another contour sampling) both give the known number."""
+    from rhp_count import count_rhp_roots
+
+    assert count_rhp_zeros(q)[0] == n
+    assert count_rhp_roots(q).count == n
+
+
+def test_independent_count_agrees_on_msp_loops() -> None:
+    """Both counts on the characteristic quasi-polynomial of MSP loops, stable and not."""
+    from rhp_count import count_rhp_roots
+
+    P = control.tf([1.0], [1.0, 0.0])
+    for kp, want in ((20.0, 0), (400.0, 2)):
+        loop = DelayLoop(PI(kp, 0.1 * kp), P, 0.01, ModifiedSmithPredictor(K=0.3, eps=2 * math.pi, tau_n=0.01))
+        q = loop.characteristic
+        ours = count_rhp_roots(q, indent_zero=True)
+        assert ours.count == want
+        assert count_rhp_zeros(q, loop.rational_axis_poles())[0] == want
+        assert is_stable(loop).stable == (want == 0)
+
+
+def test_step_metrics_of_known_responses() -> None:
+    from pneuid.analysis import TimeResponse
+
+    h = 1e-3
+    t = np.arange(0.0, 8.0, h)
+    first = 1.0 - np.exp(-t)  # y∞ = 1, no overshoot
+    m = step_metrics(TimeResponse(t, first, first, "r", "test", h), 1.0)
+    t10, t90 = t[np.argmax(first >= 0.1)], t[np.argmax(first >= 0.9)]
+    assert m.rise_time_s == pytest.approx(t90 - t10, abs=1e-12)
+    assert m.rise_time_s == pytest.approx(math.log(9.0), abs=h)
+    assert m.overshoot_pct == 0.0
+    assert m.settling_time_s == pytest.approx(-math.log(0.02), abs=h)
+    # a negative step with 10 % overshoot: y = −(1 + 0.1 sin) shape, overshoot measured away from zero
+    wave = -(1.0 - np.exp(-2.0 * t) * np.cos(4.0 * t))
+    mw = step_metrics(TimeResponse(t, wave, wave, "r", "test", h), -1.0)
+    assert mw.peak == pytest.approx(np.min(wave))
+    assert mw.overshoot_pct == pytest.approx(100.0 * (-np.min(wave) - 1.0), rel=1e-12)
+    # never within 10 % of y∞: no rise time, not settled
+    low = 0.5 * first
+    ml = step_metrics(TimeResponse(t, low, low, "r", "test", h), 1.0)
+    assert ml.rise_time_s is None and ml.settling_time_s is None and ml.overshoot_pct == 0.0
+    # a disturbance response back to y∞ = 0: the band is 2 % of the largest deviation
+    bump = t * np.exp(-t)
+    md = step_metrics(TimeResponse(t, bump, bump, "d", "test", h), 0.0)
+    assert md.peak == pytest.approx(math.exp(-1.0), rel=1e-6)
+    assert md.overshoot_pct is None and md.rise_time_s is None
+    last_out = t[np.nonzero(bump > 0.02 * np.max(bump))[0][-1]]
+    assert md.settling_time_s == pytest.approx(last_out + h, abs=1e-12)
