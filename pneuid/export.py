@@ -794,10 +794,6 @@ def export_controller(spec: CascadeSpec, plant: PlantConfig, out_dir: str | Path
         desc = describe_controller(spec, plant, ctrl, source)
         gen = generate_c(ctrl, plant)
         json.dumps(desc, allow_nan=False)  # fail before writing anything if a value is not finite
-    except ImportError as exc:  # a fitted valve model needs pneuid.identify.load_valve
-        raise InputError(src, "controller.valve_model",
-                         f"fitted valve models cannot be read by this installation ({exc}); "
-                         "use valve_model = \"plant\"") from None
     except (ValueError, TypeError) as exc:
         raise InputError(src, None, f"cannot export this controller ({exc})") from None
     desc["c_code"] = {

@@ -18,7 +18,6 @@ as a step of the bisection resolution (~3e-5 V), i.e. a real mismatch.
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 from functools import lru_cache
 from pathlib import Path
@@ -32,6 +31,7 @@ from numpy.testing import assert_allclose
 from pneuid.config import PlantConfig
 from pneuid.control.cascade import CascadeSpec, LoopGains, controller_for, conventional, proposed
 from pneuid.export import export_controller
+from pneuid.sim.compile import compiler
 from pneuid.cli.export import export_command
 from pneuid.sim.scan import run_scan
 from pneuid.sim.simulator import COMMAND_COLUMNS
@@ -88,13 +88,6 @@ done:
 """
 
 
-def _compiler() -> str | None:
-    for name in ("cc", "gcc", "clang"):
-        if shutil.which(name):
-            return name
-    return None
-
-
 @lru_cache(maxsize=None)
 def _logged_scan(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(y, ext, u_logged) of a simulated scan with controller ``name`` — the log to replay."""
@@ -123,9 +116,9 @@ def _python_replay(spec: CascadeSpec, y: np.ndarray, ext: np.ndarray, source: Pa
 
 
 def _c_replay(out: Path, tmp: Path, y: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    cc = _compiler()
+    cc = compiler()
     if cc is None:
-        pytest.skip("no C compiler (cc, gcc or clang) on PATH: cannot check the exported C")
+        pytest.skip("no C compiler ($CC, cc, gcc or clang) on PATH: cannot check the exported C")
     (tmp / "driver.c").write_text(DRIVER)
     exe = tmp / "replay"
     build = subprocess.run([cc, "-std=c99", "-O2", "-ffp-contract=off", "-Wall", f"-I{out}",
@@ -237,7 +230,7 @@ def test_bad_controller_file_is_one_line_and_writes_nothing(tmp_path: Path, cont
     out.mkdir()
     (out / "keep.txt").write_text("an earlier file")
     r = CliRunner().invoke(export_command, [str(bad), "--out", str(out)])
-    assert r.exit_code != 0
+    assert r.exit_code == 1
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and "bad.toml" in lines[0] and words in lines[0], r.output
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
@@ -247,18 +240,14 @@ def test_sample_time_mismatch_is_refused_before_writing(tmp_path: Path) -> None:
     ctl = conventional(ts_s=2e-3).save(tmp_path / "slow.toml")
     out = tmp_path / "never"
     r = CliRunner().invoke(export_command, [str(ctl), "--out", str(out)])
-    assert r.exit_code != 0 and "controller.ts_s" in r.output and "differs" in r.output
+    assert r.exit_code == 1 and "controller.ts_s" in r.output and "differs" in r.output
     assert not out.exists()
 
 
-def test_fitted_valve_model_is_described_and_exported_exactly(tmp_path: Path,
-                                                             monkeypatch: pytest.MonkeyPatch) -> None:
-    vm = pytest.importorskip("pneuid.identify.valve_model")
-    import pneuid.identify
-
-    # controller_for imports load_valve from pneuid.identify; until that package exports it, lend it.
-    monkeypatch.setattr(pneuid.identify, "load_valve", vm.load_valve, raising=False)
+def test_fitted_valve_model_is_described_and_exported_exactly(tmp_path: Path) -> None:
     from dataclasses import replace
+
+    import pneuid.identify.valve_model as vm
 
     from pneuid.config import VALVE_NAMES
 

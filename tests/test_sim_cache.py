@@ -26,7 +26,8 @@ needs_cc = pytest.mark.skipif(comp.compiler() is None, reason="no C compiler: no
 
 
 def _valve_model(scale: float = 1.0):  # noqa: ANN202
-    vm = pytest.importorskip("pneuid.identify.valve_model")
+    import pneuid.identify.valve_model as vm
+
     coef = np.array([[0.0, 0.0], [2.0e-4, 3.0e-4], [6.0e-4, 8.0e-4], [1.1e-3, 1.4e-3]])
     maps = tuple(vm.ValveMap(n, 1.5 + 0.1 * j, 9.0, 1.2e5, 4.8e5, scale * coef * (1.0 + 0.05 * j))
                  for j, n in enumerate(VALVE_NAMES))
