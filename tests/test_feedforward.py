@@ -187,7 +187,7 @@ def test_simulate_cli_bad_table_is_one_line(tmp_path: Path) -> None:
     path = replace(BASE, model_feedforward=FF).save(tmp_path / "ctl.toml")
     path.write_text(path.read_text().replace("preview_s = 0.011", "preview_s = 0.0115"))
     r = CliRunner().invoke(main, ["simulate", "--controller", str(path)])
-    assert r.exit_code != 0
+    assert r.exit_code == 1
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and "ctl.toml" in lines[0] and "feedforward.preview_s" in lines[0], r.output
     assert "Traceback" not in r.output

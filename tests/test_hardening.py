@@ -104,7 +104,7 @@ def test_fit_valve_rejects_broken_runs(tmp_path: Path, breaker: Callable[[Path],
     words = breaker(run)
     out = tmp_path / "valve.json"
     code, lines = _invoke(["fit-valve", str(run), "--out", str(out)])
-    assert code != 0 and len(lines) == 1, lines
+    assert code == 1 and len(lines) == 1, lines
     assert words in lines[0] and "run." in lines[0]
     assert not out.exists()
     _no_partial_files(tmp_path)
@@ -112,7 +112,7 @@ def test_fit_valve_rejects_broken_runs(tmp_path: Path, breaker: Callable[[Path],
 
 def test_fit_valve_missing_file(tmp_path: Path) -> None:
     code, lines = _invoke(["fit-valve", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "v.json")])
-    assert code != 0 and len(lines) == 1 and "nope" in lines[0]
+    assert code == 1 and len(lines) == 1 and "nope" in lines[0]
 
 
 def test_fit_valve_no_excitation(tmp_path: Path) -> None:
@@ -130,7 +130,7 @@ def test_fit_valve_no_excitation(tmp_path: Path) -> None:
     _edit_csv(run, closed)
     out = tmp_path / "v.json"
     code, lines = _invoke(["fit-valve", str(run), "--out", str(out)])
-    assert code != 0 and len(lines) == 1
+    assert code == 1 and len(lines) == 1
     assert any(v in lines[0] for v in ("u1_in", "u1_out", "u2_in", "u2_out"))
     assert not out.exists()
 
@@ -141,8 +141,9 @@ def test_tune_impossible_spec_is_reported_infeasible(tmp_path: Path) -> None:
     spec.write_text('preset = "case1"\n[pressure]\nphase_margin_deg = 89.0\ngain_margin_db = 40.0\n')
     out = tmp_path / "c.toml"
     code, lines = _invoke(["tune", "--valve", "plant", "--spec", str(spec), "--out", str(out)])
-    assert code != 0
-    assert any("infeasible" in ln.lower() or "not met" in ln.lower() for ln in lines)
+    assert code == 2  # targets not met (1 is bad input)
+    assert lines[-1].startswith("Error: targets not met: pressure1: phase margin "), lines[-1]
+    assert "< 89 deg" in lines[-1] and lines[-1].endswith("(nothing written; --allow-infeasible writes the best compromise)")
     assert not out.exists()
     _no_partial_files(tmp_path)
 
@@ -156,13 +157,13 @@ def test_tune_bad_spec_file(tmp_path: Path, text: str, words: str) -> None:
     spec = tmp_path / "spec.toml"
     spec.write_text(text)
     code, lines = _invoke(["tune", "--valve", "plant", "--spec", str(spec), "--out", str(tmp_path / "c.toml")])
-    assert code != 0 and len(lines) == 1 and "spec.toml" in lines[0] and words in lines[0], lines
+    assert code == 1 and len(lines) == 1 and "spec.toml" in lines[0] and words in lines[0], lines
     assert not (tmp_path / "c.toml").exists()
 
 
 def test_tune_missing_valve_file(tmp_path: Path) -> None:
     code, lines = _invoke(["tune", "--valve", str(tmp_path / "v.json"), "--out", str(tmp_path / "c.toml")])
-    assert code != 0 and len(lines) == 1 and "v.json" in lines[0]
+    assert code == 1 and len(lines) == 1 and "v.json" in lines[0]
 
 
 # ------------------------------------------------------------------ controller files
@@ -182,7 +183,7 @@ def test_controller_with_a_missing_gain(tmp_path: Path, command: str) -> None:
     code, lines = _invoke(args)
     assert code == 1 and len(lines) == 1, lines
     assert "ctl.toml" in lines[0] and "pressure1.kp_1_s" in lines[0] and "missing" in lines[0]
-    assert not out.exists() or not any(out.iterdir())
+    assert not out.exists()  # refused while the controller file is read, before the output folder is made
 
 
 @pytest.mark.parametrize("args", [["simulate", "--bogus"], ["tune", "--valve", "plant", "--out", "x.toml", "--nope"],

@@ -128,7 +128,7 @@ def test_learned_controller_file_checks_its_table(tmp_path: Path) -> None:
     (tmp_path / "ff.csv").unlink()
     r = CliRunner().invoke(main, ["simulate", "--controller", str(path)])
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
-    assert r.exit_code != 0 and len(lines) == 1 and "learned.file" in lines[0], r.output
+    assert r.exit_code == 1 and len(lines) == 1 and "learned.file" in lines[0], r.output
 
 
 def test_learn_cli_writes_its_files_and_simulate_reads_the_result(tmp_path: Path) -> None:
@@ -167,3 +167,25 @@ def test_exported_c_plays_the_learned_table(tmp_path: Path) -> None:
     u_py, log_py = _python_replay(spec, y, ext_py, ctl)
     u_c, log_c = _c_replay(res.out_dir, tmp_path, y, ext_c)
     _compare(u_c, log_c, u_py, log_py)
+
+
+def test_read_log_and_learn_from_log(tmp_path: Path) -> None:
+    from pneuid.learn import learn_from_log, read_log
+
+    log = tmp_path / "log.csv"
+    log.write_text("time_s,x_ref_m\n0,0\n0.001,0\n")
+    with pytest.raises(InputError, match=r"log\.csv: x_m: missing column"):
+        read_log(log, TS)
+    log.write_text("time_s,x_ref_m,x_m\n0,0,0\n0.002,0,0\n")
+    with pytest.raises(InputError, match=r"log\.csv: time_s: must step uniformly"):
+        read_log(log, TS)
+    n = 400
+    t = np.arange(n) * TS
+    x_ref = 0.01 * np.sin(2 * np.pi * 2.0 * t)
+    pd.DataFrame({"time_s": t, "x_ref_m": x_ref, "x_m": x_ref - 2e-6}).to_csv(log, index=False, float_format="%.17g")
+    model = design_model(BASE, CFG)
+    opts = LearnOptions(iterations=1)
+    res = learn_from_log(BASE, log, model, opts)
+    assert res.status == "updated from log" and res.meta == {"from_log": str(log)}
+    assert res.iterations[0]["max_position_error_m"] == pytest.approx(2e-6, rel=1e-9)
+    assert_allclose(res.table, update_from_log(read_log(log, TS), np.zeros(n), model, opts), rtol=0, atol=0)

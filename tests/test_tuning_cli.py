@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from pneuid.control.cascade import load_controller
 from pneuid.cli.tune import tune_command
+from pneuid.control.cascade import load_controller
 
 
 def _run(*args: str) -> object:
@@ -48,7 +47,7 @@ def test_bad_input_is_one_line_exit_1(tmp_path: Path) -> None:
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and "pressure.phase_margin_deg" in lines[0]
     r = _run("--valve", str(tmp_path / "missing.json"), "--out", str(tmp_path / "c.toml"))
-    assert r.exit_code == 1 and ("not found" in r.output or "load_valve" in r.output)
+    assert (r.exit_code, r.output) == (1, f"Error: {tmp_path / 'missing.json'}: file not found\n")
     plant = tmp_path / "plant.toml"
     plant.write_text("[geometry]\nmass_kg = -1\n")
     r = _run("--valve", "plant", "--plant", str(plant), "--out", str(tmp_path / "c.toml"))
@@ -56,19 +55,48 @@ def test_bad_input_is_one_line_exit_1(tmp_path: Path) -> None:
 
 
 def test_fitted_valve_model_sets_the_delay(tmp_path: Path) -> None:
-    vm_mod = importlib.import_module("pneuid.identify.valve_model")
-    if not hasattr(vm_mod, "model_from_increments") or not hasattr(vm_mod, "load_valve"):
-        pytest.skip("pneuid.identify does not provide a valve model yet")
+    import pneuid.identify.valve_model as vm_mod
+
     d, m = 3, 1
     vm = vm_mod.model_from_increments(
         [np.full(d * (m + 1), 1e-4)] * 4, [1.5] * 4, [9.0] * 4, [(1.0e5, 5.0e5)] * 4, (d, m),
         transport_delay_s=0.007, lag_s=0.0015)
     path = vm.save(tmp_path / "valve.json")
     out = tmp_path / "c.toml"
-    r = _run("--valve", str(path), "--preset", "case1", "--starts", "1", "--out", str(out), "--allow-infeasible")
-    assert r.exit_code in (0, 2), r.output
+    r = _run("--valve", str(path), "--preset", "case1", "--starts", "1", "--out", str(out))
+    assert r.exit_code == 0, r.output
+    assert f"wrote {out}" in r.output
     c = load_controller(out)
     assert (out.parent / c.valve_model).resolve() == path.resolve()  # relative to the controller file
     dm = c.achieved["design_model"]
     # transport 7 ms − the sensor lag 0.3 ms (the fit saw measured pressures) + Ts/2 of the hold
     assert dm["delay_s"][0] == pytest.approx(0.0072) and dm["valve_lag_s"][0] == pytest.approx(0.0015)
+
+
+def test_load_valve_timing_from_the_plant_and_from_a_fitted_model(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from pneuid.config import PlantConfig
+    from pneuid.control.cascade import controller_for, conventional, fitted_valve_model
+    from pneuid.errors import InputError
+    from pneuid.identify.synth import plant_valve_model
+    from pneuid.tuning.model import ValveTiming, load_valve_timing, valve_timing_from_plant
+
+    plant = PlantConfig()
+    assert load_valve_timing("plant", plant) == (valve_timing_from_plant(plant), "plant", None)
+    path = tmp_path / "valve.json"
+    plant_valve_model(plant).save(path)
+    timing, name, vm = load_valve_timing(path, plant)
+    assert name == str(path)
+    # the transport delay, not the effective one, and marked as fitted to measured pressures
+    assert timing == ValveTiming(vm.transport_delay_s, vm.lag_s, measured=True)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    with pytest.raises(InputError) as err:
+        load_valve_timing(bad, plant)
+    assert str(err.value).startswith(f"{bad}: ")
+    # the controller that inverts a fitted model hands it back; the plant's own law is not one
+    assert fitted_valve_model(controller_for(conventional(), plant)) is None
+    ctrl = controller_for(replace(conventional(), valve_model=str(path)), plant)
+    fitted = fitted_valve_model(ctrl)
+    assert fitted is ctrl.valve_inverse and fitted.transport_delay_s == vm.transport_delay_s

@@ -58,7 +58,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -66,6 +66,9 @@ import pandas as pd
 from pneuid.config import PlantConfig
 from pneuid.errors import InputError
 from pneuid.sim.interface import Controller
+
+if TYPE_CHECKING:
+    from pneuid.control.cascade import CascadeSpec
 
 __all__ = [
     "RESPONSES",
@@ -85,6 +88,7 @@ __all__ = [
     "plot_bode",
     "plot_pressure_loop",
     "plot_position_loop",
+    "run_freqresp",
 ]
 
 RESPONSES: dict[str, str] = {
@@ -1140,7 +1144,7 @@ OUTPUT_FILES = (CSV_NAME, JSON_NAME, "bode_pressure.png", "bode_position.png")
 
 
 def run_freqresp(
-    spec: Any,
+    spec: CascadeSpec,
     plant: PlantConfig,
     out_dir: str | Path,
     *,
