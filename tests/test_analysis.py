@@ -142,11 +142,9 @@ RATIONAL_LOOPS = [
 def test_margins_match_python_control_without_delay(L):
     gm, pm, _, wpc, wgc, _ = control.stability_margins(L)
     m = margins(L)
-    assert_allclose([m.gain_margin, m.phase_margin_deg], [gm, pm], rtol=1e-6)
-    if math.isfinite(wpc):
-        assert_allclose(m.phase_crossover_omega, wpc, rtol=1e-6)
-    if math.isfinite(wgc):
-        assert_allclose(m.gain_crossover_omega, wgc, rtol=1e-6)
+    # a crossover python-control does not find (nan) must not be found here either (nan == nan below)
+    assert_allclose([m.gain_margin, m.phase_margin_deg, m.phase_crossover_omega, m.gain_crossover_omega],
+                    [gm, pm, wpc, wgc], rtol=1e-6, equal_nan=True)
 
 
 DISCRETE_LOOPS = [

@@ -83,8 +83,9 @@ def test_held_predictor_matches_hand_formula_and_the_sampled_loop() -> None:
 
     Against the exact sampled loop (ZOH plant, 8-sample delay, Tustin controller, ZOH-exact MSP)
     the continuous loop with the held correction is within 0.6 dB / 3° up to 60 Hz; without the
-    hold on the correction it is off by more than 1.5 dB or 6° somewhere in 30–50 Hz (the pressure
-    loop's phase crossover), which is what made the sampled gain margin fall short of the design.
+    hold on the correction it is off by more than 1.5 dB and by more than 6° somewhere in 30–50 Hz
+    (the pressure loop's phase crossover), which is what made the sampled gain margin fall short of
+    the design.
     """
     ts = 1e-3
     m = PressureModel(0.0085, 0.002, 0.0003, hold_s=0.5 * ts)
@@ -111,7 +112,8 @@ def test_held_predictor_matches_hand_formula_and_the_sampled_loop() -> None:
     db_h, deg_h = worst(held)
     db_b, deg_b = worst(bare)
     assert db_h < 0.6 and deg_h < 3.0
-    assert db_b > 1.5 or deg_b > 6.0
+    assert db_b > 1.5
+    assert deg_b > 6.0
 
 
 def test_design_closed_form_of_the_msp_loop() -> None:
