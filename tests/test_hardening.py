@@ -131,7 +131,8 @@ def test_fit_valve_no_excitation(tmp_path: Path) -> None:
     out = tmp_path / "v.json"
     code, lines = _invoke(["fit-valve", str(run), "--out", str(out)])
     assert code == 1 and len(lines) == 1
-    assert any(v in lines[0] for v in ("u1_in", "u1_out", "u2_in", "u2_out"))
+    # every valve is shut; the first one is named
+    assert lines[0].startswith("Error: valve u1_in: its command never varies"), lines[0]
     assert not out.exists()
 
 

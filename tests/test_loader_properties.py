@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 import tomli_w
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from pneuid.config import PlantConfig, load_plant
@@ -99,8 +99,7 @@ def _toml(doc: dict) -> bytes | None:
 @given(mutated(PLANT))
 def test_plant_loader_gives_a_plant_or_input_error(doc: dict) -> None:
     text = _toml(doc)
-    if text is None:
-        return
+    assume(text is not None)  # a rejected example, not a pass: if most were, the health check fails
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "plant.toml"
         p.write_bytes(text)
@@ -111,8 +110,7 @@ def test_plant_loader_gives_a_plant_or_input_error(doc: dict) -> None:
 @given(mutated(SPEC))
 def test_spec_loader_gives_a_spec_or_input_error(doc: dict) -> None:
     text = _toml(doc)
-    if text is None:
-        return
+    assume(text is not None)  # a rejected example, not a pass: if most were, the health check fails
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "spec.toml"
         p.write_bytes(text)
