@@ -31,7 +31,7 @@ from numpy.testing import assert_allclose
 from pneuid.config import PlantConfig
 from pneuid.control.cascade import CascadeSpec, LoopGains, controller_for, conventional, proposed
 from pneuid.export import export_controller
-from pneuid.sim.compile import compiler
+from pneuid.runtime.compile import compiler
 from pneuid.cli.export import export_command
 from pneuid.sim.scan import run_scan
 from pneuid.sim.simulator import COMMAND_COLUMNS
