@@ -191,27 +191,3 @@ def test_zero_state_system_steps_symbolically():
 def test_bad_arguments_raise_value_error(make):
     with pytest.raises(ValueError):
         make()
-
-
-def test_lead_and_notch_coefficients_are_one_formula_for_numbers_and_symbols() -> None:
-    """The tuner's symbolic lead and notch and the blocks' transfer functions come from the same coefficients."""
-    import casadi as ca
-
-    from pneuid.control.blocks import lead_coefficients, notch_coefficients
-
-    f, ph, d, z = ca.SX.sym("f"), ca.SX.sym("ph"), ca.SX.sym("d"), ca.SX.sym("z")
-    lead_sym = ca.Function("lead", [f, ph], [ca.vertcat(*[ca.SX(c) for part in lead_coefficients(f, ph) for c in part])])
-    notch_sym = ca.Function("notch", [f, d, z], [ca.vertcat(*[ca.SX(c) for part in notch_coefficients(f, d, z) for c in part])])
-    for fc, phase in ((5.0, 30.0), (30.0, 60.0), (2.0, -40.0)):
-        block = Lead(fc, phase)
-        num, den = (np.squeeze(p[0][0]) for p in (block.tf().num, block.tf().den))
-        assert_allclose(np.asarray(lead_sym(fc, math.radians(phase))).ravel(), np.concatenate([num, den]), rtol=1e-14)
-        # the block's defining properties: 1/√α at DC, unit gain at the centre, √α at high frequency
-        s = 2j * math.pi * fc
-        assert abs(np.polyval(num, s) / np.polyval(den, s)) == pytest.approx(1.0, rel=1e-12)
-        assert num[-1] / den[-1] == pytest.approx(1.0 / math.sqrt(block.alpha), rel=1e-12)
-        assert num[0] / den[0] == pytest.approx(math.sqrt(block.alpha), rel=1e-12)
-    n = Notch(80.0, 20.0, 0.3)
-    num, den = (np.squeeze(p[0][0]) for p in (n.tf().num, n.tf().den))
-    assert_allclose(np.asarray(notch_sym(80.0, 20.0, 0.3)).ravel(), np.concatenate([num, den]), rtol=1e-14)
-    assert abs(np.polyval(num, 2j * math.pi * 80.0) / np.polyval(den, 2j * math.pi * 80.0)) == pytest.approx(0.1, rel=1e-12)

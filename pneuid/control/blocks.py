@@ -382,45 +382,6 @@ def discretize(
     return DiscreteSS(Ad, Bd, Cd, Dd, ts)
 
 
-# ====================================================================== blocks' coefficients
-def lead_coefficients(f_hz: Any, phase_rad: Any) -> tuple[list[Any], list[Any]]:
-    """(numerator, denominator) of :class:`Lead`, highest power first, for numbers or CasADi symbols.
-
-    C(s) = (1 + s√α/ω_c)/(√α + s/ω_c) = (1/√α)(1 + s/ω_z)/(1 + s/ω_p), ω_c = 2π f_c, with
-    √α = √((1 + sin φ_m)/(1 − sin φ_m)) written as (1 + sin φ_m)/cos φ_m so that it stays smooth in
-    φ_m (the tuner's design variable).
-
-    Parameters
-    ----------
-    f_hz : float or casadi.SX
-        Centre frequency f_c [Hz].
-    phase_rad : float or casadi.SX
-        Maximum phase φ_m [rad].
-    """
-    wc = 2.0 * math.pi * f_hz
-    sq = (1.0 + casadi.sin(phase_rad)) / casadi.cos(phase_rad)  # √α; casadi's sin and cos also take floats
-    return [sq / wc, 1.0], [1.0 / wc, sq]
-
-
-def notch_coefficients(f_hz: Any, depth_db: Any, zeta: Any) -> tuple[list[Any], list[Any]]:
-    """(numerator, denominator) of :class:`Notch`, highest power first, for numbers or CasADi symbols.
-
-    N(s) = (s² + 2ζ_z ω_0 s + ω_0²)/(s² + 2ζ ω_0 s + ω_0²), ω_0 = 2π f_0, ζ_z = ζ·10^(−depth/20).
-
-    Parameters
-    ----------
-    f_hz : float or casadi.SX
-        Centre frequency f_0 [Hz].
-    depth_db : float or casadi.SX
-        Attenuation at the centre [dB].
-    zeta : float or casadi.SX
-        Pole damping ζ [-].
-    """
-    w0 = 2.0 * math.pi * f_hz
-    zz = zeta * casadi.exp(-depth_db * (math.log(10.0) / 20.0))
-    return [1.0, 2.0 * zz * w0, w0 * w0], [1.0, 2.0 * zeta * w0, w0 * w0]
-
-
 # ====================================================================== blocks
 class Block(ABC):
     """A linear single-input single-output controller block.
@@ -598,7 +559,10 @@ class Lead(Block):
         return self.f_hz * math.sqrt(self.alpha)
 
     def tf(self) -> control.TransferFunction:
-        return control.tf(*lead_coefficients(float(self.f_hz), math.radians(self.phase_deg)))
+        wz = 2.0 * math.pi * self.zero_hz
+        wp = 2.0 * math.pi * self.pole_hz
+        g = 1.0 / math.sqrt(self.alpha)
+        return control.tf([g / wz, g], [1.0 / wp, 1.0])
 
     def prewarp_hz(self) -> float | None:
         return float(self.f_hz)
@@ -637,7 +601,9 @@ class Notch(Block):
         _positive(self.zeta, "zeta")
 
     def tf(self) -> control.TransferFunction:
-        return control.tf(*notch_coefficients(float(self.f_hz), float(self.depth_db), float(self.zeta)))
+        w0 = 2.0 * math.pi * self.f_hz
+        zz = self.zeta * 10.0 ** (-self.depth_db / 20.0)
+        return control.tf([1.0, 2.0 * zz * w0, w0 * w0], [1.0, 2.0 * self.zeta * w0, w0 * w0])
 
     def prewarp_hz(self) -> float | None:
         return float(self.f_hz)

@@ -76,7 +76,6 @@ import numpy as np
 
 from pneuid.analysis import DelayLoop, DelayTF
 from pneuid.config import PlantConfig
-from pneuid.control.blocks import lead_coefficients, notch_coefficients
 from pneuid.control.cascade import LoopGains, PredictorSpec
 from pneuid.control.predictors import HeldCompensator
 
@@ -89,7 +88,6 @@ __all__ = [
     "DesignModel",
     "CX",
     "jw",
-    "poly_jw",
     "pi_cx",
     "lead_cx",
     "notch_cx",
@@ -420,43 +418,28 @@ def _first_order(tau: float, w: Any) -> CX:
     return CX(1.0, w * tau)
 
 
-def poly_jw(coeffs: Sequence[Any], w: Any) -> CX:
-    """p(jω) of a polynomial with coefficients ``coeffs`` (highest power first, numbers or CasADi symbols)."""
-    re: Any = 0.0
-    im: Any = 0.0
-    wk: Any = 1.0  # ω^k
-    for k, c in enumerate(reversed(list(coeffs))):
-        term = c * wk if k else c
-        if k % 4 == 0:  # j^k = 1, j, −1, −j
-            re = re + term
-        elif k % 4 == 1:
-            im = im + term
-        elif k % 4 == 2:
-            re = re - term
-        else:
-            im = im - term
-        wk = wk * w
-    return CX(re, im)
-
-
 def pi_cx(kp: Any, ki: Any, w: Any) -> CX:
-    """PI (:class:`~pneuid.control.blocks.PI`, k_p + k_i/s) at s = jω: k_p − j k_i/ω.
-
-    Kept in this form, not as the ratio (k_p s + k_i)/s, which would divide ω² by ω².
-    """
+    """PI: k_p + k_i/(jω) = k_p − j k_i/ω."""
     return CX(kp, -ki / w)
 
 
 def lead_cx(f_hz: Any, phase_rad: Any, w: Any) -> CX:
-    """Unit-centre-gain lead at s = jω, from :func:`~pneuid.control.blocks.lead_coefficients` (as :class:`~pneuid.control.blocks.Lead`)."""
-    num, den = lead_coefficients(f_hz, phase_rad)
-    return poly_jw(num, w) / poly_jw(den, w)
+    """Unit-centre-gain lead (1/√α)(1 + jω/ω_z)/(1 + jω/ω_p), ω_z = ω_c/√α, ω_p = ω_c√α (as :class:`~pneuid.control.blocks.Lead`).
+
+    Written with √α = √((1 + sin φ)/(1 − sin φ)) = (1 + sin φ)/cos φ so that it stays smooth in φ.
+    """
+    wc = 2.0 * math.pi * f_hz
+    sq = (1.0 + ca.sin(phase_rad)) / ca.cos(phase_rad)  # √α
+    x = w / wc
+    return CX(1.0, x * sq) / CX(sq, x)  # (1 + jx√α)/(√α(1 + jx/√α)) = (1 + jx√α)/(√α + jx)
 
 
 def notch_cx(f_hz: Any, depth_db: Any, zeta: Any, w: Any) -> CX:
-    """Notch at s = jω, from :func:`~pneuid.control.blocks.notch_coefficients` (as :class:`~pneuid.control.blocks.Notch`)."""
-    num, den = notch_coefficients(f_hz, depth_db, zeta)
-    return poly_jw(num, w) / poly_jw(den, w)
+    """Notch (s² + 2ζ_z ω_0 s + ω_0²)/(s² + 2ζ ω_0 s + ω_0²), ζ_z = ζ·10^(−depth/20) (as :class:`~pneuid.control.blocks.Notch`)."""
+    w0 = 2.0 * math.pi * f_hz
+    zz = zeta * ca.exp(-depth_db * (math.log(10.0) / 20.0))
+    re = w0 * w0 - w * w
+    return CX(re, 2.0 * zz * w0 * w) / CX(re, 2.0 * zeta * w0 * w)
 
 
 def controller_cx(w: Any, kp: Any, ki: Any, lead: tuple[Any, Any] | None = None,
