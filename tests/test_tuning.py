@@ -252,3 +252,43 @@ def test_result_does_not_depend_on_the_number_of_workers(model: DesignModel, mon
         out.append(tuner.tune(model, spec=spec))
     assert out[0].spec == out[1].spec
     assert out[0].pressure.history == out[1].pressure.history and out[0].position.history == out[1].position.history
+
+
+def _radical_inverse(i: int, base: int) -> float:
+    f, r = 1.0, 0.0
+    while i > 0:
+        f /= base
+        r += f * (i % base)
+        i //= base
+    return r
+
+
+def test_starts_follow_the_unscrambled_halton_sequence() -> None:
+    """Point 0 is the centre of the box, point i ≥ 1 the i-th Halton point (radical inverses in bases 2, 3, 5, ...)."""
+    assert tuner._halton_point(0, 5) == [0.5] * 5
+    for i in (1, 2, 7, 31):
+        assert tuner._halton_point(i, 5) == [_radical_inverse(i, b) for b in (2, 3, 5, 7, 11)]
+
+
+def test_stage_cache_is_bounded_and_hands_out_copies(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A hit returns a copy of what the miss computed; the least recently used entry goes first."""
+    monkeypatch.setattr(tuner, "_CACHE_SIZE", 2)
+    tuner.clear_cache()
+    calls: list[str] = []
+
+    def make(tag: str) -> object:
+        calls.append(tag)
+        return {"tag": tag}
+
+    first, hit = tuner._cached(("a",), lambda: make("a"))
+    assert not hit
+    first["tag"] = "changed"
+    again, hit = tuner._cached(("a",), lambda: make("a"))
+    assert hit and again == {"tag": "a"}
+    tuner._cached(("b",), lambda: make("b"))
+    tuner._cached(("a",), lambda: make("a"))  # "a" used last: "b" is the oldest
+    tuner._cached(("c",), lambda: make("c"))
+    assert tuner._cached(("a",), lambda: make("a"))[1]
+    assert not tuner._cached(("b",), lambda: make("b"))[1]
+    assert calls == ["a", "b", "c", "b"]
+    tuner.clear_cache()

@@ -73,6 +73,7 @@ import math
 import multiprocessing
 import os
 import time
+from collections import OrderedDict
 from types import SimpleNamespace
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -82,6 +83,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import scipy.optimize
+import scipy.stats
 
 from pneuid import analysis as an
 from pneuid.config import PlantConfig
@@ -159,21 +161,16 @@ def _db(x: float) -> float:
     return 20.0 * math.log10(x) if x > 0 and math.isfinite(x) else (math.inf if x == math.inf or x == 0 else math.nan)
 
 
-def _halton(i: int, base: int) -> float:
-    f, r = 1.0, 0.0
-    while i > 0:
-        f /= base
-        r += f * (i % base)
-        i //= base
-    return r
-
-
 def _halton_point(i: int, dim: int) -> list[float]:
-    """Deterministic low-discrepancy point i ≥ 1 in [0, 1)^dim; point 0 is the centre."""
+    """Deterministic low-discrepancy point i ≥ 1 in [0, 1)^dim (unscrambled Halton); point 0 is the centre.
+
+    The unscrambled sequence's point 0 is the origin, a corner of the box: the centre replaces it.
+    """
     if i == 0:
         return [0.5] * dim
-    primes = [2, 3, 5, 7, 11, 13, 17, 19]
-    return [_halton(i, primes[d]) for d in range(dim)]
+    h = scipy.stats.qmc.Halton(d=dim, scramble=False)
+    h.fast_forward(i)
+    return [float(u) for u in h.random(1)[0]]
 
 
 # ====================================================================== variables and constraints
@@ -1523,7 +1520,7 @@ def _as_model(plant: PlantConfig | DesignModel, valve_timing: Any) -> DesignMode
     return DesignModel.from_plant(plant, valve_timing)
 
 
-_CACHE: dict[tuple[Any, ...], Any] = {}
+_CACHE: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
 _CACHE_SIZE = 32
 
 
@@ -1534,10 +1531,12 @@ def _cached(key: tuple[Any, ...], make: Callable[[], Any]) -> tuple[Any, bool]:
     that keeps another's position gains, or two presets with the same pressure targets, reuse it.
     """
     hit = key in _CACHE
-    if not hit:
-        if len(_CACHE) >= _CACHE_SIZE:
-            _CACHE.pop(next(iter(_CACHE)))
+    if hit:
+        _CACHE.move_to_end(key)  # least recently used first out
+    else:
         _CACHE[key] = make()
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
     return copy.deepcopy(_CACHE[key]), hit
 
 
