@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -24,28 +25,36 @@ BASELINE = "6ff4202"
 PRESETS = ("case1", "case2", "case3", "beyond")
 
 
-def _run(tree: Path, args: list[str], cwd: Path) -> tuple[float, int, str]:
+def _cpu_children() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _run(tree: Path, args: list[str], cwd: Path) -> tuple[float, int, str, float]:
+    """Wall time, exit code, output and CPU time (user + sys of the process and its workers) of one CLI call."""
     env = dict(os.environ, PYTHONPATH=str(tree))
+    c = _cpu_children()
     t = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "pneuid.cli", *args], cwd=cwd, env=env, capture_output=True, text=True)
-    return time.perf_counter() - t, p.returncode, p.stdout + p.stderr
+    return time.perf_counter() - t, p.returncode, p.stdout + p.stderr, _cpu_children() - c
 
 
 def _side(tree: Path, work: Path, presets: tuple[str, ...], demo: bool) -> dict[str, dict]:
     work.mkdir(parents=True, exist_ok=True)
     data = ROOT / "datasets"
-    wall, code, out = _run(tree, ["fit-valve", str(data / "bench_01.csv"), "--out", str(work / "valve.json")], work)
+    wall, code, out, _cpu = _run(tree, ["fit-valve", str(data / "bench_01.csv"), "--out", str(work / "valve.json")],
+                                 work)
     if code != 0:
         raise RuntimeError(f"fit-valve failed in {tree}:\n{out}")
     rows: dict[str, dict] = {}
     for p in presets:
-        wall, code, out = _run(tree, ["tune", "--valve", str(work / "valve.json"), "--preset", p,
-                                      "--out", str(work / f"{p}.toml")], work)
+        wall, code, out, cpu = _run(tree, ["tune", "--valve", str(work / "valve.json"), "--preset", p,
+                                           "--out", str(work / f"{p}.toml")], work)
         status = next((ln.split(":")[1].split("[")[0].strip() for ln in out.splitlines() if ln.startswith("tune ")), "?")
-        rows[p] = {"wall_s": wall, "exit": code, "status": status}
+        rows[p] = {"wall_s": wall, "cpu_s": cpu, "exit": code, "status": status}
     if demo:
-        wall, code, out = _run(tree, ["demo", "--out", str(work / "demo")], ROOT)
-        rows["demo"] = {"wall_s": wall, "exit": code, "status": "ok" if code == 0 else "failed"}
+        wall, code, out, cpu = _run(tree, ["demo", "--out", str(work / "demo")], ROOT)
+        rows["demo"] = {"wall_s": wall, "cpu_s": cpu, "exit": code, "status": "ok" if code == 0 else "failed"}
     return rows
 
 
@@ -67,10 +76,11 @@ def run(quick: bool = False, baseline: str | None = BASELINE, demo: bool = True)
     rows = []
     for key, r in new.items():
         row = {"what": "demo" if key == "demo" else f"tune --preset {key}", "wall_s": r["wall_s"],
-               "status": r["status"], "exit": r["exit"]}
+               "cpu_s": r["cpu_s"], "status": r["status"], "exit": r["exit"]}
         if key in old:
-            row.update({"baseline_wall_s": old[key]["wall_s"], "baseline_status": old[key]["status"],
-                        "speed_up": old[key]["wall_s"] / r["wall_s"]})
+            row.update({"baseline_wall_s": old[key]["wall_s"], "baseline_cpu_s": old[key]["cpu_s"],
+                        "baseline_status": old[key]["status"], "speed_up": old[key]["wall_s"] / r["wall_s"],
+                        "cpu_ratio": old[key]["cpu_s"] / r["cpu_s"]})
         rows.append(row)
     return rows
 

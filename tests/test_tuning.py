@@ -292,3 +292,17 @@ def test_stage_cache_is_bounded_and_hands_out_copies(monkeypatch: pytest.MonkeyP
     assert not tuner._cached(("b",), lambda: make("b"))[1]
     assert calls == ["a", "b", "c", "b"]
     tuner.clear_cache()
+
+
+@pytest.mark.slow
+def test_free_predictor_pressure_stage_does_not_depend_on_the_number_of_workers(
+        model: DesignModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The NLP with K and ε free (its own IPOPT options) on one process or two: the same gains and history."""
+    t = preset("beyond").pressure
+    out = []
+    for jobs in ("1", "2"):
+        monkeypatch.setenv("PNEUID_JOBS", jobs)
+        res, gains, preds = tuner.tune_pressure(model, t, n_starts=2)
+        out.append((gains, preds, res.history))
+    assert out[0] == out[1]
+    assert all(p.type == "msp" for p in out[0][1])

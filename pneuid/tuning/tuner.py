@@ -122,6 +122,11 @@ IPOPT_OPTIONS = {
     "ipopt.constr_viol_tol": 1e-8,
     "ipopt.mu_strategy": "adaptive",
 }
+FREE_PREDICTOR_OPTIONS = {"ipopt.mu_oracle": "probing"}
+"""Added to IPOPT_OPTIONS for the pressure NLP whose predictor K and ε are free: the barrier parameter from Mehrotra's
+probing (one extra back-solve per iteration) rather than the quality function (several).  Measured on
+the bench_01 valve: fewer iterations and exchange re-solves for that NLP; the NLPs with a fixed predictor
+and the position NLP converge no faster with it."""
 PAPER_PRESETS = ("case1", "case2", "case3")
 """The paper's configurations: their controllers keep the paper's feedforward (9)."""
 GRID_PER_DECADE = 40
@@ -674,10 +679,11 @@ class _Problem:
         self.p_syms += syms
         return syms
 
-    def build(self, objective: Any) -> None:
+    def build(self, objective: Any, options: dict[str, Any] | None = None) -> None:
+        """The IPOPT solver of min ``objective`` (plus the slack penalty), with IPOPT_OPTIONS updated by ``options``."""
         f = objective + SLACK_WEIGHT * sum(s * s for s in self.slacks)
         self.nlp = {"x": self.v.x, "f": f, "g": ca.vertcat(*self.c.g), "p": ca.vertcat(*self.p_syms)}
-        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, IPOPT_OPTIONS)
+        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, {**IPOPT_OPTIONS, **(options or {})})
 
     def p_default(self, w: float) -> np.ndarray:
         return np.full(len(self.p_syms), float(w))
@@ -939,7 +945,7 @@ class _PressureNLP(_Problem):
             peak2 = ca.exp(pk_db * (math.log(10.0) / 10.0)) if elastic else 10.0 ** (t.max_peak_db / 10.0)
             c.le(force_response_cx(on_grid[0]["T"], on_grid[1]["T"]).abs2() - peak2, "peak")
             c.le(F(ca.horzcat(*self.params("F", N_EXCHANGE)))[0].abs2() - peak2, "peak")
-        self.build(-lw90)
+        self.build(-lw90, FREE_PREDICTOR_OPTIONS if (t.K_free or t.eps_free) else None)
 
     def decode(self, x: np.ndarray) -> tuple[tuple[LoopGains, LoopGains], tuple[PredictorSpec, PredictorSpec]]:
         val = self.v.values(x)
