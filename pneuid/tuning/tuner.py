@@ -73,6 +73,7 @@ import math
 import multiprocessing
 import os
 import time
+from collections import OrderedDict
 from types import SimpleNamespace
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -82,6 +83,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import scipy.optimize
+import scipy.stats
 
 from pneuid import analysis as an
 from pneuid.config import PlantConfig
@@ -120,6 +122,11 @@ IPOPT_OPTIONS = {
     "ipopt.constr_viol_tol": 1e-8,
     "ipopt.mu_strategy": "adaptive",
 }
+FREE_PREDICTOR_OPTIONS = {"ipopt.mu_oracle": "probing"}
+"""Added to IPOPT_OPTIONS for the pressure NLP whose predictor K and ε are free: the barrier parameter from Mehrotra's
+probing (one extra back-solve per iteration) rather than the quality function (several).  Measured on
+the bench_01 valve: fewer iterations and exchange re-solves for that NLP; the NLPs with a fixed predictor
+and the position NLP converge no faster with it."""
 PAPER_PRESETS = ("case1", "case2", "case3")
 """The paper's configurations: their controllers keep the paper's feedforward (9)."""
 GRID_PER_DECADE = 40
@@ -159,21 +166,16 @@ def _db(x: float) -> float:
     return 20.0 * math.log10(x) if x > 0 and math.isfinite(x) else (math.inf if x == math.inf or x == 0 else math.nan)
 
 
-def _halton(i: int, base: int) -> float:
-    f, r = 1.0, 0.0
-    while i > 0:
-        f /= base
-        r += f * (i % base)
-        i //= base
-    return r
-
-
 def _halton_point(i: int, dim: int) -> list[float]:
-    """Deterministic low-discrepancy point i ≥ 1 in [0, 1)^dim; point 0 is the centre."""
+    """Deterministic low-discrepancy point i ≥ 1 in [0, 1)^dim (unscrambled Halton); point 0 is the centre.
+
+    The unscrambled sequence's point 0 is the origin, a corner of the box: the centre replaces it.
+    """
     if i == 0:
         return [0.5] * dim
-    primes = [2, 3, 5, 7, 11, 13, 17, 19]
-    return [_halton(i, primes[d]) for d in range(dim)]
+    h = scipy.stats.qmc.Halton(d=dim, scramble=False)
+    h.fast_forward(i)
+    return [float(u) for u in h.random(1)[0]]
 
 
 # ====================================================================== variables and constraints
@@ -677,10 +679,11 @@ class _Problem:
         self.p_syms += syms
         return syms
 
-    def build(self, objective: Any) -> None:
+    def build(self, objective: Any, options: dict[str, Any] | None = None) -> None:
+        """The IPOPT solver of min ``objective`` (plus the slack penalty), with IPOPT_OPTIONS updated by ``options``."""
         f = objective + SLACK_WEIGHT * sum(s * s for s in self.slacks)
         self.nlp = {"x": self.v.x, "f": f, "g": ca.vertcat(*self.c.g), "p": ca.vertcat(*self.p_syms)}
-        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, IPOPT_OPTIONS)
+        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, {**IPOPT_OPTIONS, **(options or {})})
 
     def p_default(self, w: float) -> np.ndarray:
         return np.full(len(self.p_syms), float(w))
@@ -942,7 +945,7 @@ class _PressureNLP(_Problem):
             peak2 = ca.exp(pk_db * (math.log(10.0) / 10.0)) if elastic else 10.0 ** (t.max_peak_db / 10.0)
             c.le(force_response_cx(on_grid[0]["T"], on_grid[1]["T"]).abs2() - peak2, "peak")
             c.le(F(ca.horzcat(*self.params("F", N_EXCHANGE)))[0].abs2() - peak2, "peak")
-        self.build(-lw90)
+        self.build(-lw90, FREE_PREDICTOR_OPTIONS if (t.K_free or t.eps_free) else None)
 
     def decode(self, x: np.ndarray) -> tuple[tuple[LoopGains, LoopGains], tuple[PredictorSpec, PredictorSpec]]:
         val = self.v.values(x)
@@ -1523,7 +1526,7 @@ def _as_model(plant: PlantConfig | DesignModel, valve_timing: Any) -> DesignMode
     return DesignModel.from_plant(plant, valve_timing)
 
 
-_CACHE: dict[tuple[Any, ...], Any] = {}
+_CACHE: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
 _CACHE_SIZE = 32
 
 
@@ -1534,10 +1537,12 @@ def _cached(key: tuple[Any, ...], make: Callable[[], Any]) -> tuple[Any, bool]:
     that keeps another's position gains, or two presets with the same pressure targets, reuse it.
     """
     hit = key in _CACHE
-    if not hit:
-        if len(_CACHE) >= _CACHE_SIZE:
-            _CACHE.pop(next(iter(_CACHE)))
+    if hit:
+        _CACHE.move_to_end(key)  # least recently used first out
+    else:
         _CACHE[key] = make()
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
     return copy.deepcopy(_CACHE[key]), hit
 
 
