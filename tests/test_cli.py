@@ -87,7 +87,8 @@ def test_tune_then_simulate_with_a_fitted_valve_file_in_another_folder(tmp_path:
 
     plant_valve_model(PlantConfig()).save(tmp_path / "valve.json")
     monkeypatch.chdir(tmp_path)
-    r = CliRunner().invoke(main, ["tune", "--valve", "valve.json", "--preset", "case1", "--out", "ctl/c1.toml"])
+    r = CliRunner().invoke(main, ["tune", "--valve", "valve.json", "--preset", "case1", "--starts", "2",
+                                  "--out", "ctl/c1.toml"])
     assert r.exit_code == 0, r.output
     assert 'valve_model = "../valve.json"' in (tmp_path / "ctl" / "c1.toml").read_text()
     monkeypatch.chdir(tmp_path / "ctl")

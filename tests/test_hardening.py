@@ -138,7 +138,7 @@ def test_fit_valve_no_excitation(tmp_path: Path) -> None:
 # ------------------------------------------------------------------ tune
 def test_tune_impossible_spec_is_reported_infeasible(tmp_path: Path) -> None:
     spec = tmp_path / "spec.toml"
-    spec.write_text('preset = "case1"\n[pressure]\nphase_margin_deg = 89.0\ngain_margin_db = 40.0\n')
+    spec.write_text('preset = "case1"\nn_starts = 2\n[pressure]\nphase_margin_deg = 89.0\ngain_margin_db = 40.0\n')
     out = tmp_path / "c.toml"
     code, lines = _invoke(["tune", "--valve", "plant", "--spec", str(spec), "--out", str(out)])
     assert code != 0

@@ -52,25 +52,30 @@ def test_mass_flow_is_monotone_and_zero_below_cracking(chamber: int, u1: float, 
         assert q_hi == 0.0
 
 
-def test_fit_is_deterministic(tmp_path) -> None:  # noqa: ANN001
+def test_fit_is_deterministic(tmp_path, bench_fit) -> None:  # noqa: ANN001
     from pathlib import Path
 
     from pneuid.data import load_run
     from pneuid.identify.fit import fit_valve
 
-    run = load_run(Path(__file__).resolve().parents[1] / "datasets" / "bench_01.csv")
-    a = fit_valve([run])
-    b = fit_valve([run])
+    data = Path(__file__).resolve().parents[1] / "datasets"
+    # the session's fit (conftest.py) made in another test, or another process, with the same arguments
+    a = bench_fit
+    b = fit_valve([load_run(data / "bench_01.csv")], validate=[load_run(data / "bench_02.csv")])
     pa, pb = a.model.save(tmp_path / "a.json"), b.model.save(tmp_path / "b.json")
     assert pa.read_bytes() == pb.read_bytes()
 
 
 def test_tune_is_deterministic(tmp_path) -> None:  # noqa: ANN001
+    from dataclasses import replace
+
     from pneuid.tuning import tune
+    from pneuid.tuning.spec import preset
     from pneuid.tuning.tuner import clear_cache
 
+    spec = replace(preset("case1"), n_starts=2)  # still two forked workers; determinism does not need eight starts
     clear_cache()
-    a = tune(PlantConfig(), None, "case1").save(tmp_path / "a.toml")
+    a = tune(PlantConfig(), None, spec).save(tmp_path / "a.toml")
     clear_cache()
-    b = tune(PlantConfig(), None, "case1").save(tmp_path / "b.toml")
+    b = tune(PlantConfig(), None, spec).save(tmp_path / "b.toml")
     assert a.read_bytes() == b.read_bytes()
