@@ -46,11 +46,6 @@ def full_scale(valve: int, p: np.ndarray) -> float:
     return float(np.abs(true_valve_flow(PLANT, valve, 10.0, grid)).max())
 
 
-@pytest.fixture(scope="module")
-def bench_fit():  # noqa: ANN201
-    return fit_valve([load_run(DATA / "bench_01.csv")], validate=[load_run(DATA / "bench_02.csv")])
-
-
 def test_flow_map_matches_the_plant_where_excited(bench_fit) -> None:  # noqa: ANN001
     model = bench_fit.model
     runs = [load_run(DATA / f"{n}.csv") for n in ("bench_01", "bench_02")]
