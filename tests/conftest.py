@@ -28,9 +28,10 @@ worker idle at the end."""
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Put the modules of :data:`FIRST` first, in that order."""
     rank = {name: i for i, name in enumerate(FIRST)}
     # sorted() is stable: the order inside a module, and of the modules not listed, is kept
-    items[:] = sorted(items, key=lambda item: rank.get(Path(str(item.fspath)).name, len(FIRST)))
+    items[:] = sorted(items, key=lambda item: rank.get(item.path.name, len(FIRST)))
 
 
 def shared(tmp_path_factory: pytest.TempPathFactory, name: str, make: Callable[[], Any]) -> Any:
