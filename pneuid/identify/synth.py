@@ -9,8 +9,9 @@ model close to the simulation plant's valves, a realistic truth for such checks.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
+import casadi as ca
 import numpy as np
 import pandas as pd
 from scipy.optimize import nnls
@@ -19,6 +20,7 @@ from pneuid.config import R_AIR, VALVE_NAMES, PlantConfig
 from pneuid.identify import basis
 from pneuid.identify.chamber import Segment, kernel, segment_theta
 from pneuid.identify.valve_model import U_MAX_V, ValveMap, ValveModel
+from pneuid.sim.controllers import TRAJECTORY_COLUMNS, SimpleCascade
 
 
 def excitation(duration_s: float, dt: float, seed: int = 0, hold_s: tuple[float, float] = (0.02, 0.12),
@@ -202,3 +204,170 @@ def perturbed(model: ValveModel, seed: int = 0, floor: float = 0.15, transport_d
     return replace(model, valves=tuple(maps),
                    transport_delay_s=model.transport_delay_s if transport_delay_s is None else transport_delay_s,
                    lag_s=model.lag_s if lag_s is None else lag_s)
+
+
+# --------------------------------------------------------------------------------------------------
+# Free-piston excitation for fit-stage (docs/design.md §5.5)
+
+
+@dataclass(frozen=True)
+class ExcitedCascade(SimpleCascade):
+    """:class:`~pneuid.sim.controllers.SimpleCascade` with a push-pull dither on the valve commands.
+
+    The ext input ``dither_V`` [V] is added to chamber 1's pressure-loop output and subtracted
+    from chamber 2's (before the split onto the supply and exhaust valves), so it drives the piston
+    force at frequencies the position loop does not reach: the structural mode.
+    """
+
+    ext_names = (*TRAJECTORY_COLUMNS, "dither_V")
+    ext_defaults = {"dither_V": 0.0}  # noqa: RUF012  (read-only class constant)
+
+    def step_function(self, plant: PlantConfig) -> ca.Function:
+        base = SimpleCascade.step_function(self, plant)
+        xc = ca.SX.sym("xc", 4)
+        y = ca.SX.sym("y", 3)
+        ext = ca.SX.sym("ext", 5)
+        th = ca.SX.sym("theta", 11)
+        xn, _, log = base(xc, y, ext[:4], th)
+        ub, pset, area = th[7], th[9], th[10]
+        # The pressure-loop outputs v1, v2 as SimpleCascade forms them, then the dither and the split.
+        kp, ki_t, b0, b1, a1, kpp = (th[i] for i in range(6))
+        e = ext[0] - y[2]
+        f_ref = kp * (b0 * e + xc[1]) + xc[0] + th[8] * ext[2]
+        e1 = pset + f_ref / (2 * area) - y[0]
+        e2 = pset - f_ref / (2 * area) - y[1]
+        v1 = kpp * e1 + xc[2] + ext[4]
+        v2 = kpp * e2 + xc[3] - ext[4]
+        u = ca.vertcat(ca.if_else(v1 > 0, ub + v1, 0.0), ca.if_else(v1 < 0, ub - v1, 0.0),
+                       ca.if_else(v2 > 0, ub + v2, 0.0), ca.if_else(v2 < 0, ub - v2, 0.0))
+        return ca.Function("excited_cascade", [xc, y, ext, th], [xn, u, log])
+
+
+def stage_excitation(kind: str = "train", seed: int = 0, ts: float = 1.0e-3) -> pd.DataFrame:
+    """Reference and dither of a free run that makes the stage parameters identifiable (docs/design.md §5.5).
+
+    ``"train"``: back-and-forth scans of ±30 mm at 0.05, 0.12 and 0.25 m/s (friction at several
+    speeds, accelerations for the mass, volume changes for the index) under a push-pull dither
+    sweeping 5 → 150 Hz (the structural mode). ``"validate"``: scans of ±20 mm at 0.08 and
+    0.18 m/s under a seeded random-phase multisine of 5–150 Hz.
+
+    Parameters
+    ----------
+    kind : str
+        ``"train"`` or ``"validate"``.
+    seed : int
+        Seed of the multisine phases.
+    ts : float
+        Sample time [s].
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``x_ref_m``, ``v_ref_m_s``, ``a_ref_m_s2``, ``j_ref_m_s3``, ``dither_V``.
+    """
+    from pneuid.trajectory import scan_trajectory
+
+    if kind == "train":
+        stroke, speeds = 0.06, (0.05, 0.12, 0.25)
+    elif kind == "validate":
+        stroke, speeds = 0.04, (0.08, 0.18)
+    else:
+        raise ValueError(f"kind must be 'train' or 'validate', got {kind!r}")
+    parts = [scan_trajectory(stroke_m=stroke, speed_m_s=v, accel_m_s2=3.0, dwell_s=0.15, ts=ts).to_frame()
+             for v in speeds]
+    # Each scan starts and ends at rest at −L/2: drop the repeated first sample of the later ones.
+    frame = pd.concat([parts[0]] + [p.iloc[1:] for p in parts[1:]], ignore_index=True)
+    frame = frame[list(TRAJECTORY_COLUMNS)]
+    n = len(frame)
+    t = np.arange(n) * ts
+    if kind == "train":
+        f0, f1 = 5.0, 150.0
+        T = t[-1]
+        # Exponential sweep: equal time per octave, so the mode sees as much as the low band.
+        phase = 2 * np.pi * f0 * T / np.log(f1 / f0) * (np.exp(t / T * np.log(f1 / f0)) - 1.0)
+        d = 0.5 * np.sin(phase)
+    else:
+        rng = np.random.default_rng(seed)
+        freqs = np.geomspace(5.0, 150.0, 12)
+        d = sum(np.sin(2 * np.pi * f * t + ph) for f, ph in zip(freqs, rng.uniform(0, 2 * np.pi, freqs.size)))
+        d = 0.5 * d / np.max(np.abs(d))
+    frame["dither_V"] = d
+    return frame
+
+
+def simulate_stage_model_run(valve: ValveModel, truth: dict[str, float], ext: pd.DataFrame, plant: PlantConfig,
+                             *, p0: tuple[float, float] | None = None, noise_Pa: float = 0.0, noise_m: float = 0.0,
+                             seed: int = 0, substeps: int = 4, controller: object | None = None) -> object:
+    """A free-piston run simulated in closed loop by fit-stage's own model (:mod:`pneuid.identify.stage`).
+
+    The check of ``fit_stage`` apart from model mismatch: fitting its output must give ``truth`` back.
+
+    Parameters
+    ----------
+    valve : ValveModel
+        The valve model (NL, delay τ, lag T) of the simulation, also the one the fit holds.
+    truth : dict
+        Every name of :data:`pneuid.identify.stage.GLOBAL_NAMES` → value (SI).
+    ext : DataFrame
+        The controller's exogenous inputs per sample (:func:`stage_excitation`).
+    plant : PlantConfig
+        Geometry, conditions and sample time of the run, and what the controller is told.
+    p0 : (float, float), optional
+        Initial chamber pressures [Pa] (default: P_set in both).
+    noise_Pa, noise_m : float
+        Standard deviation of white noise on the pressures [Pa] and the position [m].
+    seed : int
+        Seed of the noise.
+    substeps : int
+        RK4 steps per sample (the fit must use the same).
+    controller : Controller, optional
+        Default :class:`ExcitedCascade`.
+
+    Returns
+    -------
+    pneuid.data.Run
+    """
+    from pneuid.data import Run
+    from pneuid.identify.stage import GLOBAL_NAMES, run_constants, stage_kernel
+
+    ctrl = controller if controller is not None else ExcitedCascade()
+    ts = plant.timing.ts_s
+    n = len(ext)
+    E = ext[list(ctrl.ext_names)].to_numpy(dtype=float)  # type: ignore[attr-defined]
+    meta = _meta(valve.p_supply_Pa, valve.p_ambient_Pa, plant.conditions.temperature_K, plant.area,
+                 plant.geometry.stroke_m, plant.geometry.dead_volume_m3, False)
+    kern = stage_kernel(valve, substeps)
+    step = kern.step_function()
+    consts = run_constants(valve, meta, ts, substeps)
+    p0 = p0 if p0 is not None else (plant.p_set, plant.p_set)
+    th = np.array([truth[k] for k in GLOBAL_NAMES] + list(p0) + [float(E[0, 0])], dtype=float)
+    f = ctrl.step_function(plant)  # type: ignore[attr-defined]
+    thc = ctrl.parameters(plant)  # type: ignore[attr-defined]
+    rng = np.random.default_rng(seed)
+    z = np.zeros(10)
+    z[0], z[1] = p0
+    z[2] = z[4] = float(E[0, 0])
+    xc = np.asarray(ctrl.initial_state(plant, np.zeros(3)), dtype=float)  # type: ignore[attr-defined]
+    shift = int(round(valve.transport_delay_s / (ts / substeps)))
+    U = np.zeros((n, 4))
+    Y = np.zeros((n, 3))
+    for k in range(n):
+        y = np.array([z[0] + truth["bias1_Pa"], z[1] + truth["bias2_Pa"], z[4]])
+        y += np.r_[rng.normal(0.0, noise_Pa, 2) if noise_Pa > 0 else np.zeros(2),
+                   rng.normal(0.0, noise_m) if noise_m > 0 else 0.0]
+        Y[k] = y
+        xcn, u, _ = f(xc, y, E[k], thc)
+        xc = np.asarray(xcn).ravel()
+        U[k] = np.clip(np.asarray(u).ravel(), 0.0, 10.0)
+        if k == 0 and valve.lag_s > 0:
+            z[6:10] = U[0]
+        inp = np.zeros(kern.n_in)
+        for j in range(substeps):
+            src = (k * substeps + j - shift) // substeps
+            inp[4 * j:4 * j + 4] = U[max(src, 0)]
+        z = np.asarray(step(z, inp, th, consts)).ravel()
+    cols: dict[str, np.ndarray] = {"time_s": np.arange(n) * ts}
+    for j, name in enumerate(VALVE_NAMES):
+        cols[f"{name}_V"] = U[:, j]
+    cols["p1_Pa"], cols["p2_Pa"], cols["x_m"] = Y[:, 0], Y[:, 1], Y[:, 2]
+    return Run(path=None, data=pd.DataFrame(cols), meta=meta)

@@ -1,0 +1,792 @@
+"""Whole-plant identification from free-piston runs (``pneuid fit-stage``), docs/design.md §5.5.
+
+The fit model is the stage of docs/design.md §4.2–4.3 driven by the fitted valve model NL (held
+fixed, read by :func:`pneuid.identify.valve_model.load_valve`):
+
+- valves: the logged commands delayed by the valve model's transport delay τ (resolved to one
+  sub-step), its first-order lag T, and its isothermal-equivalent flows q(u, P);
+- chambers: Ṗ_i = (R T q_i − n P_i V̇_i)/V_i, the polytropic (5) written with
+  isothermal-equivalent flows (§4.2), so the index n enters through the piston motion only;
+- stage: A(P1 − P2) − b·v_p − F_c·tanh(v_p/v_c) on the piston (mass M·φ), coupled to the table
+  (mass M·(1 − φ)) by the rod's stiffness μω_m² and damping 2ζ_mμω_m, μ the reduced mass;
+- outputs: P1 + β1, P2 + β2 (pressure-sensor biases) and the table position x_t (the encoder).
+
+Fitted: M, b, F_c, n, f_m, ζ_m, φ, β1, β2 and the initial pressures of every run. The model
+step (RK4 sub-steps over one sample, with its forward sensitivities) is one ``casadi.Function``,
+run over the samples with ``mapaccum`` and compiled when a C compiler is present; IPOPT solves
+the output-error problem with the Gauss–Newton Hessian, every parameter scaled to O(1)
+(:func:`pneuid.identify.oe.solve_window`, the solver of ``fit-valve``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import pandas as pd
+
+from pneuid.config import R_AIR, PlantConfig
+from pneuid.errors import IdentifiabilityError, InputError, SolverError
+from pneuid.identify.params import Parameters
+from pneuid.identify.valve_model import ValveModel
+from pneuid.models.ops import CASADI
+from pneuid.identify import basis
+from pneuid.sim.compile import compile_function
+
+GLOBAL_NAMES = ("mass_kg", "viscous_N_s_m", "coulomb_N", "polytropic_n", "mode_Hz", "mode_zeta",
+                "piston_fraction", "bias1_Pa", "bias2_Pa")
+"""The plant parameters fit-stage identifies, in the order of the model's parameter vector."""
+
+N_STATE = 10  # P1, P2, xp, vp, xt, vt, e1..e4
+N_LOCAL = len(GLOBAL_NAMES) + 3  # the globals, the run's two initial pressures and its initial position
+N_OUT = 3  # p1, p2, x
+CHUNK = 250
+"""Samples per compiled ``mapaccum`` call."""
+COULOMB_V_M_S = 1.0e-3
+"""Velocity scale v_c of the smoothed Coulomb friction F_c·tanh(v/v_c) [m/s]."""
+NOMINAL_SIGMA = (1.0e3, 1.0e3, 1.0e-5)
+"""Residual scales of the first pass: p1, p2 [Pa], x [m]; the second pass uses the fitted noise."""
+
+_DOCS = {
+    "mass_kg": ("kg", "total moving mass M"),
+    "viscous_N_s_m": ("N·s/m", "viscous friction b"),
+    "coulomb_N": ("N", "Coulomb friction F_c (smoothed by tanh(v/1 mm/s))"),
+    "polytropic_n": ("", "polytropic index n of the chambers"),
+    "mode_Hz": ("Hz", "structural mode frequency f_m"),
+    "mode_zeta": ("", "structural mode damping ratio ζ_m"),
+    "piston_fraction": ("", "piston share φ of the moving mass (the mode's mass fraction)"),
+    "bias1_Pa": ("Pa", "pressure-sensor bias β1 of chamber 1"),
+    "bias2_Pa": ("Pa", "pressure-sensor bias β2 of chamber 2"),
+}
+
+_WHY = {
+    "mass_kg": "the moving mass needs the stage accelerated (a run without motion cannot give it)",
+    "viscous_N_s_m": "viscous and Coulomb friction need motion at several speeds",
+    "coulomb_N": "viscous and Coulomb friction need motion at several speeds",
+    "polytropic_n": "the polytropic index needs the chamber volumes to change (piston motion)",
+    "mode_Hz": "the structural mode needs excitation near its frequency (a chirp or multisine through it)",
+    "mode_zeta": "the structural mode needs excitation near its frequency (a chirp or multisine through it)",
+    "piston_fraction": "the structural mode needs excitation near its frequency (a chirp or multisine through it)",
+    "bias1_Pa": "a sensor bias needs valve flow at several pressures (it is otherwise an initial pressure)",
+    "bias2_Pa": "a sensor bias needs valve flow at several pressures (it is otherwise an initial pressure)",
+}
+
+
+# --------------------------------------------------------------------------------------------------
+# The model
+def _valve_consts(valve: ValveModel) -> np.ndarray:
+    """Per valve: u_c, u_s, x_lo, x_hi, P_ref and the (d+1)(m+1) Bernstein coefficients [kg/s]."""
+    out = []
+    for vm in valve.valves:
+        out += [vm.u_crack_V, vm.u_sat_V, float(vm.x_lo), float(vm.x_hi), vm.p_supply_Pa]
+        out += list(np.asarray(vm.coefficients, dtype=float).ravel())
+    return np.asarray(out, dtype=float)
+
+
+N_RUN_CONST = 8  # p_s, p_a, A, L/2, V0, R·T, T_lag, h_sub
+
+
+class StageKernel:
+    """The compiled stage model for one valve-model structure (degree, pressure variable, lag) and sub-steps.
+
+    Parameters
+    ----------
+    degree : (d, m)
+        Degree of the valve polynomial.
+    variable : str
+        Its pressure variable.
+    lag : bool
+        The valve model has a first-order lag.
+    substeps : int
+        RK4 steps per sample.
+    compiled : bool
+        Compile to native code when a C compiler is present.
+    """
+
+    def __init__(self, degree: tuple[int, int], variable: str, lag: bool, substeps: int,
+                 compiled: bool = True) -> None:
+        self.d, self.m = degree
+        self.variable, self.lag, self.substeps = variable, lag, substeps
+        self.n_valve = 5 + (self.d + 1) * (self.m + 1)
+        self.n_const = 4 * self.n_valve + N_RUN_CONST
+        self.n_in = 4 * substeps + N_OUT
+        step = self._step()
+        self._plain, self.native = self._chunk(step, sens=False, compiled=compiled)
+        self._sens, _ = self._chunk(step, sens=True, compiled=compiled)
+
+    def _rhs(self, z: Any, u: Any, th: Any, c: Any) -> Any:
+        d, m, nv = self.d, self.m, self.n_valve
+        P1, P2, xp, vp, xt, vt = (z[i] for i in range(6))
+        e = [z[6 + i] for i in range(4)]
+        M, b, fc, n, fm, zeta, phi = (th[i] for i in range(7))
+        r0 = 4 * nv
+        ps, pa, A, half, V0, RT, T_lag = (c[r0 + i] for i in range(7))
+        flows = []
+        eff = e if self.lag else [u[i] for i in range(4)]
+        for j in range(4):
+            base = j * nv
+            uc, us, xlo, xhi, pref = (c[base + i] for i in range(5))
+            a = [[c[base + 5 + i * (m + 1) + k] for k in range(m + 1)] for i in range(d + 1)]
+            p = P1 if j < 2 else P2
+            fac, w = basis.pressure_feature(p, j % 2 == 0, self.variable, xlo, xhi, ps, pa, pref, CASADI)
+            v = basis.unit_interval(eff[j], uc, us, CASADI)
+            flows.append(fac * basis.bernstein_eval(basis.command_coefficients(a, w, d, m), v))
+        m1, m2 = flows[0] - flows[1], flows[2] - flows[3]
+        V1 = ca.fmax(V0 + A * (half + xp), 0.2 * V0)
+        V2 = ca.fmax(V0 + A * (half - xp), 0.2 * V0)
+        dP1 = (m1 * RT - n * P1 * A * vp) / V1
+        dP2 = (m2 * RT + n * P2 * A * vp) / V2
+        force = A * (P1 - P2) - b * vp - fc * ca.tanh(vp * (1.0 / COULOMB_V_M_S))
+        mp, mt = M * phi, M * (1.0 - phi)
+        mu = M * phi * (1.0 - phi)
+        om = 2.0 * math.pi * fm
+        coupling = mu * om * om * (xt - xp) + 2.0 * zeta * mu * om * (vt - vp)
+        dvp = (force + coupling) / mp
+        dvt = -coupling / mt
+        de = [(u[i] - e[i]) / T_lag for i in range(4)] if self.lag else [0.0 * vp] * 4
+        return ca.vertcat(dP1, dP2, vp, dvp, vt, dvt, *de)
+
+    def _step(self) -> ca.Function:
+        z = ca.SX.sym("z", N_STATE)
+        inp = ca.SX.sym("in", self.n_in)
+        th = ca.SX.sym("theta", N_LOCAL)
+        c = ca.SX.sym("c", self.n_const)
+        h = c[4 * self.n_valve + 7]
+        x = z
+        for j in range(self.substeps):
+            u = inp[4 * j:4 * j + 4]
+            k1 = self._rhs(x, u, th, c)
+            k2 = self._rhs(x + h / 2 * k1, u, th, c)
+            k3 = self._rhs(x + h / 2 * k2, u, th, c)
+            k4 = self._rhs(x + h * k3, u, th, c)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("stage_step", [z, inp, th, c], [x])
+
+    def step_function(self) -> ca.Function:
+        """``step(z[10], in[4·S + 3], θ[11], c) -> z_next``: one sample of the model (not compiled)."""
+        return self._step()
+
+    def _chunk(self, step: ca.Function, sens: bool, compiled: bool) -> tuple[ca.Function, bool]:
+        z = ca.SX.sym("z", N_STATE)
+        inp = ca.SX.sym("in", self.n_in)
+        th = ca.SX.sym("theta", N_LOCAL)
+        c = ca.SX.sym("c", self.n_const)
+        nb = len(GLOBAL_NAMES)
+        ymeas = inp[4 * self.substeps:]
+        y = ca.vertcat(z[0] + th[nb - 2], z[1] + th[nb - 1], z[4])
+        zn = step(z, inp, th, c)
+        if sens:
+            S = ca.SX.sym("S", N_STATE, N_LOCAL)
+            sn = ca.jacobian(zn, z) @ S + ca.jacobian(zn, th)
+            dy = ca.vertcat(S[0, :], S[1, :], S[4, :]) + ca.jacobian(y, th)
+            zz = ca.vertcat(z, ca.vec(S))
+            f = ca.Function("stage_sens_step", [zz, inp, th, c], [ca.vertcat(zn, ca.vec(sn)),
+                                                                 ca.vertcat(y - ymeas, ca.vec(dy))])
+        else:
+            zz = z
+            f = ca.Function("stage_plain_step", [zz, inp, th, c], [zn, y - ymeas])
+        acc = f.mapaccum("acc", CHUNK)
+        Z = ca.MX.sym("z", zz.shape[0])
+        D = ca.MX.sym("D", self.n_in, CHUNK)
+        X = ca.MX.sym("theta", N_LOCAL)
+        C = ca.MX.sym("c", self.n_const)
+        zs, out = acc(Z, D, ca.repmat(X, 1, CHUNK), ca.repmat(C, 1, CHUNK))
+        name = (f"pneuid_stage_{'sens' if sens else 'sim'}_d{self.d}m{self.m}"
+                f"{'s' if self.variable == 'sqrt_ratio' else 'p'}{'_lag' if self.lag else ''}_s{self.substeps}_{CHUNK}")
+        return compile_function(ca.Function(name, [Z, D, X, C], [zs[:, -1], out]), compiled)
+
+    def run(self, seg: StageSegment, theta: np.ndarray, sens: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """Residuals model − measured (N, 3) and, with ``sens``, their Jacobian (N, 3, N_LOCAL)."""
+        fun = self._sens if sens else self._plain
+        n = seg.n
+        z = np.zeros(N_STATE)
+        z[0], z[1] = theta[len(GLOBAL_NAMES)], theta[len(GLOBAL_NAMES) + 1]
+        z[2] = z[4] = theta[len(GLOBAL_NAMES) + 2]
+        if self.lag:
+            z[6:10] = seg.inputs[0, :4]
+        if sens:
+            S = np.zeros((N_STATE, N_LOCAL))
+            nb = len(GLOBAL_NAMES)
+            S[0, nb] = S[1, nb + 1] = S[2, nb + 2] = S[4, nb + 2] = 1.0
+            z = np.concatenate([z, S.ravel(order="F")])
+        rows = N_OUT * (1 + (N_LOCAL if sens else 0))
+        out = np.empty((n, rows))
+        th = np.asarray(theta, dtype=float)
+        pad = np.zeros((CHUNK, self.n_in))
+        for start in range(0, n, CHUNK):
+            stop = min(start + CHUNK, n)
+            k = stop - start
+            blk = seg.inputs[start:stop]
+            if k < CHUNK:
+                pad[:k] = blk
+                pad[k:] = blk[-1]
+                blk = pad
+            zn, o = fun(z, blk.T, th, seg.consts)
+            z = np.asarray(zn).ravel()
+            out[start:stop] = np.asarray(o).T[:k]
+        r = out[:, :N_OUT]
+        if not sens:
+            return r, None
+        J = out[:, N_OUT:].reshape(n, N_LOCAL, N_OUT).transpose(0, 2, 1)
+        return r, J
+
+
+_KERNELS: dict[tuple[Any, ...], StageKernel] = {}
+
+
+def stage_kernel(valve: ValveModel, substeps: int, compiled: bool = True) -> StageKernel:
+    """The (cached) compiled stage model for ``valve``'s structure."""
+    key = (valve.degree, valve.valves[0].variable, valve.lag_s > 0, substeps, compiled)
+    if key not in _KERNELS:
+        _KERNELS[key] = StageKernel(valve.degree, valve.valves[0].variable, valve.lag_s > 0, substeps, compiled)
+    return _KERNELS[key]
+
+
+@dataclass
+class StageSegment:
+    """One free-piston run prepared for the model: delayed sub-step commands, measurements, constants."""
+
+    name: str
+    n: int
+    dt: float
+    x0: float
+    inputs: np.ndarray
+    """(N, 4·S + 3): the delayed commands of each sub-step, then the measured p1, p2, x."""
+    consts: np.ndarray
+    meas: np.ndarray
+    """(N, 3) measured p1 [Pa], p2 [Pa], x [m]."""
+    time: np.ndarray
+
+
+def delayed_substep_commands(u: np.ndarray, delay_s: float, dt: float, substeps: int) -> np.ndarray:
+    """(N, 4·S): the commands each sub-step sees after the delay τ, resolved to one sub-step.
+
+    Before the first sample a valve is taken to have held its first logged command.
+    """
+    n = u.shape[0]
+    sub = np.repeat(u, substeps, axis=0)
+    shift = int(round(delay_s / (dt / substeps)))
+    if shift > 0:
+        sub = np.vstack([np.repeat(u[:1], shift, axis=0), sub[:-shift]]) if shift < len(sub) else \
+            np.repeat(u[:1], len(sub), axis=0)
+    return sub.reshape(n, substeps * 4)
+
+
+def run_constants(valve: ValveModel, meta: Any, dt: float, substeps: int) -> np.ndarray:
+    """The model's constants for a run: the valve maps, then conditions, geometry, lag and sub-step [SI]."""
+    m = meta
+    return np.concatenate([_valve_consts(valve), [m.p_supply_Pa, m.p_ambient_Pa, m.area_m2, m.stroke_m / 2.0,
+                                                  m.dead_volume_m3, R_AIR * m.temperature_K,
+                                                  max(valve.lag_s, 1e-9), dt / substeps]])
+
+
+def prepare_segment(run: Any, name: str, valve: ValveModel, substeps: int) -> StageSegment:
+    """A :class:`StageSegment` from a free-piston :class:`pneuid.data.Run`."""
+    df = run.data
+    t = df["time_s"].to_numpy(dtype=float)
+    dt = float(np.median(np.diff(t)))
+    u = df[["u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"]].to_numpy(dtype=float)
+    meas = np.c_[df["p1_Pa"].to_numpy(float), df["p2_Pa"].to_numpy(float), df["x_m"].to_numpy(float)]
+    inputs = np.c_[delayed_substep_commands(u, valve.transport_delay_s, dt, substeps), meas]
+    consts = run_constants(valve, run.meta, dt, substeps)
+    return StageSegment(name, len(t), dt, float(meas[0, 2]), np.ascontiguousarray(inputs), consts, meas, t)
+
+
+# --------------------------------------------------------------------------------------------------
+# The least-squares problem (the interface :func:`pneuid.identify.oe.solve_window` drives)
+class StageProblem:
+    """Weighted output error over the runs in scaled variables ξ = (θ − θ_start)/scale."""
+
+    def __init__(self, segs: list[StageSegment], kern: StageKernel, params: Parameters,
+                 sigma: Sequence[float], progress: Callable[[Any], None] | None = None) -> None:
+        self.segs, self.kern, self.params, self.progress = segs, kern, params, progress
+        self.names = params.names()
+        self.pos = {n: i for i, n in enumerate(self.names)}
+        self.free = [self.pos[p.name] for p in params.free()]
+        self.scale = np.array([params[self.names[i]].scale for i in self.free])
+        self.ref = np.array([params[self.names[i]].value for i in self.free])
+        self.sigma = np.asarray(sigma, dtype=float)
+        self.n_total = sum(s.n * N_OUT for s in segs)
+        self.iteration = 0
+        self._cache_r: tuple[bytes, float] | None = None
+        self._cache_j: tuple[bytes, float, np.ndarray, np.ndarray] | None = None
+        # Global index of each entry of a run's local parameter vector.
+        self._maps = [[self.pos[n] for n in GLOBAL_NAMES] + [self.pos[f"p0.{s.name}.{k}"] for k in ("p1", "p2", "x")]
+                      for s in segs]
+
+    def theta(self, xi: np.ndarray) -> np.ndarray:
+        th = np.array([p.value for p in self.params])
+        th[self.free] = self.ref + self.scale * np.asarray(xi, dtype=float).ravel()
+        return th
+
+    def xi(self, theta: np.ndarray) -> np.ndarray:
+        return (theta[self.free] - self.ref) / self.scale
+
+    def local(self, j: int, th: np.ndarray) -> np.ndarray:
+        return th[self._maps[j]]
+
+    def residuals(self, xi: np.ndarray) -> list[np.ndarray]:
+        """Weighted residuals (N, 3) per run."""
+        th = self.theta(xi)
+        return [self.kern.run(s, self.local(j, th), False)[0] / self.sigma for j, s in enumerate(self.segs)]
+
+    def cost(self, xi: np.ndarray) -> float:
+        key = np.asarray(xi, dtype=float).tobytes()
+        if self._cache_r is None or self._cache_r[0] != key:
+            f = 0.5 * sum(float(np.sum(r * r)) for r in self.residuals(xi)) / self.n_total
+            self._cache_r = (key, f if math.isfinite(f) else 1e30)
+        return self._cache_r[1]
+
+    def jacobian(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Stacked weighted residuals (R,) and their Jacobian in ξ (R, n_free)."""
+        th = self.theta(xi)
+        col = {g: k for k, g in enumerate(self.free)}
+        rs, Js = [], []
+        for j, s in enumerate(self.segs):
+            r, J = self.kern.run(s, self.local(j, th), True)
+            A = np.zeros((N_LOCAL, len(self.free)))
+            for li, gi in enumerate(self._maps[j]):
+                if gi in col:
+                    A[li, col[gi]] = self.scale[col[gi]]
+            Jw = (J / self.sigma[None, :, None]) @ A
+            rs.append((r / self.sigma).ravel())
+            Js.append(Jw.reshape(-1, len(self.free)))
+        return np.concatenate(rs), np.vstack(Js)
+
+    def gauss_newton(self, xi: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        key = np.asarray(xi, dtype=float).tobytes()
+        if self._cache_j is None or self._cache_j[0] != key:
+            r, J = self.jacobian(xi)
+            w = 1.0 / self.n_total
+            f, g, H = 0.5 * float(r @ r) * w, (J.T @ r) * w, (J.T @ J) * w
+            if not (math.isfinite(f) and np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
+                f, g, H = 1e30, np.zeros(len(self.free)), np.eye(len(self.free))
+            self._cache_j = (key, f, g, H)
+        return self._cache_j[1], self._cache_j[2], self._cache_j[3]
+
+    def report_iteration(self, xi: np.ndarray) -> None:
+        self.iteration += 1
+        if self.progress is not None:
+            self.progress(self.iteration, self.cost(xi))
+
+
+# --------------------------------------------------------------------------------------------------
+def _identifiability(prob: StageProblem, J: np.ndarray, cov: np.ndarray | None = None,
+                     values: np.ndarray | None = None) -> None:
+    """Raise :class:`IdentifiabilityError` naming what the data cannot determine.
+
+    From the Jacobian: a parameter with no effect on the outputs, a direction the normalised
+    information matrix is singular in, or (after the fit, ``cov``) a standard error larger than
+    half the parameter's magnitude (its scale for a parameter whose value may be zero).
+    """
+    names = [prob.names[i] for i in prob.free]
+    norms = np.linalg.norm(J, axis=0)
+    bad: list[str] = []
+    top = max(float(norms.max()), 1e-300)
+    bad += [n for n, c in zip(names, norms) if c <= 1e-9 * top]
+    if not bad:
+        Jn = J / norms
+        w, V = np.linalg.eigh(Jn.T @ Jn)
+        if w[0] <= 1e-10 * w[-1]:
+            v = np.abs(V[:, 0])
+            bad += [names[k] for k in np.argsort(v)[::-1] if v[k] >= 0.25 * v.max()]
+    if not bad and cov is not None and values is not None:
+        for k, n in enumerate(names):
+            mag = abs(values[k]) if n in ("mass_kg", "viscous_N_s_m", "polytropic_n", "mode_Hz", "mode_zeta",
+                                           "piston_fraction") else prob.params[n].scale
+            if math.sqrt(max(cov[k, k], 0.0)) > 0.5 * mag:
+                bad.append(n)
+    if not bad:
+        return
+    why = []
+    for n in bad:
+        reason = _WHY.get(n, "an initial pressure needs the run to start at rest")
+        if reason not in why:
+            why.append(reason)
+    raise IdentifiabilityError(f"the data cannot determine {', '.join(bad)}: {'; '.join(why)} "
+                               "(or hold them with --fix NAME=VALUE)")
+
+
+def _covariance(prob: StageProblem, r: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """Covariance in ξ: the larger (per parameter) of σ̂²(JᵀJ)⁻¹ and a batch-means sandwich."""
+    from pneuid.identify.oe import batch_length
+
+    p = J.shape[1]
+    H = J.T @ J
+    Hi = np.linalg.pinv(H)
+    dof = max(len(r) - p, 1)
+    s2 = float(r @ r) / dof
+    cov_w = s2 * Hi
+    # Batches over time within each run (the rows are sample-major, 3 outputs per sample).
+    omega = np.zeros((p, p))
+    start = 0
+    for s in prob.segs:
+        rows = s.n * N_OUT
+        rr, JJ = r[start:start + rows].reshape(s.n, N_OUT), J[start:start + rows].reshape(s.n, N_OUT, p)
+        L = max(min(batch_length(rr[:, k]) for k in range(N_OUT)), 1)
+        for b0 in range(0, s.n - L + 1, L):
+            g = np.einsum("nk,nkp->p", rr[b0:b0 + L], JJ[b0:b0 + L])
+            omega += np.outer(g, g)
+        start += rows
+    cov_b = Hi @ omega @ Hi * (len(r) / dof)
+    var = np.maximum(np.diag(cov_w), np.diag(cov_b))
+    dw = np.sqrt(np.maximum(np.diag(cov_w), 1e-300))
+    return cov_w / np.outer(dw, dw) * np.sqrt(np.outer(var, var))
+
+
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class StageFit:
+    """The result of :func:`fit_stage`.
+
+    Attributes
+    ----------
+    params : Parameters
+        Every parameter with value, bounds, ``vary`` and ``stderr`` (the globals of
+        :data:`GLOBAL_NAMES`, then ``p0.<run>.p1``/``p2``).
+    start : PlantConfig
+        The plant the fit started from; :meth:`plant` changes the fitted fields of it.
+    valve : ValveModel
+        The valve model the fit held fixed.
+    nrmse : dict
+        {run: {"p1", "p2", "x"}}: RMS(sim − meas)/(max − min of meas) of the fitted runs.
+    validation : dict
+        The same for held-out runs.
+    stats : dict
+        Runs, samples, iterations, status, residual noise per channel, timing.
+    warnings : list of str
+    """
+
+    params: Parameters
+    start: PlantConfig
+    valve: ValveModel
+    nrmse: dict[str, dict[str, float]]
+    validation: dict[str, dict[str, float]]
+    stats: dict[str, Any]
+    warnings: list[str] = field(default_factory=list)
+    correlation: pd.DataFrame | None = None
+    _segs: dict[str, StageSegment] = field(default_factory=dict, repr=False)
+    _kern: StageKernel | None = field(default=None, repr=False)
+
+    def value(self, name: str) -> float:
+        """Fitted value of a parameter (SI, see :data:`GLOBAL_NAMES`)."""
+        return self.params[name].value
+
+    def plant(self) -> PlantConfig:
+        """The start plant with the fitted mass, friction, index, mode and biases (the Coulomb term has no key)."""
+        v = self.value
+        return self.start.with_changes(
+            geometry={"mass_kg": v("mass_kg")},
+            structure={"viscous_N_s_m": max(v("viscous_N_s_m"), 0.0), "mode_enabled": True,
+                       "mode_Hz": v("mode_Hz"), "mode_zeta": v("mode_zeta"), "piston_fraction": v("piston_fraction")},
+            conditions={"polytropic_n": v("polytropic_n")},
+            sensors={"pressure_bias_Pa": (v("bias1_Pa"), v("bias2_Pa"))},
+        ).validate("fitted plant")
+
+    def to_frame(self) -> pd.DataFrame:
+        """One row per parameter (value, stderr, bounds, vary, unit, at_bound, doc)."""
+        return self.params.to_frame()
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready summary: parameters ± standard errors, NRMSE, warnings, statistics."""
+        def clean(x: float | None) -> float | None:
+            return None if x is None or not math.isfinite(x) else float(x)
+
+        return {
+            "format": "pneuid.stage_fit", "version": 1,
+            "parameters": {p.name: {"value": p.value, "stderr": clean(p.stderr), "unit": p.unit, "vary": p.vary,
+                                    "at_bound": p.at_bound(1e-5)} for p in self.params},
+            "nrmse": self.nrmse, "validation_nrmse": self.validation,
+            "stats": {k: v for k, v in self.stats.items() if isinstance(v, (int, float, str, list, dict))},
+            "warnings": list(self.warnings),
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write :meth:`plant` as a plant TOML (atomically), with the fit summary as comments."""
+        import tomli_w
+
+        from pneuid.io import write_text
+
+        lines = ["# Plant identified by pneuid fit-stage (docs/design.md §5.5) from "
+                 + ", ".join(self.stats["runs"]) + ".",
+                 "# Fitted: geometry.mass_kg, structure.viscous_N_s_m/mode_*/piston_fraction, "
+                 "conditions.polytropic_n, sensors.pressure_bias_Pa; the rest is the start plant."]
+        for p in self.params:
+            if p.name in GLOBAL_NAMES:
+                se = "fixed" if not p.vary else (f"± {p.stderr:.4g}" if p.stderr is not None and math.isfinite(p.stderr)
+                                                  else "(no stderr)")
+                lines.append(f"# {p.name} = {p.value:.6g} {se} {p.unit}".rstrip())
+        lines.append("# coulomb_N is not a key of the plant format: the simulator has no Coulomb friction.")
+        text = "\n".join(lines) + "\n\n" + tomli_w.dumps(self.plant().to_dict())
+        return write_text(path, text)
+
+    def report(self) -> str:
+        """The fit report as text (parameters at a bound flagged)."""
+        st = self.stats
+        lines = ["stage fit (pneuid fit-stage)", "=" * 28,
+                 f"runs: {', '.join(st['runs'])} ({st['samples']} samples)"
+                 + (f"; held out: {', '.join(st['validation_runs'])}" if st["validation_runs"] else ""),
+                 f"model: fitted valve NL held fixed (delay {self.valve.transport_delay_s * 1e3:.2f} ms, lag "
+                 f"{self.valve.lag_s * 1e3:.2f} ms), polytropic chambers, two-mass stage with viscous and Coulomb "
+                 f"friction, sensor biases; RK4, {st['substeps']} sub-steps per sample",
+                 f"solver: IPOPT, Gauss–Newton Hessian, {st['iterations']} iterations, status {st['status']}, "
+                 f"{st['time_s']:.1f} s; residual noise p1 {st['sigma'][0]:.3g} Pa, p2 {st['sigma'][1]:.3g} Pa, "
+                 f"x {st['sigma'][2] * 1e6:.3g} µm", ""]
+        lines.append(self.params.fit_report(names=list(GLOBAL_NAMES)))
+        lines += ["", "NRMSE of the simulated outputs (RMS error / range of the measurement):"]
+        for label, table in (("", self.nrmse), ("  [held out]", self.validation)):
+            for name, v in table.items():
+                lines.append(f"  {name:<16} p1 {v['p1'] * 100:6.2f} %   p2 {v['p2'] * 100:6.2f} %   "
+                             f"x {v['x'] * 100:6.3f} %{label}")
+        lines += ["", "standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate; they do not include "
+                  "the bias of the model's mismatch (the valve model is held fixed)"]
+        if self.warnings:
+            lines += ["", "warnings:"] + [f"  - {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+    def simulate(self, name: str) -> pd.DataFrame:
+        """Measured and simulated p1, p2, x of a fitted or held-out run."""
+        seg = self._segs[name]
+        th = np.array([self.value(n) for n in GLOBAL_NAMES] + list(self._p0(seg)))
+        kern = self._kern if self._kern is not None else stage_kernel(self.valve, self.stats.get("substeps", 4))
+        r, _ = kern.run(seg, th, False)
+        sim = seg.meas + r
+        return pd.DataFrame({"time_s": seg.time, "p1_Pa": seg.meas[:, 0], "p2_Pa": seg.meas[:, 1],
+                             "x_m": seg.meas[:, 2], "p1_sim_Pa": sim[:, 0], "p2_sim_Pa": sim[:, 1],
+                             "x_sim_m": sim[:, 2]})
+
+    def _p0(self, seg: StageSegment) -> tuple[float, ...]:
+        keys = [f"p0.{seg.name}.{k}" for k in ("p1", "p2", "x")]
+        if keys[0] in self.params:
+            return tuple(self.params[k].value for k in keys)
+        # A held-out run starts at rest where its first samples say.
+        return (seg.meas[0, 0] - self.value("bias1_Pa"), seg.meas[0, 1] - self.value("bias2_Pa"), seg.x0)
+
+    def plot(self, out_dir: str | Path) -> list[Path]:
+        """One PNG per run (``stage_<run>.png``): measured and simulated p1, p2, x and their errors."""
+        from pneuid.identify.plots import _pyplot, _save
+
+        plt = _pyplot()
+        out = []
+        for name in self._segs:
+            df = self.simulate(name)
+            t = df["time_s"].to_numpy()
+            fig, axes = plt.subplots(2, 3, figsize=(15, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+            for k, (col, unit, sc) in enumerate((("p1", "kPa", 1e-3), ("p2", "kPa", 1e-3), ("x", "mm", 1e3))):
+                meas = df[f"{col}_Pa" if col != "x" else "x_m"].to_numpy() * sc
+                sim = df[f"{col}_sim_Pa" if col != "x" else "x_sim_m"].to_numpy() * sc
+                axes[0, k].plot(t, meas, lw=0.8, label="measured")
+                axes[0, k].plot(t, sim, lw=0.8, label="simulated (fitted stage)")
+                axes[0, k].set_title(f"{name}: {col}" + (" [held out]" if name in self.validation else ""))
+                axes[0, k].set_ylabel(f"{col} [{unit}]")
+                axes[0, k].grid(True, alpha=0.3)
+                axes[0, k].legend(fontsize=8)
+                axes[1, k].plot(t, sim - meas, lw=0.6, color="C3")
+                axes[1, k].set_ylabel(f"sim − meas [{unit}]")
+                axes[1, k].set_xlabel("t [s]")
+                axes[1, k].grid(True, alpha=0.3)
+            fig.tight_layout()
+            safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
+            out.append(_save(fig, Path(out_dir) / f"stage_{safe}.png"))
+            plt.close(fig)
+        return out
+
+
+# --------------------------------------------------------------------------------------------------
+def _run_name(run: Any, i: int) -> str:
+    return Path(run.path).stem if getattr(run, "path", None) is not None else f"run{i + 1}"
+
+
+def _check_run(run: Any, name: str, valve: ValveModel) -> None:
+    src = run.path if run.path is not None else name
+    if "x_m" not in run.data.columns:
+        raise InputError(src, "x_m", "a blocked-piston run (no x_m column): fit-stage needs free-piston runs")
+    if len(run.data) < 2 * CHUNK:
+        raise InputError(src, None, f"{len(run.data)} samples are too few for fit-stage (at least {2 * CHUNK})")
+    if abs(run.meta.p_supply_Pa - valve.p_supply_Pa) > 0.05 * valve.p_supply_Pa:
+        raise InputError(src, "[conditions].p_supply_Pa", f"{run.meta.p_supply_Pa:.0f} Pa differs from the valve "
+                         f"model's {valve.p_supply_Pa:.0f} Pa by more than 5 %: the valve map does not hold there")
+
+
+def _start_parameters(start: PlantConfig, segs: Sequence[StageSegment], fix: Mapping[str, float]) -> Parameters:
+    st, g = start.structure, start.geometry
+    b1, b2 = start.sensors.pressure_bias_Pa
+    vals = {"mass_kg": g.mass_kg, "viscous_N_s_m": st.viscous_N_s_m, "coulomb_N": 1.0,
+            "polytropic_n": start.conditions.polytropic_n, "mode_Hz": st.mode_Hz, "mode_zeta": st.mode_zeta,
+            "piston_fraction": st.piston_fraction, "bias1_Pa": b1, "bias2_Pa": b2}
+    nyq = 0.5 / min(s.dt for s in segs)
+    bounds = {"mass_kg": (0.01 * g.mass_kg, 100.0 * g.mass_kg), "viscous_N_s_m": (0.0, math.inf),
+              "coulomb_N": (0.0, math.inf), "polytropic_n": (1.0, 1.4),
+              "mode_Hz": (max(0.2 * st.mode_Hz, 1.0), min(5.0 * st.mode_Hz, 0.9 * nyq)), "mode_zeta": (1e-4, 1.0),
+              "piston_fraction": (0.01, 0.99), "bias1_Pa": (-2e4, 2e4), "bias2_Pa": (-2e4, 2e4)}
+    scales = {"mass_kg": g.mass_kg, "viscous_N_s_m": max(st.viscous_N_s_m, 10.0), "coulomb_N": 5.0,
+              "polytropic_n": 0.1, "mode_Hz": st.mode_Hz, "mode_zeta": max(st.mode_zeta, 0.01),
+              "piston_fraction": 0.1, "bias1_Pa": 500.0, "bias2_Pa": 500.0}
+    p = Parameters()
+    for n in GLOBAL_NAMES:
+        unit, doc = _DOCS[n]
+        v = float(fix.get(n, vals[n]))
+        p.add(n, v, *bounds[n], vary=n not in fix, unit=unit, scale=scales[n], doc=doc)
+    for s in segs:
+        for c in (1, 2):
+            p.add(f"p0.{s.name}.p{c}", float(s.meas[0, c - 1] - vals[f"bias{c}_Pa"]), 1e3, 2e6, unit="Pa",
+                  scale=1e3, doc=f"initial pressure of chamber {c} in {s.name}")
+        half = float(s.consts[-5])  # L/2
+        p.add(f"p0.{s.name}.x", s.x0, -half, half, unit="m", scale=1e-4, doc=f"initial position in {s.name}")
+    return p
+
+
+def _nrmse(r: np.ndarray, meas: np.ndarray) -> dict[str, float]:
+    rng = np.maximum(meas.max(axis=0) - meas.min(axis=0), 1e-300)
+    v = np.sqrt(np.mean(r * r, axis=0)) / rng
+    return {"p1": float(v[0]), "p2": float(v[1]), "x": float(v[2])}
+
+
+def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: PlantConfig | None = None,
+              validate: Sequence[Any] = (), fix: Mapping[str, float] | None = None, substeps: int = 4,
+              max_iter: int = 200, compiled: bool = True,
+              progress: Callable[[int, float], None] | None = None) -> StageFit:
+    """Identify the stage of free-piston runs with the valve model held fixed (docs/design.md §5.5).
+
+    Parameters
+    ----------
+    runs : sequence of pneuid.data.Run or paths
+        Free-piston runs (``x_m`` logged) to fit.
+    valve : ValveModel or path
+        The valve model NL, its delay τ and lag T (``pneuid fit-valve``), held fixed.
+    start : PlantConfig, optional
+        Start values (mass M [kg], viscous friction b [N·s/m], index n, mode f_m [Hz], ζ_m, φ,
+        biases β [Pa]) and the plant the result is written into; default the plant defaults.
+    validate : sequence of Run or paths
+        Held-out runs: NRMSE only.
+    fix : mapping, optional
+        {name: value} of parameters held (names of :data:`GLOBAL_NAMES`, SI units).
+    substeps : int
+        RK4 steps per sample.
+    max_iter : int
+        IPOPT iterations per pass.
+    compiled : bool
+        Compile the model to native code when a C compiler is present.
+    progress : callable(iteration, cost), optional
+
+    Returns
+    -------
+    StageFit
+
+    Raises
+    ------
+    InputError
+        A blocked-piston run, too short a run, a supply pressure the valve map was not made at, an
+        unknown ``fix`` name.
+    IdentifiabilityError
+        The data cannot determine a parameter (the message names it and the missing excitation).
+    """
+    import time
+
+    from pneuid.data import load_run
+    from pneuid.identify.oe import solve_window
+    from pneuid.identify.valve_model import load_valve
+
+    t0 = time.process_time()
+    if not isinstance(valve, ValveModel):
+        valve = load_valve(valve)
+    start = start or PlantConfig()
+    fix = dict(fix or {})
+    for n in fix:
+        if n not in GLOBAL_NAMES:
+            raise InputError("--fix", n, f"not a fit-stage parameter (one of {', '.join(GLOBAL_NAMES)})")
+    runs = [load_run(r) if isinstance(r, (str, Path)) else r for r in runs]
+    validate = [load_run(r) if isinstance(r, (str, Path)) else r for r in validate]
+    if not runs:
+        raise InputError("fit-stage", "RUN", "no run given")
+    names: list[str] = []
+    for i, r in enumerate([*runs, *validate]):
+        n = _run_name(r, i)
+        while n in names:
+            n += "_"
+        names.append(n)
+    for r, n in zip([*runs, *validate], names):
+        _check_run(r, n, valve)
+    kern = stage_kernel(valve, substeps, compiled)
+    segs = [prepare_segment(r, n, valve, substeps) for r, n in zip(runs, names)]
+    vsegs = [prepare_segment(r, n, valve, substeps) for r, n in zip(validate, names[len(runs):])]
+    params = _start_parameters(start, segs, fix)
+
+    status, iterations = "?", 0
+    sigma = np.array(NOMINAL_SIGMA)
+    theta = np.array([p.value for p in params])
+    for npass in range(2):
+        prob = StageProblem(segs, kern, params, sigma, progress)
+        xi0 = prob.xi(theta)
+        if npass == 0:
+            _, J0 = prob.jacobian(xi0)
+            _identifiability(prob, J0)
+        lb = np.array([(params[prob.names[i]].min - r) / s for i, r, s in zip(prob.free, prob.ref, prob.scale)])
+        ub = np.array([(params[prob.names[i]].max - r) / s for i, r, s in zip(prob.free, prob.ref, prob.scale)])
+        xs, st = solve_window(prob, xi0, lb, ub, max_iter, 1e-12)
+        status, iterations = st["status"], iterations + st["iterations"]
+        theta = prob.theta(xs)
+        for p, v in zip(params, theta):
+            p.value = float(v)
+        res = prob.residuals(prob.xi(theta))
+        raw = np.vstack([r * sigma for r in res])
+        # Second pass: each output weighted by its own residual noise (a floor keeps noise-free data finite).
+        sigma = np.maximum(np.sqrt(np.mean(raw * raw, axis=0)), [1e-6, 1e-6, 1e-12])
+    if not math.isfinite(prob.cost(prob.xi(theta))) or prob.cost(prob.xi(theta)) >= 1e29:
+        raise SolverError("fit-stage: the simulated stage diverged; start from a plant closer to the data (--plant)")
+    prob = StageProblem(segs, kern, params, sigma, None)
+    r, J = prob.jacobian(prob.xi(theta))
+    # Parameters on a bound get no standard error and leave the covariance.
+    names_free = [prob.names[i] for i in prob.free]
+    on_bound = np.array([params[n].at_bound(1e-5) is not None for n in names_free])
+    keep = ~on_bound
+    warnings: list[str] = []
+    cov = np.full((len(names_free), len(names_free)), np.nan)
+    if keep.any():
+        sub = _covariance(prob, r, J[:, keep])
+        vals = np.array([params[n].value for n in names_free])[keep]
+        probk = _Sub(prob, [i for i, k in zip(prob.free, keep) if k])
+        _identifiability(probk, J[:, keep], sub * np.outer(prob.scale[keep], prob.scale[keep]), vals)  # type: ignore[arg-type]
+        cov[np.ix_(keep, keep)] = sub * np.outer(prob.scale[keep], prob.scale[keep])
+    for k, n in enumerate(names_free):
+        params[n].stderr = float(math.sqrt(cov[k, k])) if keep[k] else math.nan
+        if on_bound[k] and n in GLOBAL_NAMES:
+            warnings.append(f"{n} ended on its {params[n].at_bound(1e-5)} bound ({params[n].value:.4g} "
+                            f"{params[n].unit}): no standard error")
+    gi = [k for k, n in enumerate(names_free) if n in GLOBAL_NAMES and keep[k]]
+    sd = np.sqrt(np.diag(cov)[gi])
+    corr = cov[np.ix_(gi, gi)] / np.outer(sd, sd)
+    gnames = [names_free[k] for k in gi]
+    for a in range(len(gi)):
+        for b in range(a + 1, len(gi)):
+            if abs(corr[a, b]) > 0.99:
+                warnings.append(f"{gnames[a]} and {gnames[b]} are strongly correlated ({corr[a, b]:+.3f}): "
+                                "the data barely tell them apart")
+    fit = StageFit(params, start, valve, {}, {}, {}, warnings, pd.DataFrame(corr, index=gnames, columns=gnames),
+                   {s.name: s for s in [*segs, *vsegs]}, kern)
+    for s in segs:
+        fit.nrmse[s.name] = _nrmse(fit.simulate(s.name)[["p1_sim_Pa", "p2_sim_Pa", "x_sim_m"]].to_numpy() - s.meas,
+                                   s.meas)
+    for s in vsegs:
+        fit.validation[s.name] = _nrmse(fit.simulate(s.name)[["p1_sim_Pa", "p2_sim_Pa", "x_sim_m"]].to_numpy()
+                                        - s.meas, s.meas)
+    fit.stats = {"runs": [s.name for s in segs], "validation_runs": [s.name for s in vsegs],
+                 "samples": int(sum(s.n for s in segs)), "iterations": iterations, "status": status,
+                 "substeps": substeps, "sigma": [float(x) for x in sigma],
+                 "time_s": time.process_time() - t0}
+    return fit
+
+
+class _Sub:
+    """A view of a problem restricted to some free parameters (for the identifiability message)."""
+
+    def __init__(self, prob: StageProblem, free: list[int]) -> None:
+        self.names, self.free, self.params = prob.names, free, prob.params
+
+
+__all__ = ["GLOBAL_NAMES", "StageFit", "StageKernel", "fit_stage", "stage_kernel"]
