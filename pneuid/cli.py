@@ -62,6 +62,7 @@ class Progress:
 LAZY_COMMANDS: dict[str, tuple[str, str, str]] = {
     "fit-valve": ("pneuid.identify.cli", "fit_valve_command",
                   "Fit the valve polynomial NL, cracking voltages and delay to logged RUNS (CSV + TOML sidecar)."),
+    "fit-stage": ("pneuid.identify.stage_cli", "fit_stage_command", "Identify mass, friction, polytropic index, structural mode and sensor biases from free-piston RUNS."),  # noqa: E501
     "tune": ("pneuid.tuning.cli", "tune_command",
              "Tune pressure loops (PI, lead, notch, MSP K and ε) and the position loop for target margins "
              "on the sampled 1 kHz loop."),

@@ -43,7 +43,10 @@ GLOBAL_NAMES = ("mass_kg", "viscous_N_s_m", "coulomb_N", "polytropic_n", "mode_H
 """The plant parameters fit-stage identifies, in the order of the model's parameter vector."""
 
 N_STATE = 10  # P1, P2, xp, vp, xt, vt, e1..e4
-N_LOCAL = len(GLOBAL_NAMES) + 3  # the globals, the run's two initial pressures and its initial position
+INITIAL_NAMES = ("p1", "p2", "x", "v", "dx_mode", "dv_mode")
+"""The initial state fitted per segment: pressures [Pa], piston position [m] and velocity [m/s], and
+the table's deflection from the piston [m] and its relative velocity [m/s] (the mode's state)."""
+N_LOCAL = len(GLOBAL_NAMES) + len(INITIAL_NAMES)
 N_OUT = 3  # p1, p2, x
 CHUNK = 250
 """Samples per compiled ``mapaccum`` call."""
@@ -204,15 +207,15 @@ class StageKernel:
         """Residuals model − measured (N, 3) and, with ``sens``, their Jacobian (N, 3, N_LOCAL)."""
         fun = self._sens if sens else self._plain
         n = seg.n
-        z = np.zeros(N_STATE)
-        z[0], z[1] = theta[len(GLOBAL_NAMES)], theta[len(GLOBAL_NAMES) + 1]
-        z[2] = z[4] = theta[len(GLOBAL_NAMES) + 2]
-        if self.lag:
-            z[6:10] = seg.inputs[0, :4]
+        nb = len(GLOBAL_NAMES)
+        p1, p2, x0, v0, dx, dv = theta[nb:nb + len(INITIAL_NAMES)]
+        z = np.array([p1, p2, x0, v0, x0 + dx, v0 + dv, *(seg.e0 if self.lag else np.zeros(4))])
         if sens:
             S = np.zeros((N_STATE, N_LOCAL))
-            nb = len(GLOBAL_NAMES)
-            S[0, nb] = S[1, nb + 1] = S[2, nb + 2] = S[4, nb + 2] = 1.0
+            S[0, nb] = S[1, nb + 1] = 1.0
+            S[2, nb + 2] = S[4, nb + 2] = 1.0
+            S[3, nb + 3] = S[5, nb + 3] = 1.0
+            S[4, nb + 4] = S[5, nb + 5] = 1.0
             z = np.concatenate([z, S.ravel(order="F")])
         rows = N_OUT * (1 + (N_LOCAL if sens else 0))
         out = np.empty((n, rows))
@@ -249,9 +252,10 @@ def stage_kernel(valve: ValveModel, substeps: int, compiled: bool = True) -> Sta
 
 @dataclass
 class StageSegment:
-    """One free-piston run prepared for the model: delayed sub-step commands, measurements, constants."""
+    """A stretch of a free-piston run prepared for the model: delayed sub-step commands, measurements, constants."""
 
     name: str
+    run: str
     n: int
     dt: float
     x0: float
@@ -261,6 +265,10 @@ class StageSegment:
     meas: np.ndarray
     """(N, 3) measured p1 [Pa], p2 [Pa], x [m]."""
     time: np.ndarray
+    e0: np.ndarray
+    """The four valve states after the lag at the first sample (the lag run from the run's start)."""
+    start: int = 0
+    """Index of the first sample in the run."""
 
 
 def delayed_substep_commands(u: np.ndarray, delay_s: float, dt: float, substeps: int) -> np.ndarray:
@@ -285,8 +293,24 @@ def run_constants(valve: ValveModel, meta: Any, dt: float, substeps: int) -> np.
                                                   max(valve.lag_s, 1e-9), dt / substeps]])
 
 
-def prepare_segment(run: Any, name: str, valve: ValveModel, substeps: int) -> StageSegment:
-    """A :class:`StageSegment` from a free-piston :class:`pneuid.data.Run`."""
+def _lag_states(inputs: np.ndarray, lag_s: float, h: float, substeps: int) -> np.ndarray:
+    """(N, 4): the lag states at each sample, by the model's own RK4 (exact for the linear lag)."""
+    n = inputs.shape[0]
+    a = h / max(lag_s, 1e-12)
+    g = 1.0 - a + a**2 / 2 - a**3 / 6 + a**4 / 24  # RK4 of e' = (u − e)/T with u held
+    e = inputs[0, :4].copy()
+    out = np.empty((n, 4))
+    for k in range(n):
+        out[k] = e
+        for j in range(substeps):
+            u = inputs[k, 4 * j:4 * j + 4]
+            e = u + (e - u) * g
+    return out
+
+
+def prepare_segments(run: Any, name: str, valve: ValveModel, substeps: int,
+                     segment_s: float | None) -> list[StageSegment]:
+    """:class:`StageSegment` stretches of ``segment_s`` (the whole run for None) of a free-piston run."""
     df = run.data
     t = df["time_s"].to_numpy(dtype=float)
     dt = float(np.median(np.diff(t)))
@@ -294,7 +318,17 @@ def prepare_segment(run: Any, name: str, valve: ValveModel, substeps: int) -> St
     meas = np.c_[df["p1_Pa"].to_numpy(float), df["p2_Pa"].to_numpy(float), df["x_m"].to_numpy(float)]
     inputs = np.c_[delayed_substep_commands(u, valve.transport_delay_s, dt, substeps), meas]
     consts = run_constants(valve, run.meta, dt, substeps)
-    return StageSegment(name, len(t), dt, float(meas[0, 2]), np.ascontiguousarray(inputs), consts, meas, t)
+    e = _lag_states(inputs, valve.lag_s, dt / substeps, substeps)
+    n = len(t)
+    L = n if segment_s is None else max(int(round(segment_s / dt)), CHUNK)
+    edges = list(range(0, n, L)) + [n]
+    if len(edges) > 2 and edges[-1] - edges[-2] < L // 2:
+        del edges[-2]  # a short tail joins the segment before it
+    segs = []
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        segs.append(StageSegment(name if len(edges) == 2 else f"{name}#{i}", name, b - a, dt, float(meas[a, 2]),
+                                 np.ascontiguousarray(inputs[a:b]), consts, meas[a:b], t[a:b], e[a], a))
+    return segs
 
 
 # --------------------------------------------------------------------------------------------------
@@ -316,7 +350,7 @@ class StageProblem:
         self._cache_r: tuple[bytes, float] | None = None
         self._cache_j: tuple[bytes, float, np.ndarray, np.ndarray] | None = None
         # Global index of each entry of a run's local parameter vector.
-        self._maps = [[self.pos[n] for n in GLOBAL_NAMES] + [self.pos[f"p0.{s.name}.{k}"] for k in ("p1", "p2", "x")]
+        self._maps = [[self.pos[n] for n in GLOBAL_NAMES] + [self.pos[f"p0.{s.name}.{k}"] for k in INITIAL_NAMES]
                       for s in segs]
 
     def theta(self, xi: np.ndarray) -> np.ndarray:
@@ -389,27 +423,66 @@ def _identifiability(prob: StageProblem, J: np.ndarray, cov: np.ndarray | None =
     bad: list[str] = []
     top = max(float(norms.max()), 1e-300)
     bad += [n for n, c in zip(names, norms) if c <= 1e-9 * top]
-    if not bad:
-        Jn = J / norms
-        w, V = np.linalg.eigh(Jn.T @ Jn)
-        if w[0] <= 1e-10 * w[-1]:
-            v = np.abs(V[:, 0])
-            bad += [names[k] for k in np.argsort(v)[::-1] if v[k] >= 0.25 * v.max()]
+    ok = norms > 1e-9 * top
+    if ok.any():
+        Jn = J[:, ok] / norms[ok]
+        # Every direction the normalised information is singular in, not only the weakest.
+        _, sv, Vt = np.linalg.svd(Jn, full_matrices=False)
+        sub = [n for n, k in zip(names, ok) if k]
+        for j in np.flatnonzero(sv <= 1e-5 * sv[0]):
+            v = np.abs(Vt[j])
+            bad += [sub[k] for k in np.argsort(v)[::-1] if v[k] >= 0.25 * v.max() and sub[k] not in bad]
     if not bad and cov is not None and values is not None:
         for k, n in enumerate(names):
-            mag = abs(values[k]) if n in ("mass_kg", "viscous_N_s_m", "polytropic_n", "mode_Hz", "mode_zeta",
-                                           "piston_fraction") else prob.params[n].scale
-            if math.sqrt(max(cov[k, k], 0.0)) > 0.5 * mag:
+            # Undetermined: a standard error above half the value (or above a floor for a value
+            # that may be zero: 1 N of Coulomb friction, 2 kPa of bias).
+            floor = {"coulomb_N": 1.0, "bias1_Pa": 2e3, "bias2_Pa": 2e3}.get(n, 0.0)
+            if n in GLOBAL_NAMES and math.sqrt(max(cov[k, k], 0.0)) > 0.5 * max(abs(values[k]), floor):
                 bad.append(n)
     if not bad:
         return
+    glob = [n for n in GLOBAL_NAMES if n in bad]
+    segs = sorted({n.split(".")[1] for n in bad if n.startswith("p0.")})
+    what = ", ".join(glob) + (("; " if glob else "") + f"the initial state of {len(segs)} run segment(s)"
+                              if segs else "")
     why = []
-    for n in bad:
-        reason = _WHY.get(n, "an initial pressure needs the run to start at rest")
+    for n in [*glob, *(n for n in bad if n not in glob)]:
+        tail = n.rsplit(".", 1)[-1]
+        reason = _WHY.get(n) or (_WHY["mode_Hz"] if tail in ("dx_mode", "dv_mode") else
+                                 "a segment's initial state needs its samples (use longer segments)")
         if reason not in why:
             why.append(reason)
-    raise IdentifiabilityError(f"the data cannot determine {', '.join(bad)}: {'; '.join(why)} "
+    raise IdentifiabilityError(f"the data cannot determine {what}: {'; '.join(why)} "
                                "(or hold them with --fix NAME=VALUE)")
+
+
+def _polish(prob: StageProblem, xi: np.ndarray, lb: np.ndarray, ub: np.ndarray, max_steps: int = 20,
+            decrement: float = 1e-4) -> tuple[np.ndarray, int]:
+    """Gauss–Newton steps after IPOPT until the predicted χ² decrease is below ``decrement``.
+
+    IPOPT's settled-objective stop can leave a linearly converging large-residual problem a
+    fraction of a standard error short of its optimum; a full Gauss–Newton step (halved until the
+    cost falls, kept inside the bounds) closes that gap. The decrement rᵀJ(JᵀJ)⁻¹Jᵀr is in units of
+    the weighted residuals, so below 1e-4 every parameter is within 1 % of its standard error.
+    """
+    steps = 0
+    for _ in range(max_steps):
+        r, J = prob.jacobian(xi)
+        g = J.T @ r
+        dx = -np.linalg.lstsq(J, r, rcond=None)[0]
+        if float(-(g @ dx)) < decrement:
+            break
+        f0, t = float(r @ r), 1.0
+        while t > 1e-4:
+            trial = np.clip(xi + t * dx, lb, ub)
+            if 2.0 * prob.n_total * prob.cost(trial) < f0:
+                xi = trial
+                break
+            t *= 0.5
+        else:
+            break
+        steps += 1
+    return xi, steps
 
 
 def _covariance(prob: StageProblem, r: np.ndarray, J: np.ndarray) -> np.ndarray:
@@ -417,8 +490,11 @@ def _covariance(prob: StageProblem, r: np.ndarray, J: np.ndarray) -> np.ndarray:
     from pneuid.identify.oe import batch_length
 
     p = J.shape[1]
-    H = J.T @ J
-    Hi = np.linalg.pinv(H)
+    # (JᵀJ)⁻¹ from the SVD of J with unit-norm columns: forming JᵀJ squares a condition number
+    # that the initial states of the segments make large, and its inverse would lose every digit.
+    d = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
+    _, sv, Vt = np.linalg.svd(J / d, full_matrices=False)
+    Hi = (Vt.T / sv**2) @ Vt / np.outer(d, d)
     dof = max(len(r) - p, 1)
     s2 = float(r @ r) / dof
     cov_w = s2 * Hi
@@ -470,7 +546,7 @@ class StageFit:
     stats: dict[str, Any]
     warnings: list[str] = field(default_factory=list)
     correlation: pd.DataFrame | None = None
-    _segs: dict[str, StageSegment] = field(default_factory=dict, repr=False)
+    _segs: dict[str, list[StageSegment]] = field(default_factory=dict, repr=False)
     _kern: StageKernel | None = field(default=None, repr=False)
 
     def value(self, name: str) -> float:
@@ -550,22 +626,27 @@ class StageFit:
         return "\n".join(lines)
 
     def simulate(self, name: str) -> pd.DataFrame:
-        """Measured and simulated p1, p2, x of a fitted or held-out run."""
-        seg = self._segs[name]
-        th = np.array([self.value(n) for n in GLOBAL_NAMES] + list(self._p0(seg)))
-        kern = self._kern if self._kern is not None else stage_kernel(self.valve, self.stats.get("substeps", 4))
-        r, _ = kern.run(seg, th, False)
-        sim = seg.meas + r
-        return pd.DataFrame({"time_s": seg.time, "p1_Pa": seg.meas[:, 0], "p2_Pa": seg.meas[:, 1],
-                             "x_m": seg.meas[:, 2], "p1_sim_Pa": sim[:, 0], "p2_sim_Pa": sim[:, 1],
-                             "x_sim_m": sim[:, 2]})
+        """Measured and simulated p1, p2, x of a fitted run (segment by segment, as fitted) or a held-out run.
 
-    def _p0(self, seg: StageSegment) -> tuple[float, ...]:
-        keys = [f"p0.{seg.name}.{k}" for k in ("p1", "p2", "x")]
+        A held-out run is simulated whole from rest, from its first samples (less the fitted biases).
+        """
+        kern = self._kern if self._kern is not None else stage_kernel(self.valve, self.stats.get("substeps", 4))
+        frames = []
+        for seg in self._segs[name]:
+            th = np.array([self.value(n) for n in GLOBAL_NAMES] + list(self._initial(seg)))
+            r, _ = kern.run(seg, th, False)
+            sim = seg.meas + r
+            frames.append(pd.DataFrame({"time_s": seg.time, "p1_Pa": seg.meas[:, 0], "p2_Pa": seg.meas[:, 1],
+                                        "x_m": seg.meas[:, 2], "p1_sim_Pa": sim[:, 0], "p2_sim_Pa": sim[:, 1],
+                                        "x_sim_m": sim[:, 2]}))
+        return pd.concat(frames, ignore_index=True)
+
+    def _initial(self, seg: StageSegment) -> tuple[float, ...]:
+        keys = [f"p0.{seg.name}.{k}" for k in INITIAL_NAMES]
         if keys[0] in self.params:
             return tuple(self.params[k].value for k in keys)
-        # A held-out run starts at rest where its first samples say.
-        return (seg.meas[0, 0] - self.value("bias1_Pa"), seg.meas[0, 1] - self.value("bias2_Pa"), seg.x0)
+        return (seg.meas[0, 0] - self.value("bias1_Pa"), seg.meas[0, 1] - self.value("bias2_Pa"), seg.x0,
+                0.0, 0.0, 0.0)
 
     def plot(self, out_dir: str | Path) -> list[Path]:
         """One PNG per run (``stage_<run>.png``): measured and simulated p1, p2, x and their errors."""
@@ -637,7 +718,16 @@ def _start_parameters(start: PlantConfig, segs: Sequence[StageSegment], fix: Map
             p.add(f"p0.{s.name}.p{c}", float(s.meas[0, c - 1] - vals[f"bias{c}_Pa"]), 1e3, 2e6, unit="Pa",
                   scale=1e3, doc=f"initial pressure of chamber {c} in {s.name}")
         half = float(s.consts[-5])  # L/2
-        p.add(f"p0.{s.name}.x", s.x0, -half, half, unit="m", scale=1e-4, doc=f"initial position in {s.name}")
+        p.add(f"p0.{s.name}.x", s.x0, -half, half, unit="m", scale=1e-5, doc=f"initial position in {s.name}")
+        # A run starts at rest (the mode relaxed); a later segment starts in motion.
+        moving = s.start > 0
+        v0 = float(s.meas[2, 2] - s.meas[0, 2]) / (2 * s.dt) if moving else 0.0
+        p.add(f"p0.{s.name}.v", v0, -5.0, 5.0, vary=moving, unit="m/s", scale=1e-3,
+              doc=f"initial velocity in {s.name}")
+        p.add(f"p0.{s.name}.dx_mode", 0.0, -1e-3, 1e-3, vary=moving, unit="m", scale=1e-6,
+              doc=f"initial table deflection from the piston in {s.name}")
+        p.add(f"p0.{s.name}.dv_mode", 0.0, -1.0, 1.0, vary=moving, unit="m/s", scale=1e-3,
+              doc=f"initial table velocity relative to the piston in {s.name}")
     return p
 
 
@@ -649,6 +739,7 @@ def _nrmse(r: np.ndarray, meas: np.ndarray) -> dict[str, float]:
 
 def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: PlantConfig | None = None,
               validate: Sequence[Any] = (), fix: Mapping[str, float] | None = None, substeps: int = 4,
+              segment_s: float | None = 0.25,
               max_iter: int = 200, compiled: bool = True,
               progress: Callable[[int, float], None] | None = None) -> StageFit:
     """Identify the stage of free-piston runs with the valve model held fixed (docs/design.md §5.5).
@@ -668,6 +759,11 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
         {name: value} of parameters held (names of :data:`GLOBAL_NAMES`, SI units).
     substeps : int
         RK4 steps per sample.
+    segment_s : float or None
+        Length of the stretches each run is cut into [s], each with its own fitted initial state
+        (pressures, position, velocity, the mode's deflection), so that a small force error of the
+        fixed valve model does not integrate into a large position error over a long run; None
+        fits every run as one stretch from rest.
     max_iter : int
         IPOPT iterations per pass.
     compiled : bool
@@ -713,8 +809,9 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
     for r, n in zip([*runs, *validate], names):
         _check_run(r, n, valve)
     kern = stage_kernel(valve, substeps, compiled)
-    segs = [prepare_segment(r, n, valve, substeps) for r, n in zip(runs, names)]
-    vsegs = [prepare_segment(r, n, valve, substeps) for r, n in zip(validate, names[len(runs):])]
+    by_run = {n: prepare_segments(r, n, valve, substeps, segment_s) for r, n in zip(runs, names)}
+    segs = [s for v in by_run.values() for s in v]
+    vsegs = {n: prepare_segments(r, n, valve, substeps, None) for r, n in zip(validate, names[len(runs):])}
     params = _start_parameters(start, segs, fix)
 
     status, iterations = "?", 0
@@ -723,13 +820,14 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
     for npass in range(2):
         prob = StageProblem(segs, kern, params, sigma, progress)
         xi0 = prob.xi(theta)
-        if npass == 0:
-            _, J0 = prob.jacobian(xi0)
-            _identifiability(prob, J0)
         lb = np.array([(params[prob.names[i]].min - r) / s for i, r, s in zip(prob.free, prob.ref, prob.scale)])
         ub = np.array([(params[prob.names[i]].max - r) / s for i, r, s in zip(prob.free, prob.ref, prob.scale)])
-        xs, st = solve_window(prob, xi0, lb, ub, max_iter, 1e-12)
+        # The first pass (nominal weights) only has to come near: the weighted second pass refines.
+        xs, st = solve_window(prob, xi0, lb, ub, max_iter if npass else min(max_iter, 40), 1e-12)
         status, iterations = st["status"], iterations + st["iterations"]
+        if npass:
+            xs, polish = _polish(prob, xs, lb, ub)
+            iterations += polish
         theta = prob.theta(xs)
         for p, v in zip(params, theta):
             p.value = float(v)
@@ -747,10 +845,13 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
     keep = ~on_bound
     warnings: list[str] = []
     cov = np.full((len(names_free), len(names_free)), np.nan)
+    # At the optimum, bound or not: first what the Jacobian cannot separate at all, then (below)
+    # what the noise leaves open.
+    _identifiability(prob, J)
     if keep.any():
+        probk = _Sub(prob, [i for i, k in zip(prob.free, keep) if k])
         sub = _covariance(prob, r, J[:, keep])
         vals = np.array([params[n].value for n in names_free])[keep]
-        probk = _Sub(prob, [i for i, k in zip(prob.free, keep) if k])
         _identifiability(probk, J[:, keep], sub * np.outer(prob.scale[keep], prob.scale[keep]), vals)  # type: ignore[arg-type]
         cov[np.ix_(keep, keep)] = sub * np.outer(prob.scale[keep], prob.scale[keep])
     for k, n in enumerate(names_free):
@@ -768,17 +869,16 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
                 warnings.append(f"{gnames[a]} and {gnames[b]} are strongly correlated ({corr[a, b]:+.3f}): "
                                 "the data barely tell them apart")
     fit = StageFit(params, start, valve, {}, {}, {}, warnings, pd.DataFrame(corr, index=gnames, columns=gnames),
-                   {s.name: s for s in [*segs, *vsegs]}, kern)
-    for s in segs:
-        fit.nrmse[s.name] = _nrmse(fit.simulate(s.name)[["p1_sim_Pa", "p2_sim_Pa", "x_sim_m"]].to_numpy() - s.meas,
-                                   s.meas)
-    for s in vsegs:
-        fit.validation[s.name] = _nrmse(fit.simulate(s.name)[["p1_sim_Pa", "p2_sim_Pa", "x_sim_m"]].to_numpy()
-                                        - s.meas, s.meas)
-    fit.stats = {"runs": [s.name for s in segs], "validation_runs": [s.name for s in vsegs],
-                 "samples": int(sum(s.n for s in segs)), "iterations": iterations, "status": status,
-                 "substeps": substeps, "sigma": [float(x) for x in sigma],
-                 "time_s": time.process_time() - t0}
+                   {**by_run, **vsegs}, kern)
+    for table, group in ((fit.nrmse, by_run), (fit.validation, vsegs)):
+        for name in group:
+            df = fit.simulate(name)
+            meas = df[["p1_Pa", "p2_Pa", "x_m"]].to_numpy()
+            table[name] = _nrmse(df[["p1_sim_Pa", "p2_sim_Pa", "x_sim_m"]].to_numpy() - meas, meas)
+    fit.stats = {"runs": list(by_run), "validation_runs": list(vsegs),
+                 "samples": int(sum(s.n for s in segs)), "segments": len(segs), "segment_s": segment_s,
+                 "iterations": iterations, "status": status, "substeps": substeps,
+                 "sigma": [float(x) for x in sigma], "time_s": time.process_time() - t0}
     return fit
 
 

@@ -243,13 +243,15 @@ class ExcitedCascade(SimpleCascade):
         return ca.Function("excited_cascade", [xc, y, ext, th], [xn, u, log])
 
 
-def stage_excitation(kind: str = "train", seed: int = 0, ts: float = 1.0e-3) -> pd.DataFrame:
+def stage_excitation(kind: str = "train", seed: int = 0, ts: float = 1.0e-3, *, amplitude_V: float = 1.5,
+                     speeds: tuple[float, ...] | None = None, stroke_m: float | None = None) -> pd.DataFrame:
     """Reference and dither of a free run that makes the stage parameters identifiable (docs/design.md §5.5).
 
     ``"train"``: back-and-forth scans of ±30 mm at 0.05, 0.12 and 0.25 m/s (friction at several
     speeds, accelerations for the mass, volume changes for the index) under a push-pull dither
     sweeping 5 → 150 Hz (the structural mode). ``"validate"``: scans of ±20 mm at 0.08 and
-    0.18 m/s under a seeded random-phase multisine of 5–150 Hz.
+    0.18 m/s under a seeded random-phase multisine of 5–150 Hz. The dither's peak is
+    ``amplitude_V``; ``speeds`` [m/s] and ``stroke_m`` (L, the scan runs over ±L/2) override the kind's.
 
     Parameters
     ----------
@@ -259,6 +261,12 @@ def stage_excitation(kind: str = "train", seed: int = 0, ts: float = 1.0e-3) -> 
         Seed of the multisine phases.
     ts : float
         Sample time [s].
+    amplitude_V : float
+        Peak of the dither [V].
+    speeds : tuple of float, optional
+        Scan speeds [m/s], one back-and-forth scan each.
+    stroke_m : float, optional
+        Scan length L [m].
 
     Returns
     -------
@@ -268,13 +276,15 @@ def stage_excitation(kind: str = "train", seed: int = 0, ts: float = 1.0e-3) -> 
     from pneuid.trajectory import scan_trajectory
 
     if kind == "train":
-        stroke, speeds = 0.06, (0.05, 0.12, 0.25)
+        stroke, scan_speeds = 0.06, (0.05, 0.12, 0.25)
     elif kind == "validate":
-        stroke, speeds = 0.04, (0.08, 0.18)
+        stroke, scan_speeds = 0.04, (0.08, 0.18)
     else:
         raise ValueError(f"kind must be 'train' or 'validate', got {kind!r}")
+    stroke = stroke if stroke_m is None else stroke_m
+    scan_speeds = scan_speeds if speeds is None else tuple(speeds)
     parts = [scan_trajectory(stroke_m=stroke, speed_m_s=v, accel_m_s2=3.0, dwell_s=0.15, ts=ts).to_frame()
-             for v in speeds]
+             for v in scan_speeds]
     # Each scan starts and ends at rest at −L/2: drop the repeated first sample of the later ones.
     frame = pd.concat([parts[0]] + [p.iloc[1:] for p in parts[1:]], ignore_index=True)
     frame = frame[list(TRAJECTORY_COLUMNS)]
@@ -285,19 +295,20 @@ def stage_excitation(kind: str = "train", seed: int = 0, ts: float = 1.0e-3) -> 
         T = t[-1]
         # Exponential sweep: equal time per octave, so the mode sees as much as the low band.
         phase = 2 * np.pi * f0 * T / np.log(f1 / f0) * (np.exp(t / T * np.log(f1 / f0)) - 1.0)
-        d = 0.5 * np.sin(phase)
+        d = amplitude_V * np.sin(phase)
     else:
         rng = np.random.default_rng(seed)
         freqs = np.geomspace(5.0, 150.0, 12)
         d = sum(np.sin(2 * np.pi * f * t + ph) for f, ph in zip(freqs, rng.uniform(0, 2 * np.pi, freqs.size)))
-        d = 0.5 * d / np.max(np.abs(d))
+        d = amplitude_V * d / np.max(np.abs(d))
     frame["dither_V"] = d
     return frame
 
 
 def simulate_stage_model_run(valve: ValveModel, truth: dict[str, float], ext: pd.DataFrame, plant: PlantConfig,
                              *, p0: tuple[float, float] | None = None, noise_Pa: float = 0.0, noise_m: float = 0.0,
-                             seed: int = 0, substeps: int = 4, controller: object | None = None) -> object:
+                             seed: int = 0, substeps: int = 4, controller: object | None = None,
+                             x0_m: float | None = None) -> object:
     """A free-piston run simulated in closed loop by fit-stage's own model (:mod:`pneuid.identify.stage`).
 
     The check of ``fit_stage`` apart from model mismatch: fitting its output must give ``truth`` back.
@@ -322,6 +333,8 @@ def simulate_stage_model_run(valve: ValveModel, truth: dict[str, float], ext: pd
         RK4 steps per sample (the fit must use the same).
     controller : Controller, optional
         Default :class:`ExcitedCascade`.
+    x0_m : float, optional
+        Initial position [m] (default: the first ``x_ref_m`` of ``ext``, else 0).
 
     Returns
     -------
@@ -340,13 +353,16 @@ def simulate_stage_model_run(valve: ValveModel, truth: dict[str, float], ext: pd
     step = kern.step_function()
     consts = run_constants(valve, meta, ts, substeps)
     p0 = p0 if p0 is not None else (plant.p_set, plant.p_set)
-    th = np.array([truth[k] for k in GLOBAL_NAMES] + list(p0) + [float(E[0, 0])], dtype=float)
+    # The step ignores the initial-state entries of θ (they set the state in StageKernel.run).
+    if x0_m is None:
+        x0_m = float(ext["x_ref_m"].iloc[0]) if "x_ref_m" in ext else 0.0
+    th = np.array([truth[k] for k in GLOBAL_NAMES] + [*p0, x0_m, 0.0, 0.0, 0.0], dtype=float)
     f = ctrl.step_function(plant)  # type: ignore[attr-defined]
     thc = ctrl.parameters(plant)  # type: ignore[attr-defined]
     rng = np.random.default_rng(seed)
     z = np.zeros(10)
     z[0], z[1] = p0
-    z[2] = z[4] = float(E[0, 0])
+    z[2] = z[4] = x0_m
     xc = np.asarray(ctrl.initial_state(plant, np.zeros(3)), dtype=float)  # type: ignore[attr-defined]
     shift = int(round(valve.transport_delay_s / (ts / substeps)))
     U = np.zeros((n, 4))

@@ -11,6 +11,11 @@
 - ``step_01``: blocked piston, 5 kHz, 0.3 s: the chamber-1 supply valve stepped from 0 to 6 V at
   P_set (Fig. 4: the ≈10 ms delay from command to pressure).
 - ``free_01``: free piston, 1 kHz: one back-and-forth scan under the simple cascade; x_m logged.
+- ``stage_01``: free piston, 1 kHz, ≈5.9 s: scans of ±30 mm at 0.05, 0.12 and 0.25 m/s under the
+  simple cascade with a 1.5 V push-pull dither on the valve commands sweeping 5 → 150 Hz
+  (:func:`pneuid.identify.synth.stage_excitation`): the training run of ``pneuid fit-stage``.
+- ``stage_02``: free piston, 1 kHz, ≈2.8 s: scans of ±20 mm at 0.08 and 0.18 m/s under a random-phase
+  multisine dither of 5–150 Hz: the held-out run of ``pneuid fit-stage``.
 """
 
 from __future__ import annotations
@@ -117,6 +122,7 @@ def _round_frame(run):  # noqa: ANN001, ANN202
 def generate_datasets(target: str | Path, seed: int = 2026, plant: PlantConfig | None = None) -> list[tuple[Path, int]]:
     """Simulate and write the bundled runs into ``target``; returns (csv path, samples) per run."""
     from pneuid.data import save_run
+    from pneuid.identify.synth import ExcitedCascade, stage_excitation
     from pneuid.sim.controllers import SimpleCascade
     from pneuid.trajectory import scan_trajectory
 
@@ -131,6 +137,9 @@ def generate_datasets(target: str | Path, seed: int = 2026, plant: PlantConfig |
     }
     traj = scan_trajectory(ts=base.timing.ts_s)
     runs["free_01"] = simulate(SimpleCascade(), traj.to_frame(), base, seed=seed + 4, x0_m=float(traj.position[0]))
+    for k, (name, kind) in enumerate((("stage_01", "train"), ("stage_02", "validate"))):
+        ext = stage_excitation(kind, seed=seed + 5 + k, ts=base.timing.ts_s)
+        runs[name] = simulate(ExcitedCascade(), ext, base, seed=seed + 5 + k, x0_m=float(ext["x_ref_m"].iloc[0]))
     for name, res in runs.items():
         run = _round_frame(res.to_run())
         run = dataclasses.replace(run, meta=dataclasses.replace(run.meta, notes={

@@ -1,0 +1,98 @@
+"""``pneuid fit-stage``: identify the stage from free-piston runs and write a plant TOML.
+
+Registered lazily by one entry of ``LAZY_COMMANDS`` in :mod:`pneuid.cli`; the fit itself is
+:func:`pneuid.identify.stage.fit_stage`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import click
+
+from pneuid.cli import Progress, reports_errors
+
+
+def _parse_fix(ctx: click.Context, param: click.Parameter, items: tuple[str, ...]) -> dict[str, float]:
+    """``--fix NAME=VALUE`` (repeatable) → {name: value}."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise click.BadParameter(f"expected NAME=VALUE, got {item!r}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise click.BadParameter(f"{name.strip()}: not a number: {value!r}") from None
+        if not math.isfinite(v):
+            raise click.BadParameter(f"{name.strip()}: must be finite")
+        out[name.strip()] = v
+    return out
+
+
+@click.command("fit-stage")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--valve", "valve_path", required=True, type=click.Path(dir_okay=False),
+              help="Valve model JSON (pneuid fit-valve), held fixed.")
+@click.option("--plant", "plant_path", type=click.Path(dir_okay=False), default=None,
+              help="Plant TOML with the start values; the fitted values are written into a copy of it "
+                   "(default: the built-in plant).")
+@click.option("--validate", "validate", multiple=True, type=click.Path(dir_okay=False),
+              help="Held-out free-piston run (repeatable): NRMSE only.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
+              help="Plant TOML to write (atomically; never over an input).")
+@click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE", callback=_parse_fix,
+              help="Hold a parameter, e.g. --fix coulomb_N=0 (repeatable; SI units).")
+@click.option("--segment-s", type=click.FloatRange(0.0, 1e3), default=0.25, show_default=True,
+              help="Cut each run into stretches of this length [s], each with its own initial state (0: whole "
+                   "runs, from rest).")
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder for measured-vs-simulated plots (stage_<run>.png).")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
+              help="Also write the fit summary (parameters ± standard errors, NRMSE) as JSON.")
+@reports_errors
+def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | None, validate: tuple[str, ...],
+                      out_path: str, fix: dict[str, float], segment_s: float, plot_dir: str | None,
+                      json_path: str | None) -> None:
+    """Identify mass, friction, polytropic index, structural mode and sensor biases from free-piston RUNS.
+
+    The valve model (--valve) is held fixed. Prints the fit report (values ± standard errors,
+    parameters at a bound flagged, NRMSE of the fitted and held-out runs) and writes the plant
+    TOML that `pneuid tune --plant` and `pneuid simulate --plant` read.
+    """
+    import json
+
+    from pneuid.config import load_plant
+    from pneuid.data import load_run, run_files, run_paths
+    from pneuid.identify.stage import fit_stage
+    from pneuid.identify.valve_model import load_valve
+    from pneuid.io import check_outputs, write_text
+
+    outputs = [out_path] + ([json_path] if json_path else [])
+    if plot_dir:
+        for p in (*runs, *validate):
+            stem = run_paths(p)[0].stem
+            outputs.append(f"{plot_dir}/stage_{''.join(c if c.isalnum() or c in '-_' else '_' for c in stem)}.png")
+    check_outputs([*run_files((*runs, *validate)), valve_path, plant_path], outputs,
+                  folders=[plot_dir] if plot_dir else [])
+    valve = load_valve(valve_path)
+    start = load_plant(plant_path) if plant_path else None
+    fit_runs = [load_run(p) for p in runs]
+    val_runs = [load_run(p) for p in validate]
+    bar = Progress("fit-stage", 0)
+    try:
+        fit = fit_stage(fit_runs, valve, start=start, validate=val_runs, fix=fix, segment_s=segment_s or None,
+                        progress=lambda it, cost: bar(it, it))
+    finally:
+        bar.close()
+    click.echo(fit.report())
+    fit.save(out_path)
+    click.echo(f"\nwrote {out_path}")
+    if json_path:
+        write_text(json_path, json.dumps(fit.to_dict(), indent=2) + "\n")
+        click.echo(f"wrote {json_path}")
+    if plot_dir:
+        click.echo("wrote " + ", ".join(str(p) for p in fit.plot(plot_dir)))
+
+
+__all__ = ["fit_stage_command"]
