@@ -28,6 +28,8 @@ LAZY_COMMANDS: dict[str, tuple[str, str, str]] = {
                "Export the tuned discrete controller for a real-time target (JSON coefficients and C)."),
     "fit-valve": ("pneuid.cli.fit_valve", "fit_valve_command",
                   "Fit the valve polynomial NL, cracking voltages and delay to logged RUNS (CSV + TOML sidecar)."),
+    "fit-stage": ("pneuid.cli.fit_stage", "fit_stage_command",
+                  "Identify mass, friction, polytropic index, structural mode and sensor biases from free-piston RUNS."),
     "freqresp": ("pneuid.cli.freqresp", "freqresp_command",
                  "Measure f̂/f_ref and the position loop L_x on the simulator; print bandwidths and margins."),
     "learn": ("pneuid.cli.learn", "learn_command",

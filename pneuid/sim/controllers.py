@@ -95,6 +95,12 @@ class SimpleCascade(Controller):
         y = ca.SX.sym("y", 3)
         ext = ca.SX.sym("ext", 4)
         th = ca.SX.sym("theta", 18)
+        return ca.Function("simple_cascade", [xc, y, ext, th], list(self.step_expressions(xc, y, ext, th)))
+
+    def step_expressions(self, xc: ca.SX, y: ca.SX, ext: ca.SX, th: ca.SX,
+                         dither: ca.SX | float = 0.0) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """Next state, valve commands and log of one step; ``dither`` [V] is added to chamber 1's
+        pressure-loop output and subtracted from chamber 2's, before the split onto the valves."""
         lead, pos_int, pres = (tuple(th[4 * i + j] for j in range(4)) for i in range(3))
         kp, ub, m_ff, pset, area, x_max = ca.vertsplit(th[12:])
         ix, lead_s, ip1, ip2 = ca.vertsplit(xc)
@@ -111,13 +117,12 @@ class SimpleCascade(Controller):
         e1, e2 = p1_ref - y[0], p2_ref - y[1]
         ip1_next, v1 = ss(pres, ip1, e1)
         ip2_next, v2 = ss(pres, ip2, e2)
+        v1, v2 = v1 + dither, v2 - dither
         ip1_next = ca.fmin(ca.fmax(ip1_next, -x_max), x_max)
         ip2_next = ca.fmin(ca.fmax(ip2_next, -x_max), x_max)
         u = ca.vertcat(ca.if_else(v1 > 0, ub + v1, 0.0), ca.if_else(v1 < 0, ub - v1, 0.0),
                        ca.if_else(v2 > 0, ub + v2, 0.0), ca.if_else(v2 < 0, ub - v2, 0.0))
-        return ca.Function("simple_cascade", [xc, y, ext, th],
-                           [ca.vertcat(ix_next, lead_next, ip1_next, ip2_next), u,
-                            ca.vertcat(f_ref, p1_ref, p2_ref)])
+        return ca.vertcat(ix_next, lead_next, ip1_next, ip2_next), u, ca.vertcat(f_ref, p1_ref, p2_ref)
 
     def initial_state(self, plant: PlantConfig, y0: np.ndarray) -> np.ndarray:
         return np.zeros(4)
