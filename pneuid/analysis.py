@@ -43,6 +43,7 @@ import scipy.optimize
 from pneuid.control.blocks import Block, DiscreteSS, delay_line, discretize, series, ss_matrices
 from pneuid.control.predictors import DelayCompensator, DiscreteCompensator, NoPredictor, delay_samples
 from pneuid.errors import SolverError
+from pneuid.margins import Margins
 
 __all__ = [
     "QuasiPolynomial",
@@ -942,56 +943,7 @@ def _scan(
 
 
 # ====================================================================== margins
-@dataclass(frozen=True, eq=False)
-class Margins:
-    """Stability margins of a loop gain L.
-
-    Attributes
-    ----------
-    gain_margin : float
-        GM = 1/|L(jω_pc)| [-] at the phase crossover closest to instability (the one with the
-        smallest |log GM|, as ``control.stability_margins``); inf if the phase never crosses −180°.
-    gain_margin_db : float
-        20 log10 GM [dB].
-    phase_crossover_omega : float
-        ω_pc [rad/s] (where ∠L = −180°, L real negative); nan if none.
-    phase_margin_deg : float
-        PM = ∠L(jω_gc) + 180° in [−180°, 180°) [deg] at the gain crossover with the smallest |PM|;
-        inf if |L| never crosses 1.
-    gain_crossover_omega : float
-        ω_gc [rad/s] (where |L| = 1); nan if none.
-    stability_margin : float
-        min_ω |1 + L| [-] on the scanned range.
-    stability_margin_omega : float
-        Frequency of that minimum [rad/s].
-    all_gain_margins, all_phase_crossovers, all_phase_margins_deg, all_gain_crossovers : numpy.ndarray
-        Every crossing found, sorted by frequency.
-    """
-
-    gain_margin: float
-    gain_margin_db: float
-    phase_crossover_omega: float
-    phase_margin_deg: float
-    gain_crossover_omega: float
-    stability_margin: float
-    stability_margin_omega: float
-    all_gain_margins: np.ndarray
-    all_phase_crossovers: np.ndarray
-    all_phase_margins_deg: np.ndarray
-    all_gain_crossovers: np.ndarray
-
-    def as_dict(self) -> dict[str, float | None]:
-        """Scalars as a JSON-friendly dict (inf and nan become None)."""
-        keys = (
-            "gain_margin",
-            "gain_margin_db",
-            "phase_crossover_omega",
-            "phase_margin_deg",
-            "gain_crossover_omega",
-            "stability_margin",
-            "stability_margin_omega",
-        )
-        return {k: _finite_or_none(getattr(self, k)) for k in keys}
+# Margins (one type for the design and the measured loop, docs/design.md §8) is pneuid.margins.Margins.
 
 
 def _finite_or_none(x: float | None) -> float | None:
@@ -1011,9 +963,10 @@ def margins(
 
     Every crossing is located on a dense logarithmic grid (refined where the response changes quickly),
     then refined with ``scipy.optimize.brentq`` on the exact function: phase crossovers as zeros of
-    Im L/|L| where Re L < 0, gain crossovers as zeros of ln|L|.  Like ``control.stability_margins``
-    the reported gain margin is the one closest to 1 (smallest |log GM|) and the phase margin the
-    smallest in magnitude; all crossings are kept in the ``all_*`` fields.
+    Im L/|L| where Re L < 0, gain crossovers as zeros of ln|L|.  The reported margins follow the one
+    definition of docs/design.md §8 (:meth:`pneuid.margins.Margins.from_crossings`, shared with the
+    measured loop): PM the smallest in magnitude, GM the gain-increase margin above that gain
+    crossover; all crossings are kept in the ``all_*`` fields.
 
     Parameters
     ----------
@@ -1076,18 +1029,11 @@ def margins(
     else:
         wms, sm = float(w[k]), float(dist[k])
 
-    if gms.size and not np.all(np.isinf(gms)):
-        j = int(np.argmin(np.abs(np.log(gms))))
-        gm, w_pc = float(gms[j]), float(wpc_arr[j])
-    else:
-        gm, w_pc = math.inf, math.nan
-    if pms.size:
-        j = int(np.argmin(np.abs(pms)))
-        pm, w_gc = float(pms[j]), float(wgc_arr[j])
-    else:
-        pm, w_gc = math.inf, math.nan
-    gm_db = 20.0 * math.log10(gm) if math.isfinite(gm) and gm > 0 else math.inf
-    return Margins(gm, gm_db, w_pc, pm, w_gc, sm, wms, gms, wpc_arr, pms, wgc_arr)
+    with np.errstate(divide="ignore"):
+        gms_db = 20.0 * np.log10(gms)
+    return Margins.from_crossings(wpc_arr / (2.0 * math.pi), gms_db, wgc_arr / (2.0 * math.pi), pms, stability_margin=sm,
+                                  stability_margin_hz=wms / (2.0 * math.pi), source="design",
+                                  omega_limits=(float(w[0]), float(w[-1])))
 
 
 # ====================================================================== bandwidths

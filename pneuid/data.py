@@ -26,7 +26,7 @@ import pandas as pd
 
 from pneuid import plausibility
 from pneuid.errors import InputError
-from pneuid.io import atomic_open, read_toml
+from pneuid.io import atomic_open, read_toml, to_toml_plain
 
 __all__ = [
     "COMMAND_COLUMNS",
@@ -893,14 +893,7 @@ def load_run(path: str | Path) -> Run:
     return Run(path=csv_path, data=data, meta=meta)
 
 
-def _toml_clean(v: Any) -> Any:
-    if isinstance(v, Mapping):
-        return {str(k): _toml_clean(x) for k, x in v.items() if x is not None}
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return [_toml_clean(x) for x in v]
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
+
 
 
 def save_run(run_or_frame: Run | pd.DataFrame, meta: RunMeta | None, path: str | Path) -> Path:
@@ -948,7 +941,7 @@ def save_run(run_or_frame: Run | pd.DataFrame, meta: RunMeta | None, path: str |
     data = validate_frame(frame, meta, source)
 
     try:
-        toml_bytes = tomli_w.dumps(_toml_clean(meta.to_dict())).encode("utf-8")
+        toml_bytes = tomli_w.dumps(to_toml_plain(meta.to_dict())).encode("utf-8")
     except (TypeError, ValueError) as exc:
         raise InputError(source, "[notes]", f"cannot be written as TOML ({exc})") from None
     columns = [[repr(x) for x in data[c].to_numpy().tolist()] for c in data.columns]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
@@ -38,6 +38,68 @@ def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8
         raise
 
 
+def to_plain(obj: Any, *, drop_none: bool = False, nonfinite: str = "none") -> Any:
+    """``obj`` as plain JSON types: dicts with str keys, lists, str, int, float, bool and None.
+
+    The one cleaner every result's ``to_dict`` and every JSON or TOML writer uses.  numpy scalars and
+    arrays become Python numbers and lists, tuples become lists, a ``Path`` its string, a complex
+    number ``[re, im]``, a dataclass its fields.
+
+    Parameters
+    ----------
+    obj : any
+        A value built of dicts, sequences, numbers, strings, paths and dataclasses.
+    drop_none : bool
+        Leave out dict entries and list items that are None (TOML has no null).
+    nonfinite : {"none", "keep", "drop"}
+        What a nan or ±inf float becomes: None (strict JSON has no nan), itself, or (``"drop"``) a
+        dict entry that is nan is left out like None while inf and list items stay as they are
+        (the ``[achieved]`` tables of a controller file).
+
+    Returns
+    -------
+    any
+        The plain value.
+    """
+    import dataclasses
+    import math
+
+    def conv(v: Any) -> Any:
+        if isinstance(v, np.ndarray):
+            return [conv(x) for x in v.tolist()]
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, bool) or v is None or isinstance(v, (int, str)):
+            return v
+        if isinstance(v, float):
+            return v if math.isfinite(v) or nonfinite != "none" else None
+        if isinstance(v, complex):
+            return [conv(v.real), conv(v.imag)]
+        if isinstance(v, Path):
+            return str(v)
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            v = {f.name: getattr(v, f.name) for f in dataclasses.fields(v)}
+        if isinstance(v, Mapping):
+            out = {}
+            for k, x in v.items():
+                if drop_none and _dropped(x, nonfinite):
+                    continue
+                out[str(k)] = conv(x)
+            return out
+        if isinstance(v, (list, tuple, set, frozenset)):
+            items = sorted(v) if isinstance(v, (set, frozenset)) else v
+            return [conv(x) for x in items if not (drop_none and x is None)]
+        return v
+
+    return conv(obj)
+
+
+def _dropped(x: Any, nonfinite: str) -> bool:
+    if x is None:
+        return True
+    return nonfinite == "drop" and isinstance(x, (float, np.floating)) and bool(np.isnan(x))
+
+
 def _json_default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return obj.tolist()
@@ -67,18 +129,14 @@ def write_toml(path: str | Path, data: dict[str, Any]) -> Path:
     """Write a nested dict as TOML, atomically."""
     import tomli_w
 
-    def clean(v: Any) -> Any:
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items() if x is not None}
-        if isinstance(v, (list, tuple, np.ndarray)):
-            return [clean(x) for x in v]
-        if isinstance(v, np.generic):
-            return v.item()
-        return v
-
     with atomic_open(path, "wb", encoding=None) as fh:
-        tomli_w.dump(clean(data), fh)
+        tomli_w.dump(to_toml_plain(data), fh)
     return Path(path)
+
+
+def to_toml_plain(data: Any) -> Any:
+    """``data`` as TOML can hold it: :func:`to_plain` without None entries (TOML has no null), floats kept as they are."""
+    return to_plain(data, drop_none=True, nonfinite="keep")
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:

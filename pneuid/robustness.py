@@ -85,6 +85,7 @@ import numpy as np
 
 from pneuid.config import PlantConfig
 from pneuid.errors import InputError
+from pneuid.io import to_plain
 
 __all__ = [
     "DEFAULT_TOLERANCES",
@@ -487,16 +488,7 @@ def _stats(x: np.ndarray) -> dict[str, float | None]:
             "n_finite": int(x.size)}
 
 
-def _clean(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, np.generic):
-        return _clean(v.item())
-    return v
+
 
 
 @dataclass(frozen=True)
@@ -558,7 +550,7 @@ class RobustnessResult:
                 ("min_phase_margin_deg", "min_gain_margin_db", "max_position_error_m", "max_pressure_error_Pa",
                  *[f"{loop}_{m}" for loop in ("pressure1", "pressure2", "position")
                    for m in ("phase_margin_deg", "gain_margin_db")])}
-        return _clean({
+        return to_plain({
             "format": "pneuid.robustness", "version": 1, "controller": self.controller, "options": self.options,
             "ranges": [dataclasses.asdict(r) for r in self.plants.ranges],
             "plants": {"total": len(self.rows), "corners": int(sum(r["kind"] == "corner" for r in self.rows)),

@@ -22,7 +22,7 @@ from typing import Any
 import pandas as pd
 
 from pneuid.config import PlantConfig
-from pneuid.io import write_json, write_text
+from pneuid.io import to_plain, write_json, write_text
 
 CASES = ("case1", "case2", "case3", "beyond")
 
@@ -208,22 +208,13 @@ class PaperResult:
             paths[name] = out / f"{name}.csv"
         rows = self.to_frame().reset_index().to_dict(orient="records")
         variants = [v.row() for v in self.variants]
-        paths["json"] = write_json(out / "paper_tables.json", {"cases": _clean(rows), "scan_variants": _clean(variants),
+        paths["json"] = write_json(out / "paper_tables.json", {"cases": to_plain(rows), "scan_variants": to_plain(variants),
                                                                "paper": PAPER, "meta": self.meta})
         paths["report"] = write_text(out / "REPORT.md", report_markdown(self))
         return paths
 
 
-def _clean(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_clean(x) for x in v]
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if hasattr(v, "item"):
-        return _clean(v.item())
-    return v
+
 
 
 def _f(x: Any, fmt: str = ".1f") -> str:

@@ -65,6 +65,8 @@ import pandas as pd
 
 from pneuid.config import PlantConfig
 from pneuid.errors import InputError
+from pneuid.io import to_plain
+from pneuid.margins import Margins
 from pneuid.sim.interface import Controller
 
 __all__ = [
@@ -344,65 +346,8 @@ def _crossings(logf: np.ndarray, y: np.ndarray, level: float) -> list[tuple[int,
     return out
 
 
-@dataclass(frozen=True)
-class MeasuredMargins:
-    """Gain and phase margins of a measured loop gain (field names as :class:`pneuid.analysis.Margins`).
-
-    Attributes
-    ----------
-    gain_margin_db : float
-        GM = −20 log10 |L| at the phase crossover (∠L = −180° mod 360°) above the gain crossover
-        with the smallest |GM| [dB] (the gain-increase margin of the paper's Table II; all phase
-        crossovers when none lies above it); inf if the phase does not cross within the band.
-    phase_crossover_hz : float
-        Frequency of that crossover [Hz] (nan if none).
-    phase_margin_deg : float
-        PM = ∠L + 180° in [−180°, 180°) at the gain crossover (|L| = 1) with the smallest |PM| [deg];
-        inf if |L| does not cross 1 within the band.
-    gain_crossover_hz : float
-        Frequency of that crossover [Hz] (nan if none).
-    stability_margin : float
-        min |1 + L| over the measured lines [-] (1/max|S|).
-    stability_margin_hz : float
-        Line of that minimum [Hz].
-    all_gain_margins_db, all_phase_crossovers_hz, all_phase_margins_deg, all_gain_crossovers_hz : tuple
-        Every crossing found, by frequency.
-    """
-
-    gain_margin_db: float
-    phase_crossover_hz: float
-    phase_margin_deg: float
-    gain_crossover_hz: float
-    stability_margin: float
-    stability_margin_hz: float
-    all_gain_margins_db: tuple[float, ...] = ()
-    all_phase_crossovers_hz: tuple[float, ...] = ()
-    all_phase_margins_deg: tuple[float, ...] = ()
-    all_gain_crossovers_hz: tuple[float, ...] = ()
-
-    @property
-    def gain_margin(self) -> float:
-        """GM as a factor [-]."""
-        return 10.0 ** (self.gain_margin_db / 20.0) if math.isfinite(self.gain_margin_db) else math.inf
-
-    @property
-    def phase_crossover_omega(self) -> float:
-        """Phase crossover [rad/s]."""
-        return 2.0 * math.pi * self.phase_crossover_hz
-
-    @property
-    def gain_crossover_omega(self) -> float:
-        """Gain crossover [rad/s]."""
-        return 2.0 * math.pi * self.gain_crossover_hz
-
-    def as_dict(self) -> dict[str, Any]:
-        """JSON-friendly dict (inf and nan become None)."""
-        keys = ("gain_margin_db", "phase_crossover_hz", "phase_margin_deg", "gain_crossover_hz",
-                "stability_margin", "stability_margin_hz")
-        d: dict[str, Any] = {k: _finite_or_none(getattr(self, k)) for k in keys}
-        for k in ("all_gain_margins_db", "all_phase_crossovers_hz", "all_phase_margins_deg", "all_gain_crossovers_hz"):
-            d[k] = [_finite_or_none(v) for v in getattr(self, k)]
-        return d
+MeasuredMargins = Margins
+"""The margins of a measured loop: :class:`pneuid.margins.Margins` (one type and one definition for design and measurement)."""
 
 
 @dataclass(frozen=True)
@@ -460,7 +405,8 @@ def loop_margins(f_hz: np.ndarray, L: np.ndarray) -> MeasuredMargins:
 
     Phase crossovers are where the unwrapped phase passes an odd multiple of 180°; gain
     crossovers where |L| passes 0 dB. Between two lines phase [deg] and magnitude [dB] are linear in
-    log10 f.
+    log10 f.  The reported margins follow the one definition of docs/design.md §8
+    (:meth:`pneuid.margins.Margins.from_crossings`, as for a design loop).
     """
     f = np.asarray(f_hz, dtype=float)
     L = np.asarray(L, dtype=complex)
@@ -479,28 +425,11 @@ def loop_margins(f_hz: np.ndarray, L: np.ndarray) -> MeasuredMargins:
     for i, x, _d in _crossings(logf, db, 0.0):
         phase = _interp_at(logf, ph, i, x)
         gcs.append((float(10.0 ** x), float(np.remainder(phase, 360.0) - 180.0)))
-    if gcs:
-        j = int(np.argmin([abs(p) for _, p in gcs]))
-        pm, fgc = gcs[j][1], gcs[j][0]
-    else:
-        pm, fgc = math.inf, math.nan
-    # The gain margin is the gain-increase margin of Table II: the phase crossovers above the gain
-    # crossover. A conditionally stable loop (PI on a double integrator) also crosses −180° below
-    # it, where |L| > 1; that crossing bounds a gain *decrease* and is kept in all_gain_margins.
-    upper = [pc for pc in pcs if math.isnan(fgc) or pc[0] > fgc]
-    pool = upper or pcs
-    if pool:
-        j = int(np.argmin([abs(g) for _, g in pool]))
-        gm, fpc = pool[j][1], pool[j][0]
-    else:
-        gm, fpc = math.inf, math.nan
     dist = np.abs(1.0 + L)
     k = int(np.argmin(dist)) if dist.size else 0
-    return MeasuredMargins(
-        float(gm), float(fpc), float(pm), float(fgc),
-        float(dist[k]) if dist.size else math.nan, float(f[k]) if dist.size else math.nan,
-        tuple(g for _, g in pcs), tuple(x for x, _ in pcs), tuple(p for _, p in gcs), tuple(x for x, _ in gcs),
-    )
+    return Margins.from_crossings([x for x, _ in pcs], [g for _, g in pcs], [x for x, _ in gcs], [p for _, p in gcs],
+                                  stability_margin=float(dist[k]) if dist.size else math.nan,
+                                  stability_margin_hz=float(f[k]) if dist.size else math.nan, source="measured")
 
 
 # ============================================================================ the result
@@ -663,8 +592,8 @@ class MeasuredFRF:
             "bandwidths": self.bandwidths().as_dict(),
             "margins": self.margins().as_dict(),
             "uncertainty": self.uncertainty(),
-            "settings": _jsonable(self.settings),
-            "meta": _jsonable(self.meta),
+            "settings": to_plain(self.settings),
+            "meta": to_plain(self.meta),
         }
 
     def save(self, directory: str | Path) -> dict[str, Path]:
@@ -742,18 +671,7 @@ class MeasuredFRF:
         return [str(w) for w in self.meta.get("warnings", [])]
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, np.ndarray)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return _finite_or_none(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
+
 
 
 # ============================================================================ measurement
