@@ -31,12 +31,13 @@ _LAZY = {
     "robustness": "pneuid.robustness",
     # result types
     "ValveFit": "pneuid.identify.fit",
-    "TuneResult": "pneuid.tuning.tuner",
-    "StageResult": "pneuid.tuning.tuner",
+    "TuneResult": "pneuid.tuning.result",
+    "StageResult": "pneuid.tuning.result",
     "ScanResult": "pneuid.sim.scan",
     "MeasuredFRF": "pneuid.sim.freqresp",
     "LearnResult": "pneuid.learn",
     "RobustnessResult": "pneuid.robustness",
+    "Margins": "pneuid.margins",
 }
 
 __all__ = ["__version__", *_LAZY]

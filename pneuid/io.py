@@ -86,10 +86,9 @@ def to_plain(obj: Any, *, drop_none: bool = False, nonfinite: str = "none") -> A
                     continue
                 out[str(k)] = conv(x)
             return out
-        if isinstance(v, (list, tuple, set, frozenset)):
-            items = sorted(v) if isinstance(v, (set, frozenset)) else v
-            return [conv(x) for x in items if not (drop_none and x is None)]
-        return v
+        if isinstance(v, (list, tuple)):
+            return [conv(x) for x in v if not (drop_none and x is None)]
+        return v  # anything else (a set, an object) is left for the writer to refuse
 
     return conv(obj)
 

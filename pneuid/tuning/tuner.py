@@ -76,7 +76,6 @@ import time
 from types import SimpleNamespace
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -98,16 +97,13 @@ from pneuid.tuning.sampled import (
     sampled_loops,
     spectral_radius,
 )
+from pneuid.tuning.result import DB_TOL, PM_TOL_DEG, StageResult, TuneResult, _clean
 from pneuid.tuning.spec import PositionTargets, PressureTargets, TuneSpec, preset
 
 __all__ = ["StageResult", "TuneResult", "tune", "clear_cache", "tune_pressure", "tune_position", "verify_pressure",
            "verify_position", "PressureStart", "PositionStart", "pressure_starts", "position_starts"]
 
 TAU = 2.0 * math.pi
-PM_TOL_DEG = 0.5
-"""A verified phase margin may fall this far below its target [deg] (the NLP meets it on its own crossover exactly)."""
-DB_TOL = 0.2
-"""A verified gain margin / sensitivity peak may miss its target by this much [dB] (grid between samples)."""
 IPOPT_OPTIONS = {
     "expand": True,  # the NLP is built in MX from mapped SX functions (fast to build), then expanded to SX (fast to evaluate)
     "ipopt.print_level": 0,
@@ -267,213 +263,13 @@ def _design_grid(lo: float, hi: float) -> np.ndarray:
     return np.geomspace(lo, hi, n)
 
 
-# ====================================================================== results
-@dataclass
-class StageResult:
-    """Outcome of one tuning stage ("pressure" or "position").
-
-    Attributes
-    ----------
-    stage : str
-    status : str
-        "ok" (every target met and the sampled loop proven stable), "infeasible" (no start met
-        every target; the result is the best compromise), or "kept" (position gains taken from
-        another preset and only evaluated).
-    targets : dict
-        What was asked.
-    reached : dict
-        What the verification measured (margins with their crossover frequencies [Hz], bandwidths
-        [Hz], stability verdict and evidence, per loop).
-    unmet : list of str
-        The targets that are not met, each with the shortfall.
-    starts_tried, starts_feasible : int
-    solver_status : str
-        IPOPT's return status of the kept solution.
-    wall_time_s : float
-    """
-
-    stage: str
-    status: str
-    targets: dict[str, Any]
-    reached: dict[str, Any]
-    unmet: list[str] = field(default_factory=list)
-    starts_tried: int = 0
-    starts_feasible: int = 0
-    solver_status: str = ""
-    wall_time_s: float = 0.0
-    history: list[dict[str, Any]] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)
-
-    def as_dict(self) -> dict[str, Any]:
-        """TOML-ready summary (no wall time: the same command on the same input writes the same file)."""
-        out = {"status": self.status, "solver_status": self.solver_status, "starts_tried": self.starts_tried,
-               "starts_feasible": self.starts_feasible,
-               "targets": self.targets, "unmet": list(self.unmet), "notes": list(self.notes)}
-        out.update(self.reached)
-        return _clean(out)
-
-
-def _clean(v: Any) -> Any:
-    """TOML-friendly: drop None and nan, keep inf, numpy → Python."""
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items() if x is not None and not (isinstance(x, float) and math.isnan(x))}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v if x is not None]
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, complex):
-        return [v.real, v.imag]
-    return v
-
-
-@dataclass
-class TuneResult:
-    """What :func:`tune` produced.
-
-    Attributes
-    ----------
-    spec : CascadeSpec
-        The controller, with ``achieved`` holding targets and reached values per loop.
-    tune_spec : TuneSpec
-        The tuning spec it was asked for.
-    model : DesignModel
-        The linear design model used.
-    pressure, position : StageResult
-    wall_time_s : float
-    """
-
-    spec: CascadeSpec
-    tune_spec: TuneSpec
-    model: DesignModel
-    pressure: StageResult
-    position: StageResult
-    wall_time_s: float
-
-    @property
-    def feasible(self) -> bool:
-        """Every target of both stages met and both proven stable."""
-        return self.pressure.status == "ok" and self.position.status in ("ok", "kept") and bool(
-            self.position.reached.get("stable", False))
-
-    @property
-    def status(self) -> str:
-        """"ok" or "infeasible"."""
-        return "ok" if self.feasible else "infeasible"
-
-    def save(self, path: str | Path) -> Path:
-        """Write the controller file (TOML, atomically)."""
-        return self.spec.save(path)
-
-    def to_frame(self) -> Any:
-        """One row per (loop, quantity): target, reached, met."""
-        import pandas as pd
-
-        return pd.DataFrame(_rows(self), columns=["loop", "quantity", "target", "reached", "unit", "met"])
-
-    def report(self) -> str:
-        """Targets against what was reached, as text."""
-        lines = [f"tune {self.tune_spec.name} (preset {self.tune_spec.preset}, {self.spec.structure} structure): "
-                 f"{self.status.upper()}  [{self.wall_time_s:.1f} s]"]
-        p = self.spec.predictor
-        if p[0].type == "msp":
-            lines.append(f"  predictor: MSP  K = {p[0].K:.3f} / {p[1].K:.3f}, eps = {p[0].eps_rad_s:.3f} / "
-                         f"{p[1].eps_rad_s:.3f} rad/s, tau_n = {p[0].tau_n_s * 1e3:.1f} ms")
-        elif p[0].type == "smith":
-            lines.append(f"  predictor: Smith, tau_n = {p[0].tau_n_s * 1e3:.1f} ms")
-        for i, g in enumerate(self.spec.pressure, 1):
-            lines.append(f"  C_P{i}: {_gains_text(g, '1/s', '1/s^2')}")
-        lines.append(f"  C_x : {_gains_text(self.spec.position, 'N/m', 'N/(m s)')}")
-        lines.append(f"  {'loop':<10} {'quantity':<28} {'target':>10} {'reached':>10}  unit   ok")
-        for loop, q, t, r, unit, met in _rows(self):
-            ts = "" if t is None else (f"{t:10.2f}" if isinstance(t, float) else f"{t!s:>10}")
-            rs = "" if r is None else (f"{r:10.2f}" if isinstance(r, float) else f"{r!s:>10}")
-            flag = "" if met is None else ("yes" if met else "NO")
-            lines.append(f"  {loop:<10} {q:<28} {ts:>10} {rs:>10}  {unit:<5}  {flag}")
-        for st in (self.pressure, self.position):
-            lines.append(f"  {st.stage}: {st.status}; starts {st.starts_feasible}/{st.starts_tried} feasible; "
-                         f"IPOPT {st.solver_status or '-'}; {st.wall_time_s:.1f} s")
-            for u in st.unmet:
-                lines.append(f"    not met: {u}")
-            for u in st.notes:
-                lines.append(f"    note: {u}")
-        return "\n".join(lines)
-
-
-def _gains_text(g: LoopGains, up: str, ui: str) -> str:
-    s = f"kp = {g.kp:.5g} {up}, ki = {g.ki:.5g} {ui}"
-    if g.lead_f_hz:
-        s += f", lead {g.lead_phase_deg:.1f} deg at {g.lead_f_hz:.2f} Hz"
-    for f, d, z in g.notches:
-        s += f", notch {d:.1f} dB at {f:.2f} Hz (zeta {z:.3f})"
-    return s
-
-
-def _rows(res: TuneResult) -> list[tuple[str, str, Any, Any, str, bool | None]]:
-    rows: list[tuple[str, str, Any, Any, str, bool | None]] = []
-    pt = res.pressure.targets
-    pr = res.pressure.reached
-    for i in (1, 2):
-        r = pr.get(f"pressure{i}", {})
-        rows.append((f"pressure{i}", "phase margin", pt.get("phase_margin_deg"), r.get("phase_margin_deg"), "deg",
-                     _ge(r.get("phase_margin_deg"), pt.get("phase_margin_deg"), PM_TOL_DEG)))
-        rows.append((f"pressure{i}", "  at gain crossover", None, r.get("gain_crossover_hz"), "Hz", None))
-        rows.append((f"pressure{i}", "gain margin", pt.get("gain_margin_db"), r.get("gain_margin_db"), "dB",
-                     _ge(r.get("gain_margin_db"), pt.get("gain_margin_db"), DB_TOL)))
-        rows.append((f"pressure{i}", "  at phase crossover", None, r.get("phase_crossover_hz"), "Hz", None))
-        ms = pt.get("max_sensitivity_db")
-        rows.append((f"pressure{i}", "max sensitivity", ms, r.get("max_sensitivity_db"), "dB",
-                     None if ms is None else (r.get("max_sensitivity_db", math.inf) <= ms + DB_TOL)))
-        rows.append((f"pressure{i}", "stable (sampled loop)", None, r.get("stable"), "", r.get("stable")))
-    rows.append(("f/f_ref", "-90 deg bandwidth (max)", None, pr.get("bandwidth_90_hz"), "Hz", None))
-    rows.append(("f/f_ref", "-3 dB bandwidth", None, pr.get("bandwidth_3db_hz"), "Hz", None))
-    rows.append(("f/f_ref", "peak gain", None, pr.get("peak_db"), "dB", None))
-    xt = res.position.targets
-    xr = res.position.reached
-    rows.append(("position", "gain margin", xt.get("gain_margin_db"), xr.get("gain_margin_db"), "dB",
-                 _ge(xr.get("gain_margin_db"), xt.get("gain_margin_db"), DB_TOL)))
-    rows.append(("position", "  at phase crossover", None, xr.get("phase_crossover_hz"), "Hz", None))
-    rows.append(("position", "phase margin", xt.get("phase_margin_deg"), xr.get("phase_margin_deg"), "deg",
-                 _ge(xr.get("phase_margin_deg"), xt.get("phase_margin_deg"), PM_TOL_DEG)))
-    rows.append(("position", "  at gain crossover", None, xr.get("gain_crossover_hz"), "Hz", None))
-    ms = xt.get("max_sensitivity_db")
-    rows.append(("position", "max sensitivity", ms, xr.get("max_sensitivity_db"), "dB",
-                 None if ms is None else (xr.get("max_sensitivity_db", math.inf) <= ms + DB_TOL)))
-    rows.append(("position", "-3 dB bandwidth (max)", None, xr.get("bandwidth_3db_hz"), "Hz", None))
-    rows.append(("position", "stable (sampled cascade)", None, xr.get("stable"), "", xr.get("stable")))
-    return rows
-
-
-def _ge(reached: Any, target: Any, tol: float) -> bool | None:
-    if target is None:
-        return None
-    if reached is None or (isinstance(reached, float) and math.isnan(reached)):
-        return False
-    return bool(reached >= target - tol)
-
-
 # ====================================================================== verification
 def _limits(model: DesignModel) -> tuple[float, float]:
     return 0.1, math.pi / model.ts_s
 
 
 def _margin_summary(Lf: Any, lim: tuple[float, float]) -> dict[str, Any]:
-    m = an.margins(Lf, omega_limits=lim)
-    pms = np.asarray(m.all_phase_margins_deg, dtype=float)
-    wgc = np.asarray(m.all_gain_crossovers, dtype=float)
-    pm_min, w_pm = float(m.phase_margin_deg), float(m.gain_crossover_omega)
-    sm = float(m.stability_margin)
-    return {
-        "phase_margin_deg": pm_min,
-        "gain_crossover_hz": _hz(w_pm),
-        "gain_margin_db": float(m.gain_margin_db),
-        "phase_crossover_hz": _hz(m.phase_crossover_omega),
-        "max_sensitivity_db": -_db(sm) if sm > 0 else math.inf,
-        "max_sensitivity_hz": _hz(m.stability_margin_omega),
-        "all_gain_crossovers_hz": [round(_hz(w), 4) for w in wgc],
-        "all_phase_margins_deg": [round(float(p), 3) for p in pms],
-        "all_gain_margins_db": [round(_db(float(g)), 3) for g in m.all_gain_margins],
-        "all_phase_crossovers_hz": [round(_hz(w), 4) for w in m.all_phase_crossovers],
-    }
+    return an.margins(Lf, omega_limits=lim).summary()
 
 
 def _ff(fn: Callable[[np.ndarray], np.ndarray], model: DesignModel, label: str) -> an.FrequencyFunction:
@@ -1588,7 +1384,7 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
         # paper's cases keep (9) so that their tables stay comparable
         t = model.timing[0]
         result.spec = with_model_feedforward(result.spec, plant, SimpleNamespace(delay_s=t.delay_s + t.lag_s))
-    return result
+    return result.with_inputs(plant, valve_timing)
 
 
 def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callable[[int, int], None] | None) -> TuneResult:
