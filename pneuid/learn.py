@@ -278,7 +278,25 @@ def update_from_log(run: pd.DataFrame, f: np.ndarray, model: DesignModel, opts: 
 
 @dataclass
 class LearnResult:
-    """What :func:`learn` did: per trial the errors, the tables and the verdict."""
+    """What :func:`learn` did: per trial the errors, the tables and the verdict.
+
+    Attributes
+    ----------
+    iterations : list of dict
+        Per trial: ``iteration``, ``max_position_error_m``, ``rms_position_error_m`` [m], ...
+    table : numpy.ndarray
+        The learned feedforward force f [N] per sample of the kept trial.
+    status : str
+        ``"converged"`` or why the learning stopped.
+    convergence : Convergence
+        |Q(1 − L·P·S)| on the design model and perturbed ones.
+    first_error, last_error : numpy.ndarray
+        x_ref − x_m [m] of the first and the last trial.
+    time_s : numpy.ndarray
+        Sample times [s].
+    options : LearnOptions
+    meta : dict
+    """
 
     iterations: list[dict[str, Any]]
     table: np.ndarray
@@ -295,11 +313,59 @@ class LearnResult:
         return self.status == "converged"
 
     def to_dict(self) -> dict[str, Any]:
-        return {"status": self.status, "converged": self.converged, "iterations": self.iterations,
-                "options": {k: getattr(self.options, k) for k in self.options.__dataclass_fields__},
-                "convergence_condition": self.convergence.to_dict(), **self.meta}
+        """Plain JSON types: status, per-trial errors, the options and the convergence condition (``learn.json``)."""
+        from pneuid.io import to_plain
+
+        return to_plain({"status": self.status, "converged": self.converged, "iterations": self.iterations,
+                         "options": {k: getattr(self.options, k) for k in self.options.__dataclass_fields__},
+                         "convergence_condition": self.convergence.to_dict(), **self.meta})
+
+    def to_frame(self) -> pd.DataFrame:
+        """One row per trial (the columns of ``iterations``)."""
+        return pd.DataFrame(self.to_dict()["iterations"])
+
+    def feedforward_frame(self) -> pd.DataFrame:
+        """The learned table: ``time_s`` and :data:`LEARNED_COLUMN` [N] (``feedforward.csv``)."""
+        table = np.asarray(self.table, dtype=float)
+        return pd.DataFrame({"time_s": self.time_s[: len(table)], LEARNED_COLUMN: table})
+
+    def save(self, out_dir: str | Path) -> dict[str, Path]:
+        """Write ``learn.json`` (:meth:`to_dict`) and ``feedforward.csv`` (:meth:`feedforward_frame`), atomically.
+
+        The learned controller file needs the controller it was learned on: :func:`write_outputs`.
+
+        Returns
+        -------
+        dict
+            ``{"json": path, "csv": path}``.
+        """
+        from pneuid.io import atomic_open, check_outputs, write_json
+
+        out = Path(out_dir)
+        paths = {"json": out / "learn.json", "csv": out / "feedforward.csv"}
+        src = self.meta.get("controller")
+        check_outputs([src] if isinstance(src, (str, Path)) else [], paths.values())
+        with atomic_open(paths["csv"]) as fh:
+            self.feedforward_frame().to_csv(fh, index=False, float_format="%.17g")
+        write_json(paths["json"], self.to_dict())
+        return paths
+
+    def plot(self, out_dir: str | Path) -> dict[str, Path]:
+        """``learn.png``: the errors per trial, the first and last error, and the convergence condition."""
+        path = Path(out_dir) / "learn.png"
+        _plot(self, path)
+        return {"learn": path}
+
+    def to_timeresp(self) -> Any:
+        """The first and the last trial's position error x_ref − x_m [m] as a ``control.TimeResponseData``."""
+        import control
+
+        n = min(len(self.first_error), len(self.last_error), len(self.time_s))
+        return control.TimeResponseData(self.time_s[:n], np.vstack([self.first_error[:n], self.last_error[:n]]),
+                                        output_labels=["first_error_m", "last_error_m"], title="ILC errors", issiso=False)
 
     def report(self) -> str:
+        """Per trial the maximum and RMS error [µm], the convergence condition and the status."""
         lines = ["trial   max error [µm]   rms error [µm]"]
         for it in self.iterations:
             lines.append(f"{it['iteration']:5d}   {it['max_position_error_m'] * 1e6:14.1f}   "
@@ -413,10 +479,8 @@ def write_outputs(result: LearnResult, spec: CascadeSpec, out_dir: str | Path, s
     out = Path(out_dir)
     paths = {"json": out / "learn.json", "csv": out / "feedforward.csv", "toml": out / "controller_learned.toml",
              "png": out / "learn.png"}
-    table = np.asarray(result.table, dtype=float)
-    frame = pd.DataFrame({"time_s": result.time_s[: len(table)], LEARNED_COLUMN: table})
     with atomic_open(paths["csv"]) as fh:
-        frame.to_csv(fh, index=False, float_format="%.17g")
+        result.feedforward_frame().to_csv(fh, index=False, float_format="%.17g")
     # Read back what was written, so the controller's checksum is that of the file's numbers.
     values = tuple(float(v) for v in pd.read_csv(paths["csv"])[LEARNED_COLUMN])
     vm = spec.valve_model

@@ -597,10 +597,18 @@ class RobustnessResult:
         return "\n".join(lines)
 
     def save(self, out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
-        """Write ``robustness.json``, ``robustness_plants.csv`` and (``plots``) the figures; returns the paths."""
-        from pneuid.io import write_json, write_with
+        """Write ``robustness.json``, ``robustness_plants.csv`` and (``plots``) the figures; returns the paths.
+
+        None of them may be an input of the study (its controller, tolerance or valve model file).
+        """
+        from pneuid.io import check_outputs, valve_model_file, write_json, write_with
 
         out = Path(out_dir)
+        opts = self.options
+        ctl = opts.get("controller")
+        check_outputs([ctl, opts.get("tolerances"), valve_model_file(str(opts.get("valve_model", "plant")), ctl)],
+                      [out / n for n in ("robustness.json", "robustness_plants.csv", "robustness_hist.png",
+                                         "robustness_vs_parameters.png")])
         paths = {"json": write_json(out / "robustness.json", self.to_dict()),
                  "csv": write_with(out / "robustness_plants.csv",
                                    lambda fh: self.to_frame().to_csv(fh, index=False, float_format="%.10g"))}

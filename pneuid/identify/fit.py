@@ -74,6 +74,10 @@ class ValveFit:
         Solver statistics (iterations, windows, time, status, first guess).
     covariance : pandas.DataFrame
         Covariance of the free parameters that are not on a bound (reported one).
+    segments, validation_segments : list of Segment
+        The chamber segments fitted and held out.
+    runs : list of Run
+        The fitted runs, then the held-out ones (named as ``stats["runs"]``, ``stats["validation_runs"]``).
     """
 
     model: ValveModel
@@ -86,6 +90,7 @@ class ValveFit:
     covariance: pd.DataFrame
     segments: list[Segment] = field(repr=False, default_factory=list)
     validation_segments: list[Segment] = field(repr=False, default_factory=list)
+    runs: list[Any] = field(repr=False, default_factory=list)
 
     @property
     def delay_s(self) -> float:
@@ -147,12 +152,42 @@ class ValveFit:
         return None
 
     def save(self, path: str | Path) -> Path:
-        """Write the valve model with the fit summary as JSON, atomically."""
+        """Write the valve model with the fit summary as JSON, atomically (never over a run it was fitted to)."""
+        from pneuid.io import check_outputs
+
+        check_outputs(self._input_files(), [path])
         return self.model.save(path)
 
     def report(self) -> str:
         """The fit report: data, solver, delay, per-valve parameters and coefficients ± stderr, NRMSE, warnings."""
         return report_text(self)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types: the valve model (as its file holds it), NRMSE per run, RMS residuals, warnings, stats."""
+        from pneuid.io import to_plain
+
+        return to_plain({"format": "pneuid.valve_fit", "model": self.model.to_dict(), "nrmse": self.nrmse,
+                         "validation": self.validation, "rms_Pa": self.rms_Pa, "warnings": self.warnings,
+                         "stats": self.stats})
+
+    def plot(self, out_dir: str | Path) -> dict[str, Path]:
+        """The fitted flow map (``flow_map.png``) and, per run it carries, measured against simulated
+        pressure (``pressure_<run>.png``), by :mod:`pneuid.identify.plots`."""
+        from pneuid.identify.plots import plot_flow_map, plot_pressures
+
+        names = list(self.stats.get("runs", [])) + list(self.stats.get("validation_runs", []))
+        out = {"flow_map": plot_flow_map(self.model, out_dir)}
+        for name, path in zip(names, plot_pressures(self, self.runs, names[: len(self.runs)], out_dir)):
+            out[f"pressure_{name}"] = path
+        return out
+
+    def _input_files(self) -> list[Path]:
+        files: list[Path] = []
+        for r in self.runs:
+            csv = getattr(r, "path", None)
+            if csv is not None:
+                files += [Path(csv), Path(csv).with_suffix(".toml")]
+        return files
 
 
 # --------------------------------------------------------------------------------------------------
@@ -763,7 +798,8 @@ def fit_valve(
         "runs": names, "validation_runs": val_names,
         "degree": list(degree), "lag": lag, "pressure_variable": pressure_variable,
     }
-    fit = ValveFit(model, params, nrmse, validation, rms, warnings, stats, covariance, segs, val_segs)
+    fit = ValveFit(model, params, nrmse, validation, rms, warnings, stats, covariance, segs, val_segs,
+                   [*run_list, *val_list])
     model = model.with_fit(fit_summary(fit))
     fit.model = model
     if cb:

@@ -467,6 +467,8 @@ class MeasuredFRF:
     spectra : dict, optional
         Per-period line spectra of the signals ``r``, ``f_ref``, ``f_hat``, ``f_fb``, ``x``
         (shape (P, n_lines) for multisine; not saved).
+    source : Path, optional
+        The folder :meth:`load` read it from (:meth:`save` refuses to write over those files).
     """
 
     f_hz: np.ndarray
@@ -484,6 +486,7 @@ class MeasuredFRF:
     settings: dict[str, Any] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
     spectra: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    source: Path | None = field(default=None, repr=False)
 
     # ------------------------------------------------------------------ views
     @property
@@ -604,10 +607,11 @@ class MeasuredFRF:
         dict
             ``{"csv": path, "json": path}``.
         """
-        from pneuid.io import atomic_open, write_json
+        from pneuid.io import atomic_open, check_outputs, write_json
 
         d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
+        src = [] if self.source is None else [self.source / CSV_NAME, self.source / JSON_NAME]
+        check_outputs(src, [d / CSV_NAME, d / JSON_NAME])
         csv_path = d / CSV_NAME
         with atomic_open(csv_path) as fh:
             self.to_frame().to_csv(fh, index=False, float_format="%.12g")
@@ -637,7 +641,23 @@ class MeasuredFRF:
             except KeyError as exc:
                 raise InputError(csv_path, str(exc).strip("'"), "missing column") from None
         return cls(**kw, method=info.get("method", "multisine"), settings=info.get("settings", {}),
-                   meta=info.get("meta", {}))
+                   meta=info.get("meta", {}), source=d)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types: :meth:`summary` (what ``freqresp.json`` holds) and the lines with each
+        response as ``[re, im]`` pairs and its standard errors."""
+        lines = {n: {"re": self.response(n).real, "im": self.response(n).imag, "std": self.std(n)} for n in RESPONSES}
+        return to_plain({**self.summary(), "f_hz": self.f_hz, "lines": lines})
+
+    def plot(self, out_dir: str | Path, pressure_models: ModelMap | None = None,
+             position_models: ModelMap | None = None, closed_loop_models: ModelMap | None = None) -> dict[str, Path]:
+        """``freqresp_pressure.png`` (Fig. 12) and ``freqresp_position.png`` (Fig. 13), by
+        :func:`plot_pressure_loop` and :func:`plot_position_loop`; optional linear predictions of
+        f̂/f_ref, L_x and T are overlaid."""
+        d = Path(out_dir)
+        return {"pressure_loop": plot_pressure_loop(self, d / "freqresp_pressure.png", models=pressure_models),
+                "position_loop": plot_position_loop(self, d / "freqresp_position.png", models=position_models,
+                                                    closed_loop_models=closed_loop_models)}
 
     def report(self) -> str:
         """Human-readable lines: how it was measured, bandwidths and margins (± one standard deviation)."""

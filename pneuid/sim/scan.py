@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from pneuid.config import PlantConfig
 from pneuid.sim.interface import Controller
@@ -14,16 +16,78 @@ from pneuid.sim.simulator import SimResult, simulate
 from pneuid.trajectory import Trajectory, scan_trajectory
 
 
+TIMERESP_INPUTS = ("x_ref_m", "v_ref_m_s", "a_ref_m_s2", "j_ref_m_s3")
+"""The trajectory signals a scan's :meth:`ScanResult.to_timeresp` gives as inputs."""
+TIMERESP_OUTPUTS = ("x_m", "p1_Pa", "p2_Pa", "p1_ref_Pa", "p2_ref_Pa")
+"""Measured signals and pressure references (where the controller logs them) given as outputs."""
+
+
 @dataclass
 class ScanResult:
-    """A simulated scan: the run, its trajectory and the Table III metrics."""
+    """A simulated scan: the run, its trajectory and the Table III metrics (docs/design.md §10.1).
+
+    Attributes
+    ----------
+    sim : SimResult
+        The run at the controller rate.
+    trajectory : Trajectory
+        The reference it followed.
+    metrics : dict
+        :func:`scan_metrics`: maximum and constant-velocity RMS errors [m, Pa], duration [s].
+    """
 
     sim: SimResult
     trajectory: Trajectory
     metrics: dict[str, Any]
 
     def report(self) -> str:
+        """The Table III metrics as lines (position error in µm, pressure errors in kPa)."""
         return format_metrics(self.metrics)
+
+    def to_frame(self) -> pd.DataFrame:
+        """The run's samples: ``time_s``, the trajectory, measured and true signals, commands and controller logs."""
+        return self.sim.to_frame()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types: the metrics and how the run was made (seed, initial state, controller type)."""
+        from pneuid.io import to_plain
+
+        return to_plain({"format": "pneuid.scan", "metrics": self.metrics, "run": self.sim.meta,
+                         "native": self.sim.native, "samples": len(self.sim.frame)})
+
+    def save(self, out_dir: str | Path) -> dict[str, Path]:
+        """Write ``scan.json`` (:meth:`to_dict`) and ``scan.csv`` (:meth:`to_frame`) into ``out_dir``, atomically.
+
+        Returns
+        -------
+        dict
+            ``{"json": path, "csv": path}``.
+        """
+        from pneuid.io import check_outputs, write_json, write_with
+
+        out = Path(out_dir)
+        paths = {"json": out / "scan.json", "csv": out / "scan.csv"}
+        check_outputs([], paths.values())
+        write_json(paths["json"], self.to_dict())
+        write_with(paths["csv"], lambda fh: self.to_frame().to_csv(fh, index=False, float_format="%.12g"))
+        return paths
+
+    def plot(self, out_dir: str | Path, title: str = "scan") -> dict[str, Path]:
+        """``scan.png``: reference and measured position, position error, pressure errors (like Fig. 14)."""
+        from pneuid.report.plots import plot_scan
+
+        return {"scan": plot_scan(self.sim.frame, Path(out_dir) / "scan.png", title)}
+
+    def to_timeresp(self) -> Any:
+        """The run as a ``control.TimeResponseData``: inputs :data:`TIMERESP_INPUTS`, outputs those of
+        :data:`TIMERESP_OUTPUTS` the run has (labels are the column names, SI units)."""
+        import control
+
+        f = self.sim.frame
+        ins = [c for c in TIMERESP_INPUTS if c in f]
+        outs = [c for c in TIMERESP_OUTPUTS if c in f]
+        return control.TimeResponseData(f["time_s"].to_numpy(), f[outs].to_numpy().T, inputs=f[ins].to_numpy().T,
+                                        output_labels=outs, input_labels=ins, title="scan")
 
 
 def run_scan(controller: Controller, plant: PlantConfig | None = None, *, trajectory: Trajectory | None = None,
