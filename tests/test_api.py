@@ -27,4 +27,12 @@ def test_readme_python_example_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     (tmp_path / "datasets").symlink_to(ROOT / "datasets")
     monkeypatch.chdir(tmp_path)
     exec(compile(code, "README.md", "exec"), {})
-    assert (tmp_path / "controller.toml").is_file() and os.path.getsize(tmp_path / "valve.json") > 0
+    assert os.path.getsize(tmp_path / "valve.json") > 0
+    assert (tmp_path / "plots" / "scan.png").stat().st_size > 0
+    # the controller file names the fitted valve model written beside it, and runs from the file alone
+    spec = pneuid.load_controller(tmp_path / "controller.toml")
+    assert spec.valve_model == "controller.valve.json"
+    assert pneuid.load_valve(tmp_path / "controller.valve.json").to_dict()["delay"] == \
+        pneuid.load_valve(tmp_path / "valve.json").to_dict()["delay"]
+    ctrl = pneuid.controller_for(spec, pneuid.load_plant(), tmp_path / "controller.toml")
+    assert type(ctrl).__name__ == "CascadeController"
