@@ -1029,8 +1029,7 @@ def margins(
     else:
         wms, sm = float(w[k]), float(dist[k])
 
-    with np.errstate(divide="ignore"):
-        gms_db = 20.0 * np.log10(gms)
+    gms_db = [20.0 * math.log10(g) if g > 0 and math.isfinite(g) else math.inf for g in gms]  # as before, to the bit
     return Margins.from_crossings(wpc_arr / (2.0 * math.pi), gms_db, wgc_arr / (2.0 * math.pi), pms, stability_margin=sm,
                                   stability_margin_hz=wms / (2.0 * math.pi), source="design",
                                   omega_limits=(float(w[0]), float(w[-1])))
