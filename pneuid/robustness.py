@@ -85,6 +85,7 @@ import numpy as np
 
 from pneuid.config import PlantConfig
 from pneuid.errors import InputError
+from pneuid.io import to_plain
 
 __all__ = [
     "DEFAULT_TOLERANCES",
@@ -487,16 +488,7 @@ def _stats(x: np.ndarray) -> dict[str, float | None]:
             "n_finite": int(x.size)}
 
 
-def _clean(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, np.generic):
-        return _clean(v.item())
-    return v
+
 
 
 @dataclass(frozen=True)
@@ -558,7 +550,7 @@ class RobustnessResult:
                 ("min_phase_margin_deg", "min_gain_margin_db", "max_position_error_m", "max_pressure_error_Pa",
                  *[f"{loop}_{m}" for loop in ("pressure1", "pressure2", "position")
                    for m in ("phase_margin_deg", "gain_margin_db")])}
-        return _clean({
+        return to_plain({
             "format": "pneuid.robustness", "version": 1, "controller": self.controller, "options": self.options,
             "ranges": [dataclasses.asdict(r) for r in self.plants.ranges],
             "plants": {"total": len(self.rows), "corners": int(sum(r["kind"] == "corner" for r in self.rows)),
@@ -605,10 +597,18 @@ class RobustnessResult:
         return "\n".join(lines)
 
     def save(self, out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
-        """Write ``robustness.json``, ``robustness_plants.csv`` and (``plots``) the figures; returns the paths."""
-        from pneuid.io import write_json, write_with
+        """Write ``robustness.json``, ``robustness_plants.csv`` and (``plots``) the figures; returns the paths.
+
+        None of them may be an input of the study (its controller, tolerance or valve model file).
+        """
+        from pneuid.io import check_outputs, valve_model_file, write_json, write_with
 
         out = Path(out_dir)
+        opts = self.options
+        ctl = opts.get("controller")
+        check_outputs([ctl, opts.get("tolerances"), valve_model_file(str(opts.get("valve_model", "plant")), ctl)],
+                      [out / n for n in ("robustness.json", "robustness_plants.csv", "robustness_hist.png",
+                                         "robustness_vs_parameters.png")])
         paths = {"json": write_json(out / "robustness.json", self.to_dict()),
                  "csv": write_with(out / "robustness_plants.csv",
                                    lambda fh: self.to_frame().to_csv(fh, index=False, float_format="%.10g"))}
