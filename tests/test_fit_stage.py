@@ -20,7 +20,8 @@ from pneuid.cli import main
 from pneuid.config import PlantConfig, load_plant
 from pneuid.errors import IdentifiabilityError, InputError
 from pneuid.identify.stage import GLOBAL_NAMES, fit_stage
-from pneuid.identify.synth import plant_valve_model, simulate_stage_model_run, stage_excitation
+from pneuid.identify.synth import plant_valve_model, simulate_stage_model_run
+from pneuid.sim.excite import ExcitedCascade, stage_excitation
 from pneuid.sim.interface import CommandSequence
 
 DATA = Path(__file__).resolve().parents[1] / "datasets"
@@ -46,7 +47,7 @@ def ext():  # noqa: ANN201
 
 @pytest.fixture(scope="module")
 def clean_run(valve, ext):  # noqa: ANN001, ANN201
-    return simulate_stage_model_run(valve, TRUTH, ext, PlantConfig())
+    return simulate_stage_model_run(valve, TRUTH, ext, PlantConfig(), controller=ExcitedCascade())
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +89,8 @@ def test_result_object_and_plant_file_round_trip(clean_fit, tmp_path: Path) -> N
 def _z_scores(valve, ext, seeds) -> np.ndarray:  # noqa: ANN001
     z = []
     for seed in seeds:
-        run = simulate_stage_model_run(valve, TRUTH, ext, PlantConfig(), noise_Pa=200.0, noise_m=1e-7, seed=seed)
+        run = simulate_stage_model_run(valve, TRUTH, ext, PlantConfig(), noise_Pa=200.0, noise_m=1e-7, seed=seed,
+                                       controller=ExcitedCascade())
         fit = fit_stage([run], valve, start=START, segment_s=None)
         for n in GLOBAL_NAMES:
             p = fit.params[n]

@@ -13,7 +13,7 @@
 - ``free_01``: free piston, 1 kHz: one back-and-forth scan under the simple cascade; x_m logged.
 - ``stage_01``: free piston, 1 kHz, ≈5.9 s: scans of ±30 mm at 0.05, 0.12 and 0.25 m/s under the
   simple cascade with a 1.5 V push-pull dither on the valve commands sweeping 5 → 150 Hz
-  (:func:`pneuid.identify.synth.stage_excitation`): the training run of ``pneuid fit-stage``.
+  (:func:`pneuid.sim.excite.stage_excitation`): the training run of ``pneuid fit-stage``.
 - ``stage_02``: free piston, 1 kHz, ≈2.8 s: scans of ±20 mm at 0.08 and 0.18 m/s under a random-phase
   multisine dither of 5–150 Hz: the held-out run of ``pneuid fit-stage``.
 """
@@ -122,7 +122,7 @@ def _round_frame(run):  # noqa: ANN001, ANN202
 def generate_datasets(target: str | Path, seed: int = 2026, plant: PlantConfig | None = None) -> list[tuple[Path, int]]:
     """Simulate and write the bundled runs into ``target``; returns (csv path, samples) per run."""
     from pneuid.data import save_run
-    from pneuid.identify.synth import ExcitedCascade, stage_excitation
+    from pneuid.sim.excite import ExcitedCascade, stage_excitation
     from pneuid.sim.controllers import SimpleCascade
     from pneuid.trajectory import scan_trajectory
 
