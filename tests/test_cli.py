@@ -270,9 +270,9 @@ def test_the_shared_options_mean_the_same_in_every_command() -> None:
             else:
                 continue
             seen[p.name] = seen.get(p.name, 0) + 1
-    # --plant: simulate, tune, freqresp, export, learn, robustness; --controller: simulate, freqresp, learn,
+    # --plant: simulate, tune, freqresp, export, learn, robustness, fit-stage; --controller: simulate, freqresp, learn,
     # robustness; --out FOLDER: those but tune, and demo, datasets generate; --no-compile: simulate, freqresp
-    assert seen == {"plant_path": 6, "controller_path": 4, "out_dir": 7, "no_compile": 2}
+    assert seen == {"plant_path": 7, "controller_path": 4, "out_dir": 7, "no_compile": 2}
 
 
 def test_reports_errors_is_one_line_for_each_kind_of_failure() -> None:

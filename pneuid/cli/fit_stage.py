@@ -10,7 +10,7 @@ import math
 
 import click
 
-from pneuid.cli.common import Progress, reports_errors
+from pneuid.cli.common import Progress, out_file_option, plant_option, reports_errors
 
 
 def _parse_fix(ctx: click.Context, param: click.Parameter, items: tuple[str, ...]) -> dict[str, float]:
@@ -34,13 +34,11 @@ def _parse_fix(ctx: click.Context, param: click.Parameter, items: tuple[str, ...
 @click.argument("runs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--valve", "valve_path", required=True, type=click.Path(dir_okay=False),
               help="Valve model JSON (pneuid fit-valve), held fixed.")
-@click.option("--plant", "plant_path", type=click.Path(dir_okay=False), default=None,
-              help="Plant TOML with the start values; the fitted values are written into a copy of it "
-                   "(default: the built-in plant).")
+@plant_option("Plant TOML with the start values; the fitted values are written into a copy of it "
+              "(default: the built-in plant).")
 @click.option("--validate", "validate", multiple=True, type=click.Path(dir_okay=False),
               help="Held-out free-piston run (repeatable): NRMSE only.")
-@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
-              help="Plant TOML to write (atomically; never over an input).")
+@out_file_option("Plant TOML to write (atomically; never over an input).")
 @click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE", callback=_parse_fix,
               help="Hold a parameter, e.g. --fix coulomb_N=0 (repeatable; SI units).")
 @click.option("--segment-s", type=click.FloatRange(0.0, 1e3), default=0.25, show_default=True,
