@@ -17,7 +17,7 @@ valves by ISO 6358.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from types import SimpleNamespace
 from typing import Any
@@ -30,6 +30,37 @@ from pneuid.models.ops import CASADI, NUMPY
 
 STATE_NAMES = ("P1", "P2", "xp", "vp", "xt", "vt", "ue1", "ue2", "ue3", "ue4", "pm1", "pm2")
 N_STATE = len(STATE_NAMES)
+
+RUNTIME_FIELDS = (("conditions", "paper_supply_Pa"), ("conditions", "temperature_K"), ("conditions", "polytropic_n"),
+                  ("geometry", "mass_kg"), ("structure", "viscous_N_s_m"), ("structure", "mode_Hz"),
+                  ("structure", "mode_zeta"))
+"""Plant fields a run-time plant (``Plant(..., runtime=True)``) takes as inputs, not as constants."""
+RUNTIME_VALVE_FIELDS = ("c_max_m3_s_Pa", "lag_s")
+"""Fields of every valve a run-time plant takes as inputs (after :data:`RUNTIME_FIELDS`, valve by valve)."""
+N_RUNTIME = len(RUNTIME_FIELDS) + 4 * len(RUNTIME_VALVE_FIELDS)
+
+
+def runtime_values(cfg: PlantConfig) -> np.ndarray:
+    """The run-time parameter vector q of ``cfg`` (:data:`RUNTIME_FIELDS`, then each valve's :data:`RUNTIME_VALVE_FIELDS`)."""
+    head = [getattr(getattr(cfg, sec), name) for sec, name in RUNTIME_FIELDS]
+    return np.array(head + [getattr(v, name) for v in cfg.valves for name in RUNTIME_VALVE_FIELDS], dtype=float)
+
+
+def with_runtime(cfg: PlantConfig, q: Any) -> PlantConfig:
+    """``cfg`` with the run-time fields taken from the entries of ``q`` (numbers or CasADi symbols).
+
+    Every other field stays a constant of ``cfg``; this is the configuration a run-time plant's
+    equations are written with, and, with structural fields set to fixed values, the key that makes
+    all plants of one structure share one compiled simulator.
+    """
+    sections: dict[str, dict[str, Any]] = {}
+    for k, (sec, name) in enumerate(RUNTIME_FIELDS):
+        sections.setdefault(sec, {})[name] = q[k]
+    nv = len(RUNTIME_VALVE_FIELDS)
+    o = len(RUNTIME_FIELDS)
+    valves = tuple(replace(v, **{name: q[o + nv * i + j] for j, name in enumerate(RUNTIME_VALVE_FIELDS)})
+                   for i, v in enumerate(cfg.valves))
+    return replace(cfg.with_changes(**sections), valves=valves)
 
 
 def valve_opening(v: Valve, u: Any, ops: SimpleNamespace = NUMPY) -> Any:
@@ -173,10 +204,16 @@ class Plant:
 
     - ``rhs(x[12], u[4]) -> dx[12]``
     - ``substep(x, u) -> x_next``: one RK4 step of length ``h = ts/substeps``
+
+    With ``runtime`` the fields of :data:`RUNTIME_FIELDS` and :data:`RUNTIME_VALVE_FIELDS` are an
+    input q (:func:`runtime_values`) instead of constants: ``rhs(x, u, q)``, ``substep(x, u, q)``,
+    and the values in ``cfg`` are not used; one compiled simulator then serves every plant that
+    differs only in those.
     """
 
     cfg: PlantConfig
     blocked: bool = False
+    runtime: bool = False
 
     @property
     def h(self) -> float:
@@ -187,6 +224,11 @@ class Plant:
     def rhs(self) -> ca.Function:
         x = ca.SX.sym("x", N_STATE)
         u = ca.SX.sym("u", 4)
+        if self.runtime:
+            q = ca.SX.sym("q", N_RUNTIME)
+            cfg = with_runtime(self.cfg, ca.vertsplit(q))
+            dx = ca.vertcat(*plant_rhs(cfg, ca.vertsplit(x), ca.vertsplit(u), CASADI, self.blocked))
+            return ca.Function("plant_rhs", [x, u, q], [dx], ["x", "u", "q"], ["dx"])
         dx = ca.vertcat(*plant_rhs(self.cfg, ca.vertsplit(x), ca.vertsplit(u), CASADI, self.blocked))
         return ca.Function("plant_rhs", [x, u], [dx], ["x", "u"], ["dx"])
 
@@ -195,6 +237,10 @@ class Plant:
         x = ca.SX.sym("x", N_STATE)
         u = ca.SX.sym("u", 4)
         f = self.rhs
+        if self.runtime:
+            q = ca.SX.sym("q", N_RUNTIME)
+            xn = rk4(lambda xx, uu: f(xx, uu, q), x, u, self.h)
+            return ca.Function("plant_rk4", [x, u, q], [xn], ["x", "u", "q"], ["x_next"])
         xn = rk4(lambda xx, uu: f(xx, uu), x, u, self.h)
         return ca.Function("plant_rk4", [x, u], [xn], ["x", "u"], ["x_next"])
 
@@ -211,7 +257,7 @@ class Plant:
         return self.initial_state(p1, p2, 0.0)
 
 
-def build_plant(cfg: PlantConfig | None = None, blocked: bool = False) -> Plant:
+def build_plant(cfg: PlantConfig | None = None, blocked: bool = False, runtime: bool = False) -> Plant:
     """Build the simulation plant's CasADi model for ``cfg`` (defaults: docs/design.md §4).
 
     Parameters
@@ -220,5 +266,12 @@ def build_plant(cfg: PlantConfig | None = None, blocked: bool = False) -> Plant:
         The plant parameters.
     blocked : bool
         Piston held at its initial position (valve-bench runs).
+    runtime : bool
+        The fields of :data:`RUNTIME_FIELDS` and :data:`RUNTIME_VALVE_FIELDS` are an input of the
+        model, not constants; the returned plant's ``cfg`` holds fixed values in their place, so
+        plants that differ only in them are equal (one compiled simulator).
     """
-    return Plant(cfg or PlantConfig(), blocked)
+    cfg = cfg or PlantConfig()
+    if runtime:
+        cfg = with_runtime(cfg, np.zeros(N_RUNTIME))
+    return Plant(cfg, blocked, runtime)

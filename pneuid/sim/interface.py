@@ -73,6 +73,15 @@ class Controller(ABC):
         """
         return frame
 
+    def step_plant(self, plant: PlantConfig) -> PlantConfig:
+        """The plant whose numbers :meth:`step_function` builds into the graph, when it runs on ``plant``.
+
+        ``plant`` itself by default. A simulator whose plant parameters are run-time inputs keys its
+        compiled function on this, so a controller that knows only one plant may share one function
+        across many plants.
+        """
+        return plant
+
     def structure_key(self, plant: PlantConfig) -> str:
         """A string that changes whenever the compiled structure changes (names the Function)."""
         return f"{type(self).__name__}_{self.n_state(plant.timing.ts_s)}"

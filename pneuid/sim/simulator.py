@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from pneuid.config import VALVE_NAMES, PlantConfig
-from pneuid.models.plant import N_STATE, STATE_NAMES, Plant, build_plant
+from pneuid.models.plant import N_RUNTIME, N_STATE, STATE_NAMES, Plant, build_plant, runtime_values
 from pneuid.sim.compile import compile_function
 from pneuid.sim.interface import MEASUREMENT_NAMES, CommandSequence, Controller
 
@@ -44,6 +44,22 @@ def delay_split(plant: PlantConfig) -> tuple[int, int]:
     return d // n_sub, d % n_sub
 
 
+def delay_weights(plant: PlantConfig, n_buf: int) -> np.ndarray:
+    """One-hot selection (n_buf + 1, substeps) of the command each sub-step sees, for a run-time delay.
+
+    Column j picks from the command history [u[k − n_buf] … u[k]] the command of τ_d earlier,
+    as the constant-delay simulator does (:func:`delay_split`); a product with it is exact.
+    """
+    n_full, frac = delay_split(plant)
+    if n_full > n_buf - 1:
+        raise ValueError(f"valve delay {plant.timing.valve_delay_s:g} s is beyond the simulator's "
+                         f"{n_buf - 1} samples of delay buffer")
+    w = np.zeros((n_buf + 1, plant.timing.substeps))
+    w[n_buf - n_full, frac:] = 1.0
+    w[n_buf - n_full - 1, :frac] = 1.0
+    return w
+
+
 def measure(plant: PlantConfig, xs: Any, noise: Any) -> Any:
     """Sensor model: lagged pressure + bias + noise, quantised encoder on the table position."""
     s = plant.sensors
@@ -54,24 +70,36 @@ def measure(plant: PlantConfig, xs: Any, noise: Any) -> Any:
     return ca.vertcat(p1, p2, x)
 
 
-def build_step(plant_model: Plant, controller: Controller) -> ca.Function:
+def build_step(plant_model: Plant, controller: Controller, max_delay_samples: int | None = None,
+               controller_plant: PlantConfig | None = None) -> ca.Function:
     """The closed loop over one sample as a CasADi Function.
 
     ``step(z, ext, noise, theta) -> (z_next, out)`` with z = [plant state, delay buffer,
     controller state] and out = [y (3), u (4), the true P1, P2, xp, vp, xt, vt at the sample, log].
+    A run-time plant (``plant_model.runtime``) adds the input q = [plant parameters
+    (:func:`~pneuid.models.plant.runtime_values`), :func:`delay_weights` by columns] and keeps
+    ``max_delay_samples`` + 1 past commands, so the delay is an input too; its ``cfg`` holds
+    placeholders, so the controller is built for ``controller_plant``.
     """
     cfg = plant_model.cfg
     ts, n_sub = cfg.timing.ts_s, cfg.timing.substeps
-    n_full, frac = delay_split(cfg)
+    runtime = plant_model.runtime
+    if runtime:
+        if max_delay_samples is None or controller_plant is None:
+            raise ValueError("a run-time plant needs max_delay_samples and controller_plant")
+        n_full, frac = max_delay_samples, 0
+    else:
+        n_full, frac = delay_split(cfg)
     n_buf = n_full + 1
     nxc = controller.n_state(ts)
-    ctrl = controller.step_function(cfg)
+    ctrl = controller.step_function(controller_plant if runtime else cfg)
     n_theta = ctrl.size1_in(3)
 
     z = ca.MX.sym("z", N_STATE + 4 * n_buf + nxc)
     ext = ca.MX.sym("ext", controller.n_ext)
     noise = ca.MX.sym("noise", 3)
     theta = ca.MX.sym("theta", n_theta)
+    q = ca.MX.sym("q", N_RUNTIME + (n_buf + 1) * n_sub if runtime else 0)
     xs = z[:N_STATE]
     buf = ca.reshape(z[N_STATE:N_STATE + 4 * n_buf], 4, n_buf)
     xc = z[N_STATE + 4 * n_buf:]
@@ -80,37 +108,54 @@ def build_step(plant_model: Plant, controller: Controller) -> ca.Function:
     xc_next, u, log = ctrl(xc, y, ext, theta)
     u = ca.fmin(ca.fmax(u, 0.0), U_MAX_V)
     hist = ca.horzcat(buf, u)  # columns u[k-n_buf] … u[k]
-    newer, older = hist[:, -1 - n_full], hist[:, -2 - n_full]
     x = xs
-    for j in range(n_sub):
-        x = plant_model.substep(x, newer if j >= frac else older)
+    if runtime:
+        qp = q[:N_RUNTIME]
+        applied = ca.mtimes(hist, ca.reshape(q[N_RUNTIME:], n_buf + 1, n_sub))  # column j: sub-step j's command
+        for j in range(n_sub):
+            x = plant_model.substep(x, applied[:, j], qp)
+    else:
+        newer, older = hist[:, -1 - n_full], hist[:, -2 - n_full]
+        for j in range(n_sub):
+            x = plant_model.substep(x, newer if j >= frac else older)
     z_next = ca.vertcat(x, ca.vec(hist[:, 1:]), xc_next)
     out = ca.vertcat(y, u, xs[list(LOGGED_STATES)], log)
+    if runtime:
+        return ca.Function("closed_loop_step", [z, ext, noise, theta, q], [z_next, out])
     return ca.Function("closed_loop_step", [z, ext, noise, theta], [z_next, out])
 
 
-_RUNS: dict[tuple[Plant, str, bool, int], tuple[ca.Function, bool]] = {}
+_RUNS: dict[tuple[Plant, str, bool, int, int | None, PlantConfig | None], tuple[ca.Function, bool]] = {}
 
 
 def _chunk_function(plant_model: Plant, controller_key: str, controller: Controller, compiled: bool,
-                    length: int = CHUNK) -> tuple[ca.Function, bool]:
+                    length: int = CHUNK, max_delay_samples: int | None = None,
+                    controller_plant: PlantConfig | None = None) -> tuple[ca.Function, bool]:
     # Keyed by Controller.structure_key, not the instance: everything compiled into the graph is in
     # the key (gains passed as theta are not), so equal keys may share one compiled function.
-    key = (plant_model, controller_key, compiled, length)
+    key = (plant_model, controller_key, compiled, length, max_delay_samples, controller_plant)
     if key not in _RUNS:
-        _RUNS[key] = _build_chunk_function(plant_model, controller_key, controller, compiled, length)
+        _RUNS[key] = _build_chunk_function(plant_model, controller_key, controller, compiled, length,
+                                           max_delay_samples, controller_plant)
     return _RUNS[key]
 
 
 def _build_chunk_function(plant_model: Plant, controller_key: str, controller: Controller, compiled: bool,
-                          length: int) -> tuple[ca.Function, bool]:
-    step = build_step(plant_model, controller)
+                          length: int, max_delay_samples: int | None = None,
+                          controller_plant: PlantConfig | None = None) -> tuple[ca.Function, bool]:
+    step = build_step(plant_model, controller, max_delay_samples, controller_plant)
     acc = step.mapaccum("closed_loop_run", length)
-    # theta is the same at every sample: take it once and repeat it inside.
+    # theta (and q) are the same at every sample: take them once and repeat them inside.
     z = ca.MX.sym("z", step.size1_in(0))
     ext = ca.MX.sym("ext", step.size1_in(1), length)
     noise = ca.MX.sym("noise", 3, length)
     theta = ca.MX.sym("theta", step.size1_in(3))
+    if plant_model.runtime:
+        q = ca.MX.sym("q", step.size1_in(4))
+        zs, outs = acc(z, ext, noise, ca.repmat(theta, 1, length), ca.repmat(q, 1, length))
+        run = ca.Function(f"pneuid_{controller_key}_q{max_delay_samples}_{length}", [z, ext, noise, theta, q],
+                          [zs[:, -1], outs])
+        return compile_function(run, compiled)
     zs, outs = acc(z, ext, noise, ca.repmat(theta, 1, length))
     name = f"pneuid_{controller_key}_{length}"
     run = ca.Function(name, [z, ext, noise, theta], [zs[:, -1], outs])
@@ -181,6 +226,7 @@ def simulate(
     noise: bool = True,
     compiled: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    max_delay_s: float | None = None,
 ) -> SimResult:
     """Simulate the plant in closed loop with ``controller`` for ``len(ext)`` samples.
 
@@ -208,6 +254,11 @@ def simulate(
         Use the natively compiled simulator when a C compiler is present.
     progress : callable(done, total), optional
         Called after each chunk of samples.
+    max_delay_s : float, optional
+        Run the plant's parameters of :data:`~pneuid.models.plant.RUNTIME_FIELDS` (and each
+        valve's C_max and lag) and the valve delay τ_d ≤ ``max_delay_s`` [s] as inputs of the
+        compiled simulator instead of constants: every plant of one structure then shares one
+        compiled function (a sweep over plants); the result is the same to rounding.
 
     Returns
     -------
@@ -231,9 +282,17 @@ def simulate(
     if not np.all(np.isfinite(ext_arr)):
         raise ValueError("ext contains NaN or infinite values")
 
-    model = build_plant(cfg, blocked)
+    runtime = max_delay_s is not None
+    model = build_plant(cfg, blocked, runtime)
     ts = cfg.timing.ts_s
     n_full, _ = delay_split(cfg)
+    n_max = None
+    q: tuple[np.ndarray, ...] = ()
+    ctrl_plant = controller.step_plant(cfg) if runtime else None
+    if runtime:
+        n_max = delay_split(cfg.with_changes(timing={"valve_delay_s": max(float(max_delay_s), 0.0)}))[0]
+        q = (np.concatenate([runtime_values(cfg), delay_weights(cfg, n_max + 1).ravel(order="F")]),)
+        n_full = n_max
     p0 = p0_Pa if p0_Pa is not None else (cfg.p_set, cfg.p_set)
     xs0 = model.initial_state(p0[0], p0[1], x0_m, u0_V)
     buf0 = np.tile(np.asarray(u0_V, dtype=float), n_full + 1)
@@ -252,7 +311,7 @@ def simulate(
     z = np.concatenate([xs0, buf0, xc0])
 
     key = controller.structure_key(cfg)
-    run, native = _chunk_function(model, key, controller, compiled)
+    run, native = _chunk_function(model, key, controller, compiled, CHUNK, n_max, ctrl_plant)
     tail_run = None
     outs = []
     start = 0
@@ -260,7 +319,7 @@ def simulate(
         # Whole chunks, then short ones for the tail, so at most TAIL − 1 samples are padding.
         length = CHUNK if n - start >= CHUNK else TAIL
         if length == TAIL and tail_run is None:
-            tail_run, _ = _chunk_function(model, key, controller, compiled, TAIL)
+            tail_run, _ = _chunk_function(model, key, controller, compiled, TAIL, n_max, ctrl_plant)
         f = run if length == CHUNK else tail_run
         stop = min(start + length, n)
         m = stop - start
@@ -269,7 +328,7 @@ def simulate(
         e[:, :m] = ext_arr[start:stop].T
         e[:, m:] = e[:, [m - 1]]  # padding repeats the last input; its samples are discarded
         w[:, :m] = nz[:, start:stop]
-        z_end, out = f(z, e, w, theta)
+        z_end, out = f(z, e, w, theta, *q)
         outs.append(np.asarray(out)[:, :m])
         z = np.asarray(z_end).ravel()
         start = stop
