@@ -65,9 +65,12 @@ uniform on its range, drawn by ``numpy.random.default_rng(seed)``. The plants ar
 they run on worker processes (``concurrent.futures``; any executor with that interface, e.g. a
 Dask cluster's); the result does not depend on the number of workers.
 
-The simulator runs on CasADi's virtual machine here: the plant's parameters are compiled into the
-simulator's graph, so every plant would be a new C compilation that costs more than it saves (and
-would fill the compiled-model cache of docs/design.md §4.5).
+All plants of the set run on one compiled simulator: the perturbed parameters (supply,
+temperature, mass, friction, mode, valve C_max and lag, and the delay up to the set's longest) are
+inputs of the compiled function, not constants of its graph
+(:func:`pneuid.sim.simulator.simulate` with ``max_delay_s``), so the set costs one C compilation,
+cached like every other (docs/design.md §4.5). The margins come from :func:`verify_margins`, the
+tuner's verification without the bandwidths and peaks it also finds.
 """
 
 from __future__ import annotations
@@ -340,6 +343,8 @@ class _Context:
     plant: PlantConfig
     valve_timing: Any
     seed: int
+    max_delay_s: float | None = None
+    """Longest valve delay of the set [s]: the compiled simulator's delay buffer (None: constant-plant simulator)."""
 
 
 class NominalController:
@@ -357,6 +362,8 @@ class NominalController:
         self.ext_names, self.ext_defaults, self.log_names = inner.ext_names, inner.ext_defaults, inner.log_names
         self._step: Any = None
         self._theta: Any = None
+        self._key: str | None = None
+        self._x0: dict[bytes, np.ndarray] = {}
 
     @property
     def n_ext(self) -> int:
@@ -376,13 +383,22 @@ class NominalController:
         return self._theta
 
     def initial_state(self, plant: PlantConfig, y0: np.ndarray) -> np.ndarray:
-        return self.inner.initial_state(self.nominal, y0)
+        # Both discretise the whole controller; the set's plants share y0 (same start, bias and noise).
+        k = np.asarray(y0, dtype=float).tobytes()
+        if k not in self._x0:
+            self._x0 = {k: np.asarray(self.inner.initial_state(self.nominal, y0), dtype=float)}
+        return self._x0[k].copy()
 
     def complete_ext(self, frame: Any, plant: PlantConfig) -> Any:
         return self.inner.complete_ext(frame, self.nominal)
 
+    def step_plant(self, plant: PlantConfig) -> PlantConfig:
+        return self.nominal
+
     def structure_key(self, plant: PlantConfig) -> str:
-        return self.inner.structure_key(self.nominal)
+        if self._key is None:
+            self._key = self.inner.structure_key(self.nominal)
+        return self._key
 
 
 _CONTROLLERS: dict[tuple[str | None, str], NominalController] = {}
@@ -405,11 +421,75 @@ def _loop_entry(d: Mapping[str, Any]) -> dict[str, Any]:
             "spectral_radius": float(d.get("spectral_radius", math.nan))}
 
 
+@dataclass(frozen=True)
+class _Discrete:
+    """The controller's discrete blocks, which do not depend on the plant: discretised once per worker."""
+
+    controllers: tuple[Any, ...]
+    compensators: tuple[Any, ...]
+    position: Any
+
+
+_DISCRETE: dict[tuple[str, float], _Discrete] = {}
+
+
+def _discrete(spec: Any, ts: float) -> _Discrete:
+    key = (repr((spec.pressure, spec.predictor, spec.position)), ts)
+    if key not in _DISCRETE:
+        _DISCRETE.clear()
+        _DISCRETE[key] = _Discrete(tuple(g.block().discrete(ts) for g in spec.pressure),
+                                   tuple(p.compensator().discrete(ts) for p in spec.predictor),
+                                   spec.position.block().discrete(ts))
+    return _DISCRETE[key]
+
+
+def verify_margins(model: Any, spec: Any) -> dict[str, dict[str, Any]]:
+    """Phase and gain margins and the stability verdict of the three sampled loops on ``model``.
+
+    The numbers of :func:`~pneuid.tuning.tuner.verify_pressure` and
+    :func:`~pneuid.tuning.tuner.verify_position` (the same sampled loops, frequency range and
+    margin search, docs/design.md §9.2), without the bandwidths and peaks they also find: the
+    plant set needs only margins and stability, and those are most of the analysis's cost.
+
+    Parameters
+    ----------
+    model : DesignModel
+        The (perturbed) plant's design model.
+    spec : CascadeSpec
+        The controller.
+
+    Returns
+    -------
+    dict
+        ``pressure1``, ``pressure2``, ``position``: each ``stable``, ``phase_margin_deg`` [deg],
+        ``gain_margin_db`` [dB] and ``spectral_radius`` [1].
+    """
+    from pneuid import analysis as an
+    from pneuid.tuning.sampled import (SampledLoops, cascade_state_matrix, position_path, pressure_plant,
+                                       spectral_radius)
+
+    ts = model.ts_s
+    lim = (0.1, math.pi / ts)  # the tuner's verification range: 0.1 rad/s to the Nyquist frequency
+    d = _discrete(spec, ts)
+    sl = SampledLoops(ts, d.controllers, d.compensators,  # type: ignore[arg-type]
+                      tuple(pressure_plant(m, ts) for m in model.pressure),  # type: ignore[arg-type]
+                      tuple(position_path(m, model.mech, ts) for m in model.pressure))  # type: ignore[arg-type]
+
+    def entry(fn: Callable[[np.ndarray], np.ndarray], label: str, A: np.ndarray) -> dict[str, Any]:
+        m = an.margins(an.FrequencyFunction(fn, ts, lim, label), omega_limits=lim)
+        rho = spectral_radius(A)
+        return {"stable": bool(rho < 1.0), "phase_margin_deg": float(m.phase_margin_deg),
+                "gain_margin_db": float(m.gain_margin_db), "spectral_radius": float(rho)}
+
+    out = {f"pressure{i + 1}": entry(lambda z, i=i: sl.loop_gain(i, z), f"L_P{i + 1}", sl.pressure_state_matrix(i))
+           for i in (0, 1)}
+    out["position"] = entry(lambda z: d.position(z) * sl.position_plant(z), "L_x",
+                            cascade_state_matrix(model, spec.position, spec.pressure, spec.predictor))
+    return out
+
+
 def evaluate_plant(ctx: _Context, index: int, kind: str, label: str, values: Mapping[str, float]) -> dict[str, Any]:
     """Margins, stability and scan errors of the controller on one plant of the set (one CSV row)."""
-    from pneuid.sim.scan import run_scan
-    from pneuid.tuning.tuner import verify_position, verify_pressure
-
     spec = ctx.spec
     p = perturbed_plant(ctx.plant, values)
     timing = None
@@ -425,9 +505,7 @@ def evaluate_plant(ctx: _Context, index: int, kind: str, label: str, values: Map
     row: dict[str, Any] = {"index": index, "kind": kind, "label": label, **{k: float(v) for k, v in values.items()}}
     loops: dict[str, dict[str, Any]] = {}
     try:
-        vp = verify_pressure(model, spec.pressure, spec.predictor)
-        loops["pressure1"], loops["pressure2"] = _loop_entry(vp["pressure1"]), _loop_entry(vp["pressure2"])
-        loops["position"] = _loop_entry(verify_position(model, spec.position, spec.pressure, spec.predictor))
+        loops = {k: _loop_entry(v) for k, v in verify_margins(model, spec).items()}
         row["analysis_error"] = ""
     except Exception as exc:  # noqa: BLE001 - a plant whose analysis fails is recorded, not fatal
         row["analysis_error"] = f"{type(exc).__name__}: {exc}"
@@ -442,8 +520,7 @@ def evaluate_plant(ctx: _Context, index: int, kind: str, label: str, values: Map
     # |GM| in dB: a conditionally stable loop's nearest critical gain may lie below (docs/design.md §8).
     row["min_gain_margin_db"] = min(_nan_to(abs(d["gain_margin_db"]), -math.inf) for d in loops.values())
     try:
-        scan = run_scan(_controller(ctx), p, seed=ctx.seed, compiled=False)
-        m = scan.metrics
+        m = _scan(ctx, p)
         row["scan_ok"] = True
         row["max_position_error_m"] = float(m["max_position_error_m"])
         row["max_pressure_error_Pa"] = float(max(m["max_pressure_error_Pa"] or [math.nan]))
@@ -453,6 +530,30 @@ def evaluate_plant(ctx: _Context, index: int, kind: str, label: str, values: Map
         row.update(scan_ok=False, max_position_error_m=math.inf, max_pressure_error_Pa=math.inf,
                    rms_position_error_cv_m=math.inf, scan_error=str(exc))
     return row
+
+
+_TRAJECTORY: dict[float, Any] = {}
+
+
+def _scan(ctx: _Context, plant: PlantConfig) -> dict[str, Any]:
+    """The scan of docs/design.md §10.1 on ``plant`` (:func:`pneuid.sim.scan.run_scan`, its trajectory kept).
+
+    With ``ctx.max_delay_s`` every plant of the set runs on one compiled simulator whose plant
+    parameters and delay are inputs (:func:`pneuid.sim.simulator.simulate`, ``max_delay_s``).
+    """
+    from pneuid.sim.scan import scan_metrics
+    from pneuid.sim.simulator import simulate
+    from pneuid.trajectory import scan_trajectory
+
+    ts = plant.timing.ts_s
+    if ts not in _TRAJECTORY:
+        traj = scan_trajectory(cycles=1, ts=ts)
+        _TRAJECTORY.clear()
+        _TRAJECTORY[ts] = (traj, traj.to_frame())
+    traj, frame = _TRAJECTORY[ts]
+    sim = simulate(_controller(ctx), frame, plant, x0_m=float(traj.position[0]), seed=ctx.seed,
+                   compiled=ctx.max_delay_s is not None, max_delay_s=ctx.max_delay_s)
+    return scan_metrics(sim, traj.constant_velocity_mask)
 
 
 def _model(plant: PlantConfig, timing: Any, gain: float) -> Any:
@@ -735,9 +836,18 @@ def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: 
     timing = as_valve_timing(valve) if valve is not None else None
     ranges = load_tolerances(tolerances, cfg, fit_stderr(valve) if valve is not None else None)
     pset = plant_set(ranges, samples, seed)
-    ctx = _Context(spec, None if controller_path is None else str(controller_path), cfg, timing, seed)
+    # One compiled simulator for the whole set: its delay buffer holds the set's longest delay.
+    max_delay = max(perturbed_plant(cfg, values).timing.valve_delay_s for _, _, values in pset.plants)
+    ctx = _Context(spec, None if controller_path is None else str(controller_path), cfg, timing, seed, max_delay)
     tasks = [(ctx, i, kind, label, values) for i, (kind, label, values) in enumerate(pset.plants)]
     rows: list[dict[str, Any] | None] = [None] * len(tasks)
+    # The nominal plant first, here: it builds (or loads) the compiled simulator and the controller
+    # once, and forked workers inherit them instead of each building its own.
+    rows[0] = _evaluate_task(tasks[0])
+    done = 1
+    if progress:
+        progress(done, len(tasks))
+    tasks = tasks[1:]
     n_jobs = jobs if jobs is not None else default_jobs()
     own = None
     if executor is None and n_jobs > 1 and len(tasks) > 1:
@@ -747,21 +857,20 @@ def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: 
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
         own = executor = concurrent.futures.ProcessPoolExecutor(
             min(n_jobs, len(tasks)), mp_context=multiprocessing.get_context(method))
-    done = 0
     try:
         if executor is None:
-            for i, t in enumerate(tasks):
-                rows[i] = _evaluate_task(t)
+            for t in tasks:
+                rows[t[1]] = _evaluate_task(t)
                 done += 1
                 if progress:
-                    progress(done, len(tasks))
+                    progress(done, len(rows))
         else:
             futures = {executor.submit(_evaluate_task, t): t[1] for t in tasks}
             for fut in concurrent.futures.as_completed(futures):
                 rows[futures[fut]] = fut.result()
                 done += 1
                 if progress:
-                    progress(done, len(tasks))
+                    progress(done, len(rows))
     finally:
         if own is not None:
             own.shutdown(cancel_futures=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
@@ -109,3 +110,67 @@ def test_cli_writes_the_files_and_refuses_a_bad_tolerance_file(tuned_presets: di
     assert r.exit_code == 1
     lines = r.output.strip().splitlines()
     assert len(lines) == 1 and "bad.toml" in lines[0] and "[mode_Hz].rel" in lines[0] and "negative" in lines[0]
+
+
+def _perturbed() -> PlantConfig:
+    return perturbed_plant(PlantConfig(), {"mass_kg": 11.3, "valve_delay_s": 0.0087, "supply_Pa": 480e3,
+                                           "temperature_K": 301.0, "mode_Hz": 74.0, "valve_gain": 0.93,
+                                           "fit_lag_s": 2e-4})
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_the_run_time_plant_simulator_matches_the_constant_plant_one(tuned_presets: dict, compiled: bool) -> None:
+    from pneuid.control.cascade import controller_for
+    from pneuid.sim.simulator import simulate
+    from pneuid.trajectory import scan_trajectory
+
+    plant = _perturbed()
+    ctl = controller_for(tuned_presets["case3"].spec, PlantConfig())
+    traj = scan_trajectory(cycles=1, ts=plant.timing.ts_s)
+    kw = {"x0_m": float(traj.position[0]), "seed": 3}
+    ref = simulate(ctl, traj.to_frame(), plant, compiled=False, **kw)
+    run = simulate(ctl, traj.to_frame(), plant, compiled=compiled, max_delay_s=0.0112, **kw)
+    # Same equations, parameters as inputs instead of folded constants: equal to rounding (each
+    # column to 1e-9 of its own scale; the compiled code runs with -ffast-math).
+    assert list(run.frame.columns) == list(ref.frame.columns)
+    for col in ref.frame.columns:
+        want = ref.frame[col].to_numpy()
+        scale = max(float(np.max(np.abs(want))), 1e-12)
+        np.testing.assert_allclose(run.frame[col].to_numpy(), want, rtol=0.0, atol=1e-9 * scale, err_msg=col)
+    assert run.frame["x_m"].equals(ref.frame["x_m"])
+    # Another plant on the same compiled function gives another run (the parameters do reach it).
+    other = simulate(ctl, traj.to_frame(), PlantConfig(), compiled=compiled, max_delay_s=0.0112, **kw)
+    assert not other.frame["true_p1_Pa"].equals(run.frame["true_p1_Pa"])
+    with pytest.raises(ValueError, match="beyond"):
+        simulate(ctl, traj.to_frame().iloc[:30], plant, compiled=compiled, max_delay_s=0.0079, **kw)
+
+
+def test_the_margins_are_the_tuners_verification_numbers(tuned_presets: dict) -> None:
+    from pneuid.robustness import _model, verify_margins
+    from pneuid.tuning.tuner import verify_position, verify_pressure
+
+    spec = tuned_presets["case3"].spec
+    model = _model(_perturbed(), None, 0.93)
+    got = verify_margins(model, spec)
+    want = dict(verify_pressure(model, spec.pressure, spec.predictor))
+    want["position"] = verify_position(model, spec.position, spec.pressure, spec.predictor)
+    for loop in ("pressure1", "pressure2", "position"):
+        for key in ("stable", "phase_margin_deg", "gain_margin_db", "spectral_radius"):
+            assert got[loop][key] == want[loop][key], (loop, key)
+
+
+def test_the_set_on_the_compiled_simulator_gives_the_constant_plant_rows(tuned_presets: dict, tmp_path: Path) -> None:
+    from pneuid.robustness import _Context, evaluate_plant
+
+    spec = tuned_presets["case3"].spec
+    tol = _tol(tmp_path, "[valve_delay_s]\nabs = [-0.0005, 0.001]\n[mass_kg]\nrel = 0.1\n")
+    r = robustness(spec, PlantConfig(), tolerances=tol, samples=1, seed=1, jobs=1)
+    ctx = _Context(spec, None, PlantConfig(), None, 1, None)  # no max delay: the constant plant on the VM
+    for row, (kind, label, values) in list(zip(r.rows, r.plants.plants))[::2]:
+        ref = evaluate_plant(ctx, row["index"], kind, label, values)
+        assert set(ref) == set(row)
+        for k, v in ref.items():
+            if k.startswith(("max_", "rms_")):
+                assert row[k] == pytest.approx(v, rel=1e-9), (label, k)
+            else:
+                assert row[k] == v, (label, k)
