@@ -21,6 +21,7 @@ name              changes                                                     no
 ================  ==========================================================  ===================
 ``valve_delay_s`` valve transport delay τ_d [s] (simulator and design model)  the plant's τ_d
 ``mass_kg``       moving mass M [kg]                                          the plant's M
+``viscous_N_s_m`` viscous friction b [N·s/m]                                  the plant's b
 ``supply_Pa``     absolute supply pressure P_s [Pa] (simulator only)          the plant's P_s
 ``temperature_K`` air temperature T [K] (simulator only)                      the plant's T
 ``mode_Hz``       structural-mode frequency f_m [Hz]                          the plant's f_m
@@ -55,6 +56,12 @@ lag), ``fit_delay_s`` and ``fit_lag_s`` span ±k σ; k = 0 leaves them out. Exam
     sigmas = 3.0
 
 Without a file, :data:`DEFAULT_TOLERANCES` (a starting point, not a statement about any rig).
+
+A fitted stage (moving mass, friction, mode with their standard errors, as an identification of
+the stage reports them) joins the set through ``stage_stderr`` of :func:`load_tolerances`, a
+mapping from parameter names of the table above to σ: a parameter the file leaves out spans
+nominal ± k σ, one it names has its range widened by k σ at each end (the same ``[fit].sigmas``
+k).
 Missing, unknown or mistyped keys, negative or reversed ranges and ranges that leave the physical
 domain (a non-positive mass, a supply not above the set pressure …) are one
 :class:`~pneuid.errors.InputError` naming the file, the ``[table].key`` and the problem.
@@ -103,6 +110,7 @@ __all__ = [
 PARAMETERS: dict[str, str] = {
     "valve_delay_s": "valve transport delay τ_d [s]",
     "mass_kg": "moving mass M [kg]",
+    "viscous_N_s_m": "viscous friction b [N·s/m]",
     "supply_Pa": "supply pressure P_s [Pa abs]",
     "temperature_K": "air temperature T [K]",
     "mode_Hz": "structural-mode frequency f_m [Hz]",
@@ -205,12 +213,14 @@ def _parse_range(source: str, name: str, table: Any) -> tuple[str, float, float]
 
 def _nominals(plant: PlantConfig) -> dict[str, float]:
     return {"valve_delay_s": plant.timing.valve_delay_s, "mass_kg": plant.geometry.mass_kg,
+            "viscous_N_s_m": plant.structure.viscous_N_s_m,
             "supply_Pa": plant.p_supply, "temperature_K": plant.conditions.temperature_K,
             "mode_Hz": plant.structure.mode_Hz, "valve_gain": 1.0}
 
 
 def load_tolerances(path: str | Path | None, plant: PlantConfig,
-                    fit_stderr: Mapping[str, float] | None = None) -> tuple[ParameterRange, ...]:
+                    fit_stderr: Mapping[str, float] | None = None,
+                    stage_stderr: Mapping[str, float] | None = None) -> tuple[ParameterRange, ...]:
     """The parameter ranges of a tolerance file (module docstring), resolved on ``plant``.
 
     Parameters
@@ -222,6 +232,11 @@ def load_tolerances(path: str | Path | None, plant: PlantConfig,
     fit_stderr : mapping, optional
         ``{"delay": σ_τ, "lag": σ_T}`` [s] of a fitted valve model; each finite, positive one gives
         ``fit_delay_s`` / ``fit_lag_s`` = ±k σ.
+    stage_stderr : mapping, optional
+        Standard errors σ of fitted plant parameters, keyed by :data:`PARAMETERS` names in their
+        units (e.g. ``{"mass_kg": 0.05, "mode_Hz": 0.8}``): each finite, positive one adds ±k σ
+        to that parameter's range (module docstring). An unknown name or a σ that is not a
+        number ≥ 0 is an :class:`~pneuid.errors.InputError`.
 
     Returns
     -------
@@ -246,6 +261,7 @@ def load_tolerances(path: str | Path | None, plant: PlantConfig,
     if not _number(sigmas) or sigmas < 0:
         raise InputError(source, "[fit].sigmas", f"must be a number ≥ 0, got {sigmas!r}")
     nominal = _nominals(plant)
+    stage = _stage_sigmas(stage_stderr)
     out: list[ParameterRange] = []
     for name, table in raw.items():
         if name not in PARAMETERS:
@@ -254,18 +270,44 @@ def load_tolerances(path: str | Path | None, plant: PlantConfig,
         kind, a, b = _parse_range(source, name, table)
         nom = nominal[name]
         lo, hi = (nom * (1 + a), nom * (1 + b)) if kind == "rel" else (nom + a, nom + b)
-        problem = _domain_problem(name, lo, plant)
-        if problem:
-            raise InputError(source, f"[{name}].{kind}", f"the low end {lo:g} {problem}")
-        problem = _domain_problem(name, hi, plant)
-        if problem:
-            raise InputError(source, f"[{name}].{kind}", f"the high end {hi:g} {problem}")
-        out.append(ParameterRange(name, nom, lo, hi, f"{source} [{name}].{kind}"))
+        where, origin = f"[{name}].{kind}", f"{source} [{name}].{kind}"
+        if name in stage and sigmas > 0:
+            widen = sigmas * stage.pop(name)
+            lo, hi = lo - widen, hi + widen
+            where, origin = f"{where} widened by ±{sigmas:g} σ", f"{origin} ± {sigmas:g} σ of the stage fit"
+        _check_domain(source, where, name, lo, hi, plant)
+        out.append(ParameterRange(name, nom, lo, hi, origin))
+    for name, s in stage.items():
+        if sigmas > 0:
+            nom = nominal[name]
+            lo, hi = nom - sigmas * s, nom + sigmas * s
+            _check_domain("stage fit", f"{name} ± {sigmas:g} σ", name, lo, hi, plant)
+            out.append(ParameterRange(name, nom, lo, hi, f"stage fit: ±{sigmas:g} σ, σ = {s:.3g}"))
     for key, name in (("delay", "fit_delay_s"), ("lag", "fit_lag_s")):
         s = (fit_stderr or {}).get(key)
         if s is not None and math.isfinite(s) and s > 0 and sigmas > 0:
             out.append(ParameterRange(name, 0.0, -sigmas * s, sigmas * s, f"valve fit: ±{sigmas:g} σ, σ = {s:.3g} s"))
     return tuple(out)
+
+
+def _stage_sigmas(stage_stderr: Mapping[str, float] | None) -> dict[str, float]:
+    """The finite, positive standard errors of a stage fit, by parameter (checked)."""
+    out: dict[str, float] = {}
+    for name, s in (stage_stderr or {}).items():
+        if name not in PARAMETERS:
+            raise InputError("stage fit", name, f"unknown parameter (allowed: {', '.join(PARAMETERS)})")
+        if not isinstance(s, (int, float)) or isinstance(s, bool) or s < 0:
+            raise InputError("stage fit", name, f"standard error must be a number ≥ 0, got {s!r}")
+        if math.isfinite(s) and s > 0:
+            out[name] = float(s)
+    return out
+
+
+def _check_domain(source: str, where: str, name: str, lo: float, hi: float, plant: PlantConfig) -> None:
+    for end, v in (("low", lo), ("high", hi)):
+        problem = _domain_problem(name, v, plant)
+        if problem:
+            raise InputError(source, where, f"the {end} end {v:g} {problem}")
 
 
 def _domain_problem(name: str, v: float, plant: PlantConfig) -> str | None:
@@ -276,6 +318,8 @@ def _domain_problem(name: str, v: float, plant: PlantConfig) -> str | None:
         return f"is not above the set pressure {plant.p_set:g} Pa"
     if name in ("mass_kg", "temperature_K", "mode_Hz", "valve_gain") and not v > 0:
         return "must be positive"
+    if name == "viscous_N_s_m" and v < 0:
+        return "is a negative friction"
     return None
 
 
@@ -330,7 +374,8 @@ def perturbed_plant(plant: PlantConfig, values: Mapping[str, float]) -> PlantCon
         geometry={"mass_kg": values.get("mass_kg", plant.geometry.mass_kg)},
         conditions={"paper_supply_Pa": supply - gauge,
                     "temperature_K": values.get("temperature_K", c.temperature_K)},
-        structure={"mode_Hz": values.get("mode_Hz", plant.structure.mode_Hz)})
+        structure={"mode_Hz": values.get("mode_Hz", plant.structure.mode_Hz),
+                   "viscous_N_s_m": values.get("viscous_N_s_m", plant.structure.viscous_N_s_m)})
     return dataclasses.replace(out, valves=valves)
 
 
@@ -793,7 +838,8 @@ def fit_stderr(valve_model: Any) -> dict[str, float]:
 def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: str | Path | None = None,
                tolerances: str | Path | None = None, samples: int = 50, seed: int = 0, jobs: int | None = None,
                executor: concurrent.futures.Executor | None = None,
-               progress: Callable[[int, int], None] | None = None) -> RobustnessResult:
+               progress: Callable[[int, int], None] | None = None,
+               stage_stderr: Mapping[str, float] | None = None) -> RobustnessResult:
     """Evaluate the controller ``spec`` on the nominal plant, the corners and N Monte Carlo plants.
 
     Parameters
@@ -817,6 +863,8 @@ def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: 
         Runs the plants instead of a local process pool (e.g. a Dask client's ``get_executor()``);
         its workers must see the controller's valve model file.
     progress : callable(done, total), optional
+    stage_stderr : mapping, optional
+        Standard errors of a fitted stage's parameters (:func:`load_tolerances`), added to the set.
 
     Returns
     -------
@@ -834,7 +882,7 @@ def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: 
     ctrl = controller_for(spec, cfg, controller_path)  # checks the sample time and the valve model first
     valve = ctrl.valve_inverse if hasattr(ctrl.valve_inverse, "transport_delay_s") else None  # a fitted model
     timing = as_valve_timing(valve) if valve is not None else None
-    ranges = load_tolerances(tolerances, cfg, fit_stderr(valve) if valve is not None else None)
+    ranges = load_tolerances(tolerances, cfg, fit_stderr(valve) if valve is not None else None, stage_stderr)
     pset = plant_set(ranges, samples, seed)
     # One compiled simulator for the whole set: its delay buffer holds the set's longest delay.
     max_delay = max(perturbed_plant(cfg, values).timing.valve_delay_s for _, _, values in pset.plants)

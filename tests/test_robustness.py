@@ -174,3 +174,24 @@ def test_the_set_on_the_compiled_simulator_gives_the_constant_plant_rows(tuned_p
                 assert row[k] == pytest.approx(v, rel=1e-9), (label, k)
             else:
                 assert row[k] == v, (label, k)
+
+
+def test_a_stage_fits_standard_errors_join_or_widen_the_ranges(tmp_path: Path) -> None:
+    tol = _tol(tmp_path, "[fit]\nsigmas = 2\n[mass_kg]\nrel = 0.1\n")
+    ranges = load_tolerances(tol, PlantConfig(), stage_stderr={"mass_kg": 0.05, "mode_Hz": 1.5,
+                                                               "viscous_N_s_m": 0.0})
+    by = {r.name: r for r in ranges}
+    assert set(by) == {"mass_kg", "mode_Hz"}  # a zero σ adds nothing
+    assert (by["mass_kg"].low, by["mass_kg"].high) == (pytest.approx(8.9), pytest.approx(11.1))
+    assert (by["mode_Hz"].low, by["mode_Hz"].high) == (pytest.approx(77.0), pytest.approx(83.0))
+    assert "stage fit" in by["mode_Hz"].source and "stage fit" in by["mass_kg"].source
+    friction = load_tolerances(None, PlantConfig(), stage_stderr={"viscous_N_s_m": 3.0})
+    assert [(r.name, r.low, r.high) for r in friction][-1] == ("viscous_N_s_m", pytest.approx(14.0),
+                                                               pytest.approx(26.0))
+    assert perturbed_plant(PlantConfig(), {"viscous_N_s_m": 14.0}).structure.viscous_N_s_m == 14.0
+    with pytest.raises(InputError, match="unknown parameter"):
+        load_tolerances(None, PlantConfig(), stage_stderr={"mass": 0.1})
+    with pytest.raises(InputError, match="negative friction"):
+        load_tolerances(None, PlantConfig(), stage_stderr={"viscous_N_s_m": 20.0})
+    with pytest.raises(InputError, match="must be a number"):
+        load_tolerances(None, PlantConfig(), stage_stderr={"mode_Hz": -1.0})
