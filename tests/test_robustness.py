@@ -195,3 +195,58 @@ def test_a_stage_fits_standard_errors_join_or_widen_the_ranges(tmp_path: Path) -
         load_tolerances(None, PlantConfig(), stage_stderr={"viscous_N_s_m": 20.0})
     with pytest.raises(InputError, match="must be a number"):
         load_tolerances(None, PlantConfig(), stage_stderr={"mode_Hz": -1.0})
+
+
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+
+
+def _run_study(out: Path, *args: str) -> dict:
+    import importlib
+    import sys
+
+    sys.path.insert(0, str(STUDIES))
+    try:
+        mod = importlib.import_module("robustness_cases")
+        assert mod.main(["--quick", "--out", str(out), *args]) == 0
+    finally:
+        sys.path.remove(str(STUDIES))
+    return json.loads((out / "robustness" / "robustness_cases.json").read_text())
+
+
+def _check_fragile_fails(d: dict, table: pd.DataFrame) -> None:
+    case3, fragile = d["cases"]["case3"], d["cases"]["fragile"]
+    # Both stable on the nominal plant; the fragile design loses plants of the set that case 3 keeps.
+    assert case3["nominal"]["stable"] and fragile["nominal"]["stable"]
+    assert fragile["stable_fraction"] < case3["stable_fraction"] - 0.1
+    assert set(case3["unstable"]) < set(fragile["unstable"])
+    assert "valve_gain high" in fragile["unstable"] and "valve_gain high" not in case3["unstable"]
+    assert not fragile["worst"]["by_gain_margin"]["stable"]
+    assert table.loc["fragile", "nominal_gm_db"] < table.loc["case3", "nominal_gm_db"] - 2.0
+    assert table.loc["fragile", "worst_by_gain_margin"] == fragile["worst"]["by_gain_margin"]["label"]
+
+
+def test_robustness_study_quick(tuned_presets: dict, tmp_path: Path) -> None:
+    # The study reads case 3 from the table studies' folder when it is there: give it the session's.
+    tuned_presets["case3"].save(tmp_path / "paper" / "controller_case3.toml")
+    d = _run_study(tmp_path, "--cases", "case3,fragile")
+    out = tmp_path / "robustness"
+    table = pd.read_csv(out / "robustness_cases.csv", index_col="case")
+    assert list(table.index) == ["case3", "fragile"] and list(d["cases"]) == ["case3", "fragile"]
+    assert d["cases"]["case3"]["source"].startswith("read from")
+    assert d["tolerances"] == "robustness_cases.toml" and {r["name"] for r in d["ranges"]} == {
+        "valve_delay_s", "mass_kg", "supply_Pa", "temperature_K", "mode_Hz", "valve_gain"}
+    n = 1 + 2 * 6 + 2 + 2  # nominal, corners, all low/high, quick mode's Monte Carlo plants
+    assert (table["plants"] == n).all()
+    _check_fragile_fails(d, table)
+    assert (out / "robustness_cases.png").stat().st_size > 10_000
+    for case in ("case3", "fragile"):
+        assert len(pd.read_csv(out / case / "robustness_plants.csv")) == n
+
+
+@pytest.mark.slow
+def test_robustness_study_quick_with_beyond(tmp_path: Path) -> None:
+    d = _run_study(tmp_path)
+    table = pd.read_csv(tmp_path / "robustness" / "robustness_cases.csv", index_col="case")
+    assert list(table.index) == ["case3", "beyond", "fragile"]
+    assert d["cases"]["beyond"]["source"].startswith("tuned") and d["cases"]["beyond"]["nominal"]["stable"]
+    _check_fragile_fails(d, table)
