@@ -5,11 +5,12 @@ the nonlinear simulator. The controller is case 3 tuned on the default plant wit
 the tolerance set is :data:`pneuid.robustness.DEFAULT_TOLERANCES`. The issue's target: 200 plants in
 at most 60 s on 2 cores.
 
-Rows: wall time and CPU time (user + sys of this process and its worker processes) per job count;
-the last row is the earlier per-plant path on a few plants of the same set, in the same run (the
-tuner's whole verification and the scan on CasADi's virtual machine with the plant's parameters as
-constants), and ``ratio_cpu`` says how many times more CPU time a plant took on it. On a shared
-machine the CPU times and the ratio are the figures to compare; the wall times depend on the load.
+Rows: wall time and CPU time (user + sys of this process and its worker processes; the first row
+includes the C compilation of the simulator when the compiled-model cache does not hold it yet)
+per job count; the last row is the CPU time per plant of the earlier path (the tuner's whole
+verification and the scan on CasADi's virtual machine with the plant's parameters as constants)
+and of the current one on the same plants, taken in turn, and their ratio. On a shared machine the
+CPU times and the ratio are the figures to compare; the wall times depend on the load.
 
 Usage: ``python benchmarks/bench_robustness.py [--quick]``.
 """
@@ -37,21 +38,32 @@ def _cpu() -> float:
     return own.user + own.system + kids.ru_utime + kids.ru_stime
 
 
-def _earlier_path(spec, plant, values_list) -> float:  # noqa: ANN001
-    """CPU seconds per plant of the earlier evaluation: full tuner verification and a VM scan."""
-    from pneuid.robustness import _Context, _model, _scan, perturbed_plant
+def _per_plant(spec, plant, values_list) -> tuple[float, float]:  # noqa: ANN001
+    """CPU seconds per plant of the earlier evaluation and of the current one, plant by plant in turn.
+
+    Earlier: the tuner's whole verification and the scan on CasADi's virtual machine with the
+    plant's parameters as constants. Current: :func:`pneuid.robustness.evaluate_plant` on the
+    compiled run-time-parameter simulator. Taking them in turn gives both the same machine load.
+    """
+    from pneuid.robustness import _Context, _model, _scan, evaluate_plant, perturbed_plant
     from pneuid.tuning.tuner import verify_position, verify_pressure
 
-    ctx = _Context(spec, None, plant, None, 0, None)
-    _scan(ctx, plant)  # builds the controller and the VM function outside the timing
-    t = _cpu()
+    max_delay = max(perturbed_plant(plant, v).timing.valve_delay_s for v in values_list)
+    old, new = _Context(spec, None, plant, None, 0, None), _Context(spec, None, plant, None, 0, max_delay)
+    _scan(old, plant), _scan(new, plant)  # builds the controller and both simulators outside the timing
+    t_old = t_new = 0.0
     for values in values_list:
+        t = _cpu()
         p = perturbed_plant(plant, values)
         model = _model(p, None, values.get("valve_gain", 1.0))
         verify_pressure(model, spec.pressure, spec.predictor)
         verify_position(model, spec.position, spec.pressure, spec.predictor)
-        _scan(ctx, p)
-    return (_cpu() - t) / len(values_list)
+        _scan(old, p)
+        t_old += _cpu() - t
+        t = _cpu()
+        evaluate_plant(new, 0, "sample", "", values)
+        t_new += _cpu() - t
+    return t_old / len(values_list), t_new / len(values_list)
 
 
 def run(quick: bool) -> list[dict]:
@@ -75,11 +87,10 @@ def run(quick: bool) -> list[dict]:
                      "plants_per_s": len(result.rows) / wall, "stable_fraction": result.stable_fraction})
     if len(rows) == 2:
         rows[1]["speedup"] = rows[0]["wall_s"] / rows[1]["wall_s"]
-    k = 5 if quick else 10
-    per_plant = rows[0]["cpu_s"] / rows[0]["plants"]
-    earlier = _earlier_path(spec, plant, [v for _, _, v in result.plants.plants[:k]])
-    rows.append({"plants": k, "jobs": 1, "path": "earlier (full verification, VM scan)",
-                 "cpu_s_per_plant": earlier, "ratio_cpu": earlier / per_plant})
+    k = 5 if quick else 20
+    earlier, current = _per_plant(spec, plant, [v for _, _, v in result.plants.plants[:k]])
+    rows.append({"plants": k, "jobs": 1, "path": "per plant: earlier / current", "cpu_s_earlier": earlier,
+                 "cpu_s_current": current, "ratio_cpu": earlier / current})
     return rows
 
 
