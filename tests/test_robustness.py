@@ -162,9 +162,15 @@ def test_the_margins_are_the_tuners_verification_numbers(tuned_presets: dict) ->
 def test_the_set_on_the_compiled_simulator_gives_the_constant_plant_rows(tuned_presets: dict, tmp_path: Path) -> None:
     from pneuid.robustness import _Context, evaluate_plant
 
+    from pneuid.sim import simulator
+
     spec = tuned_presets["case3"].spec
     tol = _tol(tmp_path, "[valve_delay_s]\nabs = [-0.0005, 0.001]\n[mass_kg]\nrel = 0.1\n")
-    r = robustness(spec, PlantConfig(), tolerances=tol, samples=1, seed=1, jobs=1)
+    before = set(simulator._RUNS)
+    r = robustness(spec, PlantConfig(), tolerances=tol, samples=3, seed=1, jobs=1)
+    # Plants with different delays and masses share the run-time simulator (a whole chunk and a tail).
+    assert len([k for k in set(simulator._RUNS) - before if k[0].runtime]) <= 2
+    assert len({row["valve_delay_s"] for row in r.rows}) >= 5
     ctx = _Context(spec, None, PlantConfig(), None, 1, None)  # no max delay: the constant plant on the VM
     for row, (kind, label, values) in list(zip(r.rows, r.plants.plants))[::2]:
         ref = evaluate_plant(ctx, row["index"], kind, label, values)

@@ -268,10 +268,11 @@ def build_plant(cfg: PlantConfig | None = None, blocked: bool = False, runtime: 
         Piston held at its initial position (valve-bench runs).
     runtime : bool
         The fields of :data:`RUNTIME_FIELDS` and :data:`RUNTIME_VALVE_FIELDS` are an input of the
-        model, not constants; the returned plant's ``cfg`` holds fixed values in their place, so
-        plants that differ only in them are equal (one compiled simulator).
+        model, not constants; the returned plant's ``cfg`` holds fixed values in their place (and
+        in the valve delay's, which the simulator applies), so plants that differ only in them are
+        equal (one compiled simulator).
     """
     cfg = cfg or PlantConfig()
-    if runtime:
-        cfg = with_runtime(cfg, np.zeros(N_RUNTIME))
+    if runtime:  # the delay is the simulator's (not the plant's equations'): a placeholder too
+        cfg = with_runtime(cfg, np.zeros(N_RUNTIME)).with_changes(timing={"valve_delay_s": 0.0})
     return Plant(cfg, blocked, runtime)
