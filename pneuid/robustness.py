@@ -62,6 +62,7 @@ the stage reports them) joins the set through ``stage_stderr`` of :func:`load_to
 mapping from parameter names of the table above to σ: a parameter the file leaves out spans
 nominal ± k σ, one it names has its range widened by k σ at each end (the same ``[fit].sigmas``
 k).
+
 Missing, unknown or mistyped keys, negative or reversed ranges and ranges that leave the physical
 domain (a non-positive mass, a supply not above the set pressure …) are one
 :class:`~pneuid.errors.InputError` naming the file, the ``[table].key`` and the problem.
@@ -75,8 +76,8 @@ Dask cluster's); the result does not depend on the number of workers.
 All plants of the set run on one compiled simulator: the perturbed parameters (supply,
 temperature, mass, friction, mode, valve C_max and lag, and the delay up to the set's longest) are
 inputs of the compiled function, not constants of its graph
-(:func:`pneuid.sim.simulator.simulate` with ``max_delay_s``), so the set costs one C compilation,
-cached like every other (docs/design.md §4.5). The margins come from :func:`verify_margins`, the
+(:func:`pneuid.sim.simulator.simulate` with ``max_delay_s``), so the set costs one C compilation
+(per controller structure and delay-buffer length), cached like every other (docs/design.md §4.5). The margins come from :func:`verify_margins`, the
 tuner's verification without the bandwidths and peaks it also finds.
 """
 
