@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
@@ -109,3 +110,149 @@ def test_cli_writes_the_files_and_refuses_a_bad_tolerance_file(tuned_presets: di
     assert r.exit_code == 1
     lines = r.output.strip().splitlines()
     assert len(lines) == 1 and "bad.toml" in lines[0] and "[mode_Hz].rel" in lines[0] and "negative" in lines[0]
+
+
+def _perturbed() -> PlantConfig:
+    return perturbed_plant(PlantConfig(), {"mass_kg": 11.3, "valve_delay_s": 0.0087, "supply_Pa": 480e3,
+                                           "temperature_K": 301.0, "mode_Hz": 74.0, "valve_gain": 0.93,
+                                           "fit_lag_s": 2e-4})
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_the_run_time_plant_simulator_matches_the_constant_plant_one(tuned_presets: dict, compiled: bool) -> None:
+    from pneuid.control.cascade import controller_for
+    from pneuid.sim.simulator import simulate
+    from pneuid.trajectory import scan_trajectory
+
+    plant = _perturbed()
+    ctl = controller_for(tuned_presets["case3"].spec, PlantConfig())
+    traj = scan_trajectory(cycles=1, ts=plant.timing.ts_s)
+    kw = {"x0_m": float(traj.position[0]), "seed": 3}
+    ref = simulate(ctl, traj.to_frame(), plant, compiled=False, **kw)
+    run = simulate(ctl, traj.to_frame(), plant, compiled=compiled, max_delay_s=0.0112, **kw)
+    # Same equations, parameters as inputs instead of folded constants: equal to rounding (each
+    # column to 1e-9 of its own scale; the compiled code runs with -ffast-math).
+    assert list(run.frame.columns) == list(ref.frame.columns)
+    for col in ref.frame.columns:
+        want = ref.frame[col].to_numpy()
+        scale = max(float(np.max(np.abs(want))), 1e-12)
+        np.testing.assert_allclose(run.frame[col].to_numpy(), want, rtol=0.0, atol=1e-9 * scale, err_msg=col)
+    assert run.frame["x_m"].equals(ref.frame["x_m"])
+    # Another plant on the same compiled function gives another run (the parameters do reach it).
+    other = simulate(ctl, traj.to_frame(), PlantConfig(), compiled=compiled, max_delay_s=0.0112, **kw)
+    assert not other.frame["true_p1_Pa"].equals(run.frame["true_p1_Pa"])
+    with pytest.raises(ValueError, match="beyond"):
+        simulate(ctl, traj.to_frame().iloc[:30], plant, compiled=compiled, max_delay_s=0.0079, **kw)
+
+
+def test_the_margins_are_the_tuners_verification_numbers(tuned_presets: dict) -> None:
+    from pneuid.robustness import _model, verify_margins
+    from pneuid.tuning.tuner import verify_position, verify_pressure
+
+    spec = tuned_presets["case3"].spec
+    model = _model(_perturbed(), None, 0.93)
+    got = verify_margins(model, spec)
+    want = dict(verify_pressure(model, spec.pressure, spec.predictor))
+    want["position"] = verify_position(model, spec.position, spec.pressure, spec.predictor)
+    for loop in ("pressure1", "pressure2", "position"):
+        for key in ("stable", "phase_margin_deg", "gain_margin_db", "spectral_radius"):
+            assert got[loop][key] == want[loop][key], (loop, key)
+
+
+def test_the_set_on_the_compiled_simulator_gives_the_constant_plant_rows(tuned_presets: dict, tmp_path: Path) -> None:
+    from pneuid.robustness import _Context, evaluate_plant
+
+    from pneuid.sim import simulator
+
+    spec = tuned_presets["case3"].spec
+    tol = _tol(tmp_path, "[valve_delay_s]\nabs = [-0.0005, 0.001]\n[mass_kg]\nrel = 0.1\n")
+    before = set(simulator._RUNS)
+    r = robustness(spec, PlantConfig(), tolerances=tol, samples=3, seed=1, jobs=1)
+    # Plants with different delays and masses share the run-time simulator (a whole chunk and a tail).
+    assert len([k for k in set(simulator._RUNS) - before if k[0].runtime]) <= 2
+    assert len({row["valve_delay_s"] for row in r.rows}) >= 5
+    ctx = _Context(spec, None, PlantConfig(), None, 1, None)  # no max delay: the constant plant on the VM
+    for row, (kind, label, values) in list(zip(r.rows, r.plants.plants))[::2]:
+        ref = evaluate_plant(ctx, row["index"], kind, label, values)
+        assert set(ref) == set(row)
+        for k, v in ref.items():
+            if k.startswith(("max_", "rms_")):
+                assert row[k] == pytest.approx(v, rel=1e-9), (label, k)
+            else:
+                assert row[k] == v, (label, k)
+
+
+def test_a_stage_fits_standard_errors_join_or_widen_the_ranges(tmp_path: Path) -> None:
+    tol = _tol(tmp_path, "[fit]\nsigmas = 2\n[mass_kg]\nrel = 0.1\n")
+    ranges = load_tolerances(tol, PlantConfig(), stage_stderr={"mass_kg": 0.05, "mode_Hz": 1.5,
+                                                               "viscous_N_s_m": 0.0})
+    by = {r.name: r for r in ranges}
+    assert set(by) == {"mass_kg", "mode_Hz"}  # a zero σ adds nothing
+    assert (by["mass_kg"].low, by["mass_kg"].high) == (pytest.approx(8.9), pytest.approx(11.1))
+    assert (by["mode_Hz"].low, by["mode_Hz"].high) == (pytest.approx(77.0), pytest.approx(83.0))
+    assert "stage fit" in by["mode_Hz"].source and "stage fit" in by["mass_kg"].source
+    friction = load_tolerances(None, PlantConfig(), stage_stderr={"viscous_N_s_m": 3.0})
+    assert [(r.name, r.low, r.high) for r in friction][-1] == ("viscous_N_s_m", pytest.approx(14.0),
+                                                               pytest.approx(26.0))
+    assert perturbed_plant(PlantConfig(), {"viscous_N_s_m": 14.0}).structure.viscous_N_s_m == 14.0
+    with pytest.raises(InputError, match="unknown parameter"):
+        load_tolerances(None, PlantConfig(), stage_stderr={"mass": 0.1})
+    with pytest.raises(InputError, match="negative friction"):
+        load_tolerances(None, PlantConfig(), stage_stderr={"viscous_N_s_m": 20.0})
+    with pytest.raises(InputError, match="must be a number"):
+        load_tolerances(None, PlantConfig(), stage_stderr={"mode_Hz": -1.0})
+
+
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+
+
+def _run_study(out: Path, *args: str) -> dict:
+    import importlib
+    import sys
+
+    sys.path.insert(0, str(STUDIES))
+    try:
+        mod = importlib.import_module("robustness_cases")
+        assert mod.main(["--quick", "--out", str(out), *args]) == 0
+    finally:
+        sys.path.remove(str(STUDIES))
+    return json.loads((out / "robustness" / "robustness_cases.json").read_text())
+
+
+def _check_fragile_fails(d: dict, table: pd.DataFrame) -> None:
+    case3, fragile = d["cases"]["case3"], d["cases"]["fragile"]
+    # Both stable on the nominal plant; the fragile design loses plants of the set that case 3 keeps.
+    assert case3["nominal"]["stable"] and fragile["nominal"]["stable"]
+    assert fragile["stable_fraction"] < case3["stable_fraction"] - 0.1
+    assert set(case3["unstable"]) < set(fragile["unstable"])
+    assert "valve_gain high" in fragile["unstable"] and "valve_gain high" not in case3["unstable"]
+    assert not fragile["worst"]["by_gain_margin"]["stable"]
+    assert table.loc["fragile", "nominal_gm_db"] < table.loc["case3", "nominal_gm_db"] - 2.0
+    assert table.loc["fragile", "worst_by_gain_margin"] == fragile["worst"]["by_gain_margin"]["label"]
+
+
+def test_robustness_study_quick(tuned_presets: dict, tmp_path: Path) -> None:
+    # The study reads case 3 from the table studies' folder when it is there: give it the session's.
+    tuned_presets["case3"].save(tmp_path / "paper" / "controller_case3.toml")
+    d = _run_study(tmp_path, "--cases", "case3,fragile")
+    out = tmp_path / "robustness"
+    table = pd.read_csv(out / "robustness_cases.csv", index_col="case")
+    assert list(table.index) == ["case3", "fragile"] and list(d["cases"]) == ["case3", "fragile"]
+    assert d["cases"]["case3"]["source"].startswith("read from")
+    assert d["tolerances"] == "robustness_cases.toml" and {r["name"] for r in d["ranges"]} == {
+        "valve_delay_s", "mass_kg", "supply_Pa", "temperature_K", "mode_Hz", "valve_gain"}
+    n = 1 + 2 * 6 + 2 + 2  # nominal, corners, all low/high, quick mode's Monte Carlo plants
+    assert (table["plants"] == n).all()
+    _check_fragile_fails(d, table)
+    assert (out / "robustness_cases.png").stat().st_size > 10_000
+    for case in ("case3", "fragile"):
+        assert len(pd.read_csv(out / case / "robustness_plants.csv")) == n
+
+
+@pytest.mark.slow
+def test_robustness_study_quick_with_beyond(tmp_path: Path) -> None:
+    d = _run_study(tmp_path)
+    table = pd.read_csv(tmp_path / "robustness" / "robustness_cases.csv", index_col="case")
+    assert list(table.index) == ["case3", "beyond", "fragile"]
+    assert d["cases"]["beyond"]["source"].startswith("tuned") and d["cases"]["beyond"]["nominal"]["stable"]
+    _check_fragile_fails(d, table)
