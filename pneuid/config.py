@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from pneuid import plausibility
+from pneuid import plausibility, tables
 from pneuid.errors import InputError
 from pneuid.io import read_toml, write_toml
 
@@ -273,41 +273,6 @@ class PlantConfig:
         return write_toml(path, self.to_dict())
 
 
-def _build(cls: type, data: dict[str, Any], source: str, prefix: str) -> Any:
-    known = {f.name: f for f in fields(cls)}
-    kw: dict[str, Any] = {}
-    for key, value in data.items():
-        if key not in known:
-            raise InputError(source, f"{prefix}{key}", f"unknown key (expected one of: {', '.join(known)})")
-        default = getattr(cls(), key)
-        if isinstance(default, bool):
-            if not isinstance(value, bool):
-                raise InputError(source, f"{prefix}{key}", "must be true or false")
-        elif isinstance(default, (int, float)) and not isinstance(default, bool):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise InputError(source, f"{prefix}{key}", f"must be a number, got {value!r}")
-            if isinstance(default, int) and not isinstance(default, bool) and key == "substeps":
-                if int(value) != value:
-                    raise InputError(source, f"{prefix}{key}", "must be a whole number")
-                value = int(value)
-            else:
-                value = float(value)
-            if not math.isfinite(value):
-                raise InputError(source, f"{prefix}{key}", "must be finite")
-        elif isinstance(default, str):
-            if not isinstance(value, str):
-                raise InputError(source, f"{prefix}{key}", "must be a string")
-        elif isinstance(default, tuple):
-            if not isinstance(value, list) or len(value) != len(default):
-                raise InputError(source, f"{prefix}{key}", f"must be a list of {len(default)} numbers, got {value!r}")
-            for i, v in enumerate(value):
-                if not plausibility.finite_number(v):
-                    raise InputError(source, f"{prefix}{key}[{i}]", f"must be a finite number, got {v!r}")
-            value = tuple(float(v) for v in value)
-        kw[key] = value
-    return cls(**kw)
-
-
 def plant_from_dict(data: dict[str, Any], source: str = "plant configuration", warn: bool = True) -> PlantConfig:
     """Build a :class:`PlantConfig` from a nested dict (missing keys take the defaults).
 
@@ -331,29 +296,19 @@ def plant_from_dict(data: dict[str, Any], source: str = "plant configuration", w
         raise InputError(source, None, "must be a TOML table")
     sections = {"conditions": Conditions, "geometry": Geometry, "structure": Structure,
                 "sensors": Sensors, "timing": Timing}
+    tables.check_keys(data, [*sections, "valves", plausibility.ACCEPT_TABLE], source, "", what="section")
     kw: dict[str, Any] = {}
     for key, value in data.items():
         if key == "valves":
             if not isinstance(value, list) or len(value) != 4:
                 raise InputError(source, "valves", "must be a list of 4 tables (u1_in, u1_out, u2_in, u2_out)")
-            base = _default_valves()
-            valves = []
-            for i, v in enumerate(value):
-                if not isinstance(v, dict):
-                    raise InputError(source, f"valves[{i}]", "must be a table")
-                built = _build(Valve, v, source, f"valves[{i}].")
-                # Keys not given keep this valve's own default, not the generic one.
-                valves.append(replace(base[i], **{k: getattr(built, k) for k in v}))
-            kw["valves"] = tuple(valves)
+            # Keys not given keep this valve's own default, not the generic one.
+            kw["valves"] = tuple(tables.build(Valve, v, source, f"valves[{i}]", base)
+                                 for i, (v, base) in enumerate(zip(value, _default_valves())))
         elif key in sections:
-            if not isinstance(value, dict):
-                raise InputError(source, key, "must be a table")
-            kw[key] = _build(sections[key], value, source, f"{key}.")
-        elif key == plausibility.ACCEPT_TABLE:
-            kw["accept"] = plausibility.parse_accept(value, source, plausibility.PLANT_KEYS, key)
+            kw[key] = tables.build(sections[key], value, source, key)
         else:
-            raise InputError(source, key, "unknown section (expected: "
-                                          f"{', '.join([*sections, 'valves', plausibility.ACCEPT_TABLE])})")
+            kw["accept"] = plausibility.parse_accept(value, source, plausibility.PLANT_KEYS, key)
     return PlantConfig(**kw).validate(source, warn=warn)
 
 

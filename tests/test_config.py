@@ -32,7 +32,7 @@ def test_toml_round_trip(tmp_path: Path) -> None:
         ("[geometry]\nmass_kg = -1.0\n", "geometry.mass_kg", "positive"),
         ("[geometry]\nmas_kg = 1.0\n", "geometry.mas_kg", "unknown key"),
         ("[gemetry]\nmass_kg = 1.0\n", "gemetry", "unknown section"),
-        ("[geometry]\nmass_kg = 'ten'\n", "geometry.mass_kg", "must be a number"),
+        ("[geometry]\nmass_kg = 'ten'\n", "geometry.mass_kg", "must be a finite number, got 'ten'"),
         ("[timing]\nsubsteps = 2.5\n", "timing.substeps", "whole number"),
         ("[conditions]\npaper_pressures_are = 'bar'\n", "conditions.paper_pressures_are", "gauge"),
         ("[[valves]]\nu_crack_V = 1.0\n", "valves", "list of 4"),
