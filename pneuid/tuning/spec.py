@@ -93,11 +93,12 @@ in the file as ``[plausibility] accept = ["tau_n_s"]``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
-from pneuid import plausibility
+from pneuid import plausibility, tables
 from pneuid.errors import InputError
 from pneuid.io import read_toml
 
@@ -230,133 +231,77 @@ def preset(name: str) -> TuneSpec:
 _TOP_KEYS = {"preset", "name", "n_starts", "pressure", "position", plausibility.ACCEPT_TABLE}
 
 
-def _number(v: Any, src: str, key: str, lo: float | None = None, hi: float | None = None,
-            open_lo: bool = True, open_hi: bool = True) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise InputError(src, key, f"must be a finite number, got {v!r}")
-    v = float(v)
-    if lo is not None and (v <= lo if open_lo else v < lo):
-        raise InputError(src, key, f"must be {'>' if open_lo else '>='} {lo:g}, got {v:g}")
-    if hi is not None and (v >= hi if open_hi else v > hi):
-        raise InputError(src, key, f"must be {'<' if open_hi else '<='} {hi:g}, got {v:g}")
-    return v
-
-
-def _optional_number(v: Any, src: str, key: str, lo: float | None = None, hi: float | None = None) -> float | None:
+def _target(v: Any, src: str, key: str) -> float | None:
+    """A bound in dB that ``false`` turns off."""
     if v is False:
         return None
     if v is True:
         raise InputError(src, key, "must be a number or false (no target)")
-    return _number(v, src, key, lo, hi)
+    return tables.number(v, src, key, gt=0.0)
 
 
-def _bool(v: Any, src: str, key: str) -> bool:
-    if not isinstance(v, bool):
-        raise InputError(src, key, f"must be true or false, got {v!r}")
-    return v
+def _msp_gain(v: Any, src: str, key: str) -> tuple[float, float] | None:
+    """K: ``"free"``, one number for both chambers, or [K1, K2]."""
+    if v == "free":
+        return None
+    if isinstance(v, list):
+        if len(v) != 2:
+            raise InputError(src, key, "must be [K1, K2], one number, or \"free\"")
+        k1, k2 = tables.numbers(v, src, key, 2, gt=0.0)
+        return k1, k2
+    if tables.as_float(v) is None:
+        raise InputError(src, key, f"must be [K1, K2], one number, or \"free\", got {tables.shown(v)}")
+    k = tables.number(v, src, key, gt=0.0)
+    return k, k
 
 
-def _pair(v: Any, src: str, key: str, lo: float = 0.0) -> tuple[float, float]:
-    if not isinstance(v, list) or len(v) != 2:
-        raise InputError(src, key, "must be a list of two numbers [low, high]")
-    a, b = (_number(x, src, key, lo) for x in v)
-    if not a < b:
-        raise InputError(src, key, f"low must be below high, got [{a:g}, {b:g}]")
-    return a, b
+def _free_eps(v: Any, src: str, key: str) -> float | None:
+    return None if v == "free" else tables.number(v, src, key, ge=0.0)
 
 
-def _check_keys(table: dict[str, Any], allowed: set[str], src: str, where: str) -> None:
-    extra = sorted(set(table) - allowed)
-    if extra:
-        key = f"{where}.{extra[0]}" if where else extra[0]
-        raise InputError(src, key, f"unknown key (expected one of: {', '.join(sorted(allowed))})")
+def _keep_from(v: Any, src: str, key: str) -> str | None:
+    return None if v is False else tables.choice(v, src, key, PRESETS)
 
 
-_SHARED_KEYS = ("phase_margin_deg", "gain_margin_db", "max_sensitivity_db", "max_peak_db", "lead", "notch",
-                "integral_ratio", "lead_max_deg")
+_SHARED_CHECKS = {
+    "phase_margin_deg": partial(tables.number, gt=0.0, lt=180.0),
+    "gain_margin_db": _target, "max_sensitivity_db": _target, "max_peak_db": _target,
+    "lead": tables.boolean, "notch": tables.boolean,
+    "integral_ratio": partial(tables.number, ge=1.0),
+    "lead_max_deg": partial(tables.number, gt=0.0, lt=90.0),
+}
 """Keys the [pressure] and [position] tables share, with the same meaning and range."""
 
-
-def _shared(key: str, v: Any, src: str, k: str) -> Any:
-    if key == "phase_margin_deg":
-        return _number(v, src, k, 0.0, 180.0)
-    if key in ("gain_margin_db", "max_sensitivity_db", "max_peak_db"):
-        return _optional_number(v, src, k, 0.0)
-    if key in ("lead", "notch"):
-        return _bool(v, src, k)
-    if key == "integral_ratio":
-        return _number(v, src, k, 1.0, open_lo=False)
-    return _number(v, src, k, 0.0, 90.0)  # lead_max_deg
+_PRESSURE_CHECKS = {
+    **_SHARED_CHECKS,
+    "predictor": partial(tables.choice, options=PREDICTORS),
+    "K": _msp_gain,
+    "eps_rad_s": _free_eps,
+    "tau_n_s": partial(tables.number, gt=0.0),
+    "K_bounds": partial(tables.bounds_pair, gt=0.0),
+    "eps_bounds_rad_s": partial(tables.bounds_pair, gt=0.0),
+}
+_POSITION_CHECKS = {
+    **_SHARED_CHECKS,
+    "objective": partial(tables.choice, options=OBJECTIVES),
+    "keep_from": _keep_from,
+}
 
 
 def _pressure(table: Any, base: PressureTargets, src: str) -> PressureTargets:
-    if not isinstance(table, dict):
-        raise InputError(src, "pressure", "must be a table")
-    allowed = {f.name for f in fields(PressureTargets)}
-    _check_keys(table, allowed, src, "pressure")
-    kw: dict[str, Any] = {}
-    w = "pressure."
-    for key, v in table.items():
-        k = w + key
-        if key in _SHARED_KEYS:
-            kw[key] = _shared(key, v, src, k)
-        elif key == "predictor":
-            if v not in PREDICTORS:
-                raise InputError(src, k, f"must be one of {', '.join(PREDICTORS)}, got {v!r}")
-            kw[key] = v
-        elif key == "K":
-            if v == "free":
-                kw[key] = None
-            elif isinstance(v, list):
-                if len(v) != 2:
-                    raise InputError(src, k, "must be [K1, K2], one number, or \"free\"")
-                kw[key] = tuple(_number(x, src, k, 0.0) for x in v)
-            elif isinstance(v, (int, float)) and not isinstance(v, bool):
-                kk = _number(v, src, k, 0.0)
-                kw[key] = (kk, kk)
-            else:
-                raise InputError(src, k, f"must be [K1, K2], one number, or \"free\", got {v!r}")
-        elif key == "eps_rad_s":
-            kw[key] = None if v == "free" else _number(v, src, k, 0.0, open_lo=False)
-        elif key == "tau_n_s":
-            kw[key] = _number(v, src, k, 0.0)
-        elif key == "K_bounds":
-            kw[key] = _pair(v, src, k)
-        elif key == "eps_bounds_rad_s":
-            kw[key] = _pair(v, src, k)
-    out = replace(base, **kw)
+    out = tables.build(PressureTargets, table, src, "pressure", base, _PRESSURE_CHECKS)
     if out.predictor != "msp":
         for key in ("K", "eps_rad_s", "K_bounds", "eps_bounds_rad_s"):
             if key in table:
-                raise InputError(src, w + key, f"only applies to predictor = \"msp\" (predictor is {out.predictor!r})")
+                raise InputError(src, f"pressure.{key}",
+                                 f"only applies to predictor = \"msp\" (predictor is {out.predictor!r})")
     if out.predictor == "none" and "tau_n_s" in table:
-        raise InputError(src, w + "tau_n_s", "needs a predictor (predictor is \"none\")")
+        raise InputError(src, "pressure.tau_n_s", "needs a predictor (predictor is \"none\")")
     return out
 
 
 def _position(table: Any, base: PositionTargets, src: str) -> PositionTargets:
-    if not isinstance(table, dict):
-        raise InputError(src, "position", "must be a table")
-    allowed = {f.name for f in fields(PositionTargets)}
-    _check_keys(table, allowed, src, "position")
-    kw: dict[str, Any] = {}
-    w = "position."
-    for key, v in table.items():
-        k = w + key
-        if key in _SHARED_KEYS:
-            kw[key] = _shared(key, v, src, k)
-        elif key == "objective":
-            if v not in OBJECTIVES:
-                raise InputError(src, k, f"must be one of {', '.join(OBJECTIVES)}, got {v!r}")
-            kw[key] = v
-        elif key == "keep_from":
-            if v is False:
-                kw[key] = None
-            elif v not in PRESETS:
-                raise InputError(src, k, f"must be one of {', '.join(PRESETS)} or false, got {v!r}")
-            else:
-                kw[key] = v
-    return replace(base, **kw)
+    return tables.build(PositionTargets, table, src, "position", base, _POSITION_CHECKS)
 
 
 def spec_from_dict(data: dict[str, Any], source: str = "tuning spec", warn: bool = True) -> TuneSpec:
@@ -379,21 +324,13 @@ def spec_from_dict(data: dict[str, Any], source: str = "tuning spec", warn: bool
     src = str(source)
     if not isinstance(data, dict):
         raise InputError(src, None, "must be a TOML table")
-    _check_keys(data, _TOP_KEYS, src, "")
+    tables.check_keys(data, _TOP_KEYS, src, "")
     accept = plausibility.parse_accept(data.get(plausibility.ACCEPT_TABLE), src, plausibility.SPEC_KEYS)
-    name = data.get("preset", DEFAULT_PRESET)
-    if name not in PRESETS:
-        raise InputError(src, "preset", f"must be one of {', '.join(PRESETS)}, got {name!r}")
-    spec = preset(name)
+    spec = preset(tables.take(data, "preset", src, "", tables.choice, DEFAULT_PRESET, options=PRESETS))
     if "name" in data:
-        if not isinstance(data["name"], str) or not data["name"].strip():
-            raise InputError(src, "name", "must be a non-empty string")
-        spec = replace(spec, name=data["name"])
+        spec = replace(spec, name=tables.take(data, "name", src, "", tables.string, non_empty=True))
     if "n_starts" in data:
-        n = data["n_starts"]
-        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
-            raise InputError(src, "n_starts", f"must be a whole number in 1..64, got {n!r}")
-        spec = replace(spec, n_starts=n)
+        spec = replace(spec, n_starts=tables.take(data, "n_starts", src, "", tables.whole, lo=1, hi=64))
     if "pressure" in data:
         spec = replace(spec, pressure=_pressure(data["pressure"], spec.pressure, src))
         plausibility.report(plausibility.spec_findings(spec.pressure, data["pressure"]), src, accept, warn=warn)
@@ -417,13 +354,8 @@ def load_spec(path: str | Path | None = None, preset_name: str | None = None) ->
         One line naming the file, the key and the problem.
     """
     if path is None:
-        name = preset_name or DEFAULT_PRESET
-        if name not in PRESETS:
-            raise InputError("--preset", None, f"must be one of {', '.join(PRESETS)}, got {name!r}")
-        return preset(name)
+        return preset(tables.choice(preset_name or DEFAULT_PRESET, "--preset", None, PRESETS))
     data = read_toml(path)
     if preset_name is not None:
-        if preset_name not in PRESETS:
-            raise InputError("--preset", None, f"must be one of {', '.join(PRESETS)}, got {preset_name!r}")
-        data = dict(data, preset=preset_name)
+        data = dict(data, preset=tables.choice(preset_name, "--preset", None, PRESETS))
     return spec_from_dict(data, str(path))
