@@ -38,6 +38,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from pneuid import tables
 from pneuid.config import R_AIR, PlantConfig
 from pneuid.control.blocks import PI, Block, DiscreteSS, Lead, Notch, Series
 from pneuid.control.interface import Controller
@@ -342,6 +343,8 @@ to tens of milliseconds; a τ_n of seconds is a value meant in ms, and its buffe
 would take minutes to compile."""
 BUFFER_MAX_SAMPLES = 2000
 """Largest predictor buffer τ_n/T_s [samples] (the compiled step grows with it)."""
+PREDICTOR_TYPES = ("none", "smith", "msp")
+"""Values of a predictor table's ``type``."""
 TS_RANGE_S = (1.0e-5, 0.1)
 """Sample times T_s [s] a controller file may give (10 µs to 100 ms)."""
 K_MAX = 10.0
@@ -359,85 +362,34 @@ loop around the integrating chamber crosses over near k_p rad/s, so 1e5 1/s is t
 Nyquist rate of a 1 kHz controller, and 1e9 1/s² puts the PI zero at 1e4 rad/s."""
 
 
-def _number(v: Any) -> float | None:
-    """``v`` as a finite float, or None (booleans, strings, NaN, ±inf and ints too large for a float)."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        return None
-    try:
-        f = float(v)
-    except OverflowError:
-        return None
-    return f if math.isfinite(f) else None
-
-
-def _take(table: dict[str, Any], key: str, source: str, where: str, kind: type | tuple[type, ...] = float,
-          default: Any = ..., positive: bool = False, non_negative: bool = False,
-          at_most: float | None = None) -> Any:
-    if key not in table:
-        if default is ...:
-            raise InputError(source, f"{where}.{key}", "missing")
-        return default
-    v = table[key]
-    if kind is float:
-        f = _number(v)
-        if f is None:
-            raise InputError(source, f"{where}.{key}", f"must be a finite number, got {_shown(v)}")
-        if positive and f <= 0:
-            raise InputError(source, f"{where}.{key}", f"must be positive, got {f:g}")
-        if non_negative and f < 0:
-            raise InputError(source, f"{where}.{key}", f"must not be negative, got {f:g}")
-        if at_most is not None and f > at_most:
-            raise InputError(source, f"{where}.{key}", f"{f:g} is beyond the plausible limit {at_most:g}")
-        return f
-    if not isinstance(v, kind) or (kind is str and not v.strip()):
-        raise InputError(source, f"{where}.{key}",
-                         f"must be a {'non-empty ' if kind is str else ''}{getattr(kind, '__name__', 'value')}, "
-                         f"got {_shown(v)}")
-    return v
-
-
-def _shown(v: Any) -> str:
-    """A short, one-line rendering of a bad value for an error message."""
-    text = repr(v) if not isinstance(v, (dict, list)) else f"a {'table' if isinstance(v, dict) else 'list'}"
-    text = " ".join(text.split())
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-def _check_keys(table: dict[str, Any], allowed: set[str], source: str, where: str) -> None:
-    extra = sorted(set(table) - allowed)
-    if extra:
-        raise InputError(source, f"{where}.{extra[0]}", f"unknown key (expected: {', '.join(sorted(allowed))})")
-
-
 def _loop(table: Any, source: str, where: str, unit_p: str, unit_i: str, ts: float, kind: str) -> LoopGains:
-    if not isinstance(table, dict):
-        raise InputError(source, where, "missing table" if table is None else "must be a table")
+    tables.table(table, source, where, required=True)
     allowed = {f"kp_{unit_p}", f"ki_{unit_i}", "lead_f_hz", "lead_phase_deg", "notches", "predictor"}
-    _check_keys(table, allowed, source, where)
+    tables.check_keys(table, allowed, source, where)
     kp_max, ki_max = GAIN_LIMITS[kind]
-    kp = _take(table, f"kp_{unit_p}", source, where, positive=True, at_most=kp_max)
-    ki = _take(table, f"ki_{unit_i}", source, where, non_negative=True, at_most=ki_max)
+    kp = tables.take(table, f"kp_{unit_p}", source, where, gt=0.0, limit=kp_max)
+    ki = tables.take(table, f"ki_{unit_i}", source, where, ge=0.0, limit=ki_max)
     nyquist = 0.5 / ts
-    lead_f = (_take(table, "lead_f_hz", source, where, positive=True, at_most=nyquist)
-              if "lead_f_hz" in table else None)
+    lead_f = tables.take(table, "lead_f_hz", source, where, default=None, gt=0.0, limit=nyquist)
     if "lead_phase_deg" in table and lead_f is None:
         raise InputError(source, f"{where}.lead_phase_deg", "given without lead_f_hz (the lead's centre)")
-    lead_ph = _take(table, "lead_phase_deg", source, where, default=0.0)
+    lead_ph = tables.take(table, "lead_phase_deg", source, where, default=0.0)
     if lead_f is not None and not -90.0 < lead_ph < 90.0:
         raise InputError(source, f"{where}.lead_phase_deg", "must lie in (−90, 90) degrees")
     raw = table.get("notches", [])
     if not isinstance(raw, list):
-        raise InputError(source, f"{where}.notches", f"must be a list of tables (f_hz, depth_db, zeta), got {_shown(raw)}")
+        raise InputError(source, f"{where}.notches",
+                         f"must be a list of tables (f_hz, depth_db, zeta), got {tables.shown(raw)}")
     notches = []
     for j, n in enumerate(raw):
         w = f"{where}.notches[{j}]"
         if not isinstance(n, dict):
-            raise InputError(source, w, f"must be a table with f_hz, depth_db, zeta, got {_shown(n)}")
-        _check_keys(n, {"f_hz", "depth_db", "zeta"}, source, w)
-        notches.append((_take(n, "f_hz", source, w, positive=True, at_most=nyquist),
-                        _take(n, "depth_db", source, w, non_negative=True, at_most=200.0),
-                        _take(n, "zeta", source, w, default=0.3, positive=True, at_most=100.0)))
-    if lead_f is not None and lead_f >= nyquist:  # pragma: no cover - at_most above already refuses it
+            raise InputError(source, w, f"must be a table with f_hz, depth_db, zeta, got {tables.shown(n)}")
+        tables.check_keys(n, {"f_hz", "depth_db", "zeta"}, source, w)
+        notches.append((tables.take(n, "f_hz", source, w, gt=0.0, limit=nyquist),
+                        tables.take(n, "depth_db", source, w, ge=0.0, limit=200.0),
+                        tables.take(n, "zeta", source, w, default=0.3, gt=0.0, limit=100.0)))
+    if lead_f is not None and lead_f >= nyquist:  # pragma: no cover - the limit above already refuses it
         raise InputError(source, f"{where}.lead_f_hz", f"must lie below the Nyquist frequency {nyquist:g} Hz")
     for j, (f, _, _) in enumerate(notches):
         if f >= nyquist:
@@ -446,18 +398,15 @@ def _loop(table: Any, source: str, where: str, unit_p: str, unit_i: str, ts: flo
 
 
 def _predictor(pt: Any, source: str, w: str, structure: str, ts: float) -> PredictorSpec:
-    if not isinstance(pt, dict):
-        raise InputError(source, w, f"must be a table, got {_shown(pt)}")
-    _check_keys(pt, {"type", "K", "eps_rad_s", "tau_n_s"}, source, w)
-    kind = _take(pt, "type", source, w, str, default="none")
-    if kind not in ("none", "smith", "msp"):
-        raise InputError(source, f"{w}.type", f"must be none, smith or msp, got {kind!r}")
+    tables.table(pt, source, w)
+    tables.check_keys(pt, {"type", "K", "eps_rad_s", "tau_n_s"}, source, w)
+    kind = tables.take(pt, "type", source, w, tables.choice, default="none", options=PREDICTOR_TYPES)
     if structure == "conventional" and kind != "none":
         raise InputError(source, f"{w}.type", "the conventional structure (Fig. 10) has no predictor")
     need = kind == "msp"
-    K = _take(pt, "K", source, w, default=... if need else 1.0, non_negative=True, at_most=K_MAX)
-    eps = _take(pt, "eps_rad_s", source, w, default=... if need else 0.0, non_negative=True)
-    tau = _take(pt, "tau_n_s", source, w, default=... if kind != "none" else 0.010, positive=True)
+    K = tables.take(pt, "K", source, w, default=tables.REQUIRED if need else 1.0, ge=0.0, limit=K_MAX)
+    eps = tables.take(pt, "eps_rad_s", source, w, default=tables.REQUIRED if need else 0.0, ge=0.0)
+    tau = tables.take(pt, "tau_n_s", source, w, default=tables.REQUIRED if kind != "none" else 0.010, gt=0.0)
     if kind != "none":
         if tau > TAU_N_MAX_S:
             raise InputError(source, f"{w}.tau_n_s",
@@ -475,37 +424,36 @@ def _predictor(pt: Any, source: str, w: str, structure: str, ts: float) -> Predi
 def _feedforward(table: Any, source: str, ts: float) -> FeedforwardSpec:
     """The ``[feedforward]`` table: every value checked, one :class:`InputError` per problem."""
     w = "feedforward"
-    if not isinstance(table, dict):
-        raise InputError(source, w, f"must be a table, got {_shown(table)}")
-    _check_keys(table, {"terms", "preview_s", "mass_kg", "viscous_N_s_m", "coulomb_N", "coulomb_velocity_m_s",
-                        "polytropic_n"}, source, w)
+    tables.table(table, source, w)
+    tables.check_keys(table, {"terms", "preview_s", "mass_kg", "viscous_N_s_m", "coulomb_N",
+                              "coulomb_velocity_m_s", "polytropic_n"}, source, w)
     terms = table.get("terms", list(FeedforwardSpec.terms))
     if not isinstance(terms, list) or not all(isinstance(t, str) for t in terms):
         raise InputError(source, f"{w}.terms", f"must be a list of names among {', '.join(FEEDFORWARD_TERMS)}, "
-                         f"got {_shown(terms)}")
+                         f"got {tables.shown(terms)}")
     for t in terms:
         if t not in FEEDFORWARD_TERMS:
             raise InputError(source, f"{w}.terms", f"unknown term {t!r} (expected: {', '.join(FEEDFORWARD_TERMS)})")
     if len(set(terms)) != len(terms):
         raise InputError(source, f"{w}.terms", "names a term twice")
-    preview = _take(table, "preview_s", source, w, default=0.0, non_negative=True)
+    preview = tables.take(table, "preview_s", source, w, default=0.0, ge=0.0)
     if preview > PREVIEW_MAX_S:
         raise InputError(source, f"{w}.preview_s", f"{preview:g} s is beyond {PREVIEW_MAX_S:g} s: a valve delay is "
                          f"milliseconds (was {preview:g} ms meant, i.e. {preview / 1000:g} s?)")
     n = preview / ts
     if abs(n - round(n)) > 1e-6 * max(1.0, n):
         raise InputError(source, f"{w}.preview_s", f"must be a whole number of samples of ts_s = {ts}")
-    mass = _take(table, "mass_kg", source, w, positive=True, at_most=1.0e4,
-                 default=... if "inertia" in terms else FeedforwardSpec.mass_kg)
-    n_poly = _take(table, "polytropic_n", source, w, default=1.0)
+    mass = tables.take(table, "mass_kg", source, w, gt=0.0, limit=1.0e4,
+                       default=tables.REQUIRED if "inertia" in terms else FeedforwardSpec.mass_kg)
+    n_poly = tables.take(table, "polytropic_n", source, w, default=1.0)
     if not 1.0 <= n_poly <= 1.4:
         raise InputError(source, f"{w}.polytropic_n", f"must lie in [1, 1.4] (isothermal to adiabatic), got {n_poly:g}")
     return FeedforwardSpec(
         terms=tuple(terms), preview_s=preview, mass_kg=mass,
-        viscous_N_s_m=_take(table, "viscous_N_s_m", source, w, default=0.0, non_negative=True, at_most=1.0e6),
-        coulomb_N=_take(table, "coulomb_N", source, w, default=0.0, non_negative=True, at_most=1.0e5),
-        coulomb_velocity_m_s=_take(table, "coulomb_velocity_m_s", source, w, default=1.0e-3, positive=True,
-                                   at_most=10.0),
+        viscous_N_s_m=tables.take(table, "viscous_N_s_m", source, w, default=0.0, ge=0.0, limit=1.0e6),
+        coulomb_N=tables.take(table, "coulomb_N", source, w, default=0.0, ge=0.0, limit=1.0e5),
+        coulomb_velocity_m_s=tables.take(table, "coulomb_velocity_m_s", source, w, default=1.0e-3, gt=0.0,
+                                         limit=10.0),
         polytropic_n=n_poly,
     )
 
@@ -513,10 +461,9 @@ def _feedforward(table: Any, source: str, ts: float) -> FeedforwardSpec:
 def _learned(table: Any, source: str) -> LearnedFeedforward:
     """The ``[learned]`` table and its CSV (relative paths from the controller file's folder)."""
     w = "learned"
-    if not isinstance(table, dict):
-        raise InputError(source, w, f"must be a table, got {_shown(table)}")
-    _check_keys(table, {"file", "samples", "sha256"}, source, w)
-    name = _take(table, "file", source, w, str)
+    tables.table(table, source, w)
+    tables.check_keys(table, {"file", "samples", "sha256"}, source, w)
+    name = tables.take(table, "file", source, w, tables.string, non_empty=True)
     path = Path(name)
     if not path.is_absolute() and source not in ("controller", ""):
         path = Path(source).parent / path
@@ -552,18 +499,14 @@ def controller_from_dict(data: dict[str, Any], source: str = "controller") -> Ca
     naming ``source``, the key and the problem; nothing else escapes.
     """
     if not isinstance(data, dict):
-        raise InputError(source, None, "must hold TOML tables")
-    _check_keys(data, {"controller", "position", "pressure1", "pressure2", "achieved", "feedforward", "learned"},
-                source, "file")
-    head = data.get("controller")
-    if not isinstance(head, dict):
-        raise InputError(source, "controller", "missing table" if head is None else "must be a table")
-    _check_keys(head, {"name", "structure", "ts_s", "feedforward", "velocity_filter_hz", "valve_model"},
-                source, "controller")
-    structure = _take(head, "structure", source, "controller", str)
-    if structure not in STRUCTURES:
-        raise InputError(source, "controller.structure", f"must be one of {', '.join(STRUCTURES)}, got {structure!r}")
-    ts = _take(head, "ts_s", source, "controller", positive=True)
+        raise InputError(source, None, "must be a TOML table")
+    tables.check_keys(data, {"controller", "position", "pressure1", "pressure2", "achieved", "feedforward", "learned"},
+                      source, "")
+    head = tables.table(data.get("controller"), source, "controller", required=True)
+    tables.check_keys(head, {"name", "structure", "ts_s", "feedforward", "velocity_filter_hz", "valve_model"},
+                      source, "controller")
+    structure = tables.take(head, "structure", source, "controller", tables.choice, options=STRUCTURES)
+    ts = tables.take(head, "ts_s", source, "controller", gt=0.0)
     if not TS_RANGE_S[0] <= ts <= TS_RANGE_S[1]:
         hint = " (was a time in ms meant?)" if ts > TS_RANGE_S[1] else ""
         raise InputError(source, "controller.ts_s",
@@ -575,16 +518,15 @@ def controller_from_dict(data: dict[str, Any], source: str = "controller") -> Ca
         pressures.append(_loop(data.get(where), source, where, "1_s", "1_s2", ts, "pressure"))
         predictors.append(_predictor(data[where].get("predictor", {"type": "none"}), source, f"{where}.predictor",
                                      structure, ts))
-    achieved = data.get("achieved", {})
-    if not isinstance(achieved, dict):
-        raise InputError(source, "achieved", f"must be a table, got {_shown(achieved)}")
+    achieved = tables.table(data.get("achieved", {}), source, "achieved")
     spec = CascadeSpec(
-        name=_take(head, "name", source, "controller", str, default="cascade"),
+        name=tables.take(head, "name", source, "controller", tables.string, default="cascade", non_empty=True),
         structure=structure, ts_s=ts, position=position,
         pressure=(pressures[0], pressures[1]), predictor=(predictors[0], predictors[1]),
-        feedforward=_take(head, "feedforward", source, "controller", bool, default=True),
-        velocity_filter_hz=_take(head, "velocity_filter_hz", source, "controller", default=200.0, positive=True),
-        valve_model=_take(head, "valve_model", source, "controller", str, default="plant"),
+        feedforward=tables.take(head, "feedforward", source, "controller", tables.boolean, default=True),
+        velocity_filter_hz=tables.take(head, "velocity_filter_hz", source, "controller", default=200.0, gt=0.0),
+        valve_model=tables.take(head, "valve_model", source, "controller", tables.string, default="plant",
+                                non_empty=True),
         achieved=achieved,
         model_feedforward=None,
     )
