@@ -58,7 +58,7 @@ def key(where: str, name: str | int) -> str:
 def shown(value: Any) -> str:
     """A short, one-line rendering of a bad value for an error message."""
     text = repr(value) if not isinstance(value, (dict, list)) else f"a {'table' if isinstance(value, dict) else 'list'}"
-    text = " ".join(text.split())
+    text = text.replace("\n", " ")  # repr keeps a string's newlines escaped; this guards any other value
     return text if len(text) <= 40 else text[:37] + "..."
 
 
