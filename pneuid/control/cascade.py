@@ -370,7 +370,15 @@ def _loop(table: Any, source: str, where: str, unit_p: str, unit_i: str, ts: flo
     kp = tables.take(table, f"kp_{unit_p}", source, where, gt=0.0, limit=kp_max)
     ki = tables.take(table, f"ki_{unit_i}", source, where, ge=0.0, limit=ki_max)
     nyquist = 0.5 / ts
-    lead_f = tables.take(table, "lead_f_hz", source, where, default=None, gt=0.0, limit=nyquist)
+
+    def frequency(t: dict[str, Any], name: str, w: str, **default: Any) -> Any:
+        # A value past Nyquist is refused as implausible; one at Nyquist cannot be discretised either.
+        f = tables.take(t, name, source, w, gt=0.0, limit=nyquist, **default)
+        if f is not None and f >= nyquist:
+            raise InputError(source, tables.key(w, name), f"must lie below the Nyquist frequency {nyquist:g} Hz")
+        return f
+
+    lead_f = frequency(table, "lead_f_hz", where, default=None)
     if "lead_phase_deg" in table and lead_f is None:
         raise InputError(source, f"{where}.lead_phase_deg", "given without lead_f_hz (the lead's centre)")
     lead_ph = tables.take(table, "lead_phase_deg", source, where, default=0.0)
@@ -386,15 +394,21 @@ def _loop(table: Any, source: str, where: str, unit_p: str, unit_i: str, ts: flo
         if not isinstance(n, dict):
             raise InputError(source, w, f"must be a table with f_hz, depth_db, zeta, got {tables.shown(n)}")
         tables.check_keys(n, {"f_hz", "depth_db", "zeta"}, source, w)
-        notches.append((tables.take(n, "f_hz", source, w, gt=0.0, limit=nyquist),
+        notches.append((frequency(n, "f_hz", w),
                         tables.take(n, "depth_db", source, w, ge=0.0, limit=200.0),
                         tables.take(n, "zeta", source, w, default=0.3, gt=0.0, limit=100.0)))
-    if lead_f is not None and lead_f >= nyquist:  # pragma: no cover - the limit above already refuses it
-        raise InputError(source, f"{where}.lead_f_hz", f"must lie below the Nyquist frequency {nyquist:g} Hz")
-    for j, (f, _, _) in enumerate(notches):
-        if f >= nyquist:
-            raise InputError(source, f"{where}.notches[{j}].f_hz", f"must lie below the Nyquist frequency {nyquist:g} Hz")
     return LoopGains(kp, ki, lead_f, lead_ph, tuple(notches))
+
+
+def _samples(delay_s: float, source: str, field: str, ts: float, most_s: float, what: str) -> int:
+    """A delay [s] in whole samples of ``ts``; one beyond ``most_s`` is taken for a value meant in ms."""
+    if delay_s > most_s:
+        raise InputError(source, field, f"{delay_s:g} s is beyond {most_s:g} s: {what} is milliseconds "
+                         f"(was {delay_s:g} ms meant, i.e. {delay_s / 1000:g} s?)")
+    n = delay_s / ts
+    if abs(n - round(n)) > 1e-6 * max(1.0, n):
+        raise InputError(source, field, f"must be a whole number of samples of ts_s = {ts}")
+    return round(n)
 
 
 def _predictor(pt: Any, source: str, w: str, structure: str, ts: float) -> PredictorSpec:
@@ -408,15 +422,9 @@ def _predictor(pt: Any, source: str, w: str, structure: str, ts: float) -> Predi
     eps = tables.take(pt, "eps_rad_s", source, w, default=tables.REQUIRED if need else 0.0, ge=0.0)
     tau = tables.take(pt, "tau_n_s", source, w, default=tables.REQUIRED if kind != "none" else 0.010, gt=0.0)
     if kind != "none":
-        if tau > TAU_N_MAX_S:
-            raise InputError(source, f"{w}.tau_n_s",
-                             f"{tau:g} s is beyond {TAU_N_MAX_S:g} s: a valve dead time is milliseconds "
-                             f"(was {tau:g} ms meant, i.e. {tau / 1000:g} s?)")
-        n = tau / ts
-        if abs(n - round(n)) > 1e-6 * max(1.0, n):
-            raise InputError(source, f"{w}.tau_n_s", f"must be a whole number of samples of ts_s = {ts}")
-        if round(n) > BUFFER_MAX_SAMPLES:
-            raise InputError(source, f"{w}.tau_n_s", f"{tau:g} s is {round(n)} samples of ts_s = {ts:g} s "
+        n = _samples(tau, source, f"{w}.tau_n_s", ts, TAU_N_MAX_S, "a valve dead time")
+        if n > BUFFER_MAX_SAMPLES:
+            raise InputError(source, f"{w}.tau_n_s", f"{tau:g} s is {n} samples of ts_s = {ts:g} s "
                              f"(at most {BUFFER_MAX_SAMPLES} samples)")
     return PredictorSpec(kind, K, eps, tau)
 
@@ -437,12 +445,7 @@ def _feedforward(table: Any, source: str, ts: float) -> FeedforwardSpec:
     if len(set(terms)) != len(terms):
         raise InputError(source, f"{w}.terms", "names a term twice")
     preview = tables.take(table, "preview_s", source, w, default=0.0, ge=0.0)
-    if preview > PREVIEW_MAX_S:
-        raise InputError(source, f"{w}.preview_s", f"{preview:g} s is beyond {PREVIEW_MAX_S:g} s: a valve delay is "
-                         f"milliseconds (was {preview:g} ms meant, i.e. {preview / 1000:g} s?)")
-    n = preview / ts
-    if abs(n - round(n)) > 1e-6 * max(1.0, n):
-        raise InputError(source, f"{w}.preview_s", f"must be a whole number of samples of ts_s = {ts}")
+    _samples(preview, source, f"{w}.preview_s", ts, PREVIEW_MAX_S, "a valve delay")
     mass = tables.take(table, "mass_kg", source, w, gt=0.0, limit=1.0e4,
                        default=tables.REQUIRED if "inertia" in terms else FeedforwardSpec.mass_kg)
     n_poly = tables.take(table, "polytropic_n", source, w, default=1.0)
