@@ -25,7 +25,6 @@ does not silently accept nothing.
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -306,9 +305,6 @@ if getattr(warnings.formatwarning, "__module__", None) != __name__:
 
 
 # -- the checks of each kind of file -------------------------------------------------------------------
-def finite_number(value: Any) -> bool:
-    """A real, finite number (not a bool)."""
-    return (not isinstance(value, bool)) and isinstance(value, (int, float)) and math.isfinite(value)
 SIDECAR_KEYS: dict[str, str] = {
     "p_supply_Pa": "[conditions].p_supply_Pa",
     "p_ambient_Pa": "[conditions].p_ambient_Pa",
