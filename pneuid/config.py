@@ -292,8 +292,7 @@ def plant_from_dict(data: dict[str, Any], source: str = "plant configuration", w
         One line naming the file, the key and the problem (unknown or mistyped key, impossible or
         implausible value with its likely unit slip).
     """
-    if not isinstance(data, dict):
-        raise InputError(source, None, "must be a TOML table")
+    tables.document(data, source)
     sections = {"conditions": Conditions, "geometry": Geometry, "structure": Structure,
                 "sensors": Sensors, "timing": Timing}
     tables.check_keys(data, [*sections, "valves", plausibility.ACCEPT_TABLE], source, "", what="section")

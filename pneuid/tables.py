@@ -26,6 +26,7 @@ __all__ = [
     "build",
     "check_keys",
     "choice",
+    "document",
     "key",
     "number",
     "numbers",
@@ -98,6 +99,13 @@ def check_keys(data: Mapping[str, Any], allowed: Iterable[str], source: str, whe
     extra = sorted(str(k) for k in data if k not in allowed)
     if extra:
         raise InputError(source, key(where, extra[0]), f"unknown {what} (expected one of: {', '.join(allowed)})")
+
+
+def document(data: Any, source: str) -> dict[str, Any]:
+    """``data`` if it is a table: the whole file, as a reader's ``*_from_dict`` is given it."""
+    if not isinstance(data, dict):
+        raise InputError(source, None, "must be a TOML table")
+    return data
 
 
 def table(value: Any, source: str, field: str, required: bool = False) -> dict[str, Any]:

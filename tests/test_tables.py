@@ -61,6 +61,12 @@ def test_unknown_key_names_the_first_sorted_and_lists_the_rest() -> None:
     tables.check_keys({"a": 1}, {"a", "b"}, SRC, "t")  # a known key passes
 
 
+def test_a_document_must_be_a_table() -> None:
+    assert tables.document({"a": 1}, SRC) == {"a": 1}
+    err = _refused(tables.document, [1, 2], SRC)
+    assert err.field is None and str(err) == f"{SRC}: must be a TOML table"
+
+
 def test_table_refuses_what_is_no_table() -> None:
     assert tables.table({"a": 1}, SRC, "t") == {"a": 1}
     assert _refused(tables.table, None, SRC, "t", required=True).problem == "missing table"
@@ -176,3 +182,31 @@ def test_build_without_a_check_for_a_field_is_a_programming_error() -> None:
 
     with pytest.raises(TypeError, match="no check"):
         tables.build(Odd, {"x": 1}, SRC, "odd")
+
+
+@pytest.mark.parametrize("reader", ["plant", "spec", "controller"])
+def test_the_three_readers_say_the_same_things_in_the_same_words(reader: str) -> None:
+    from pneuid.config import plant_from_dict
+    from pneuid.control.cascade import conventional, controller_from_dict
+    from pneuid.tuning.spec import spec_from_dict
+
+    read, good, table, number, flag = {
+        "plant": (plant_from_dict, {}, "geometry", "mass_kg", ("structure", "mode_enabled")),
+        "spec": (spec_from_dict, {}, "pressure", "phase_margin_deg", ("pressure", "lead")),
+        "controller": (controller_from_dict, conventional().to_dict(), "position", "kp_N_m",
+                       ("controller", "feedforward")),
+    }[reader]
+
+    def refused(edit: dict[str, dict[str, Any]]) -> InputError:
+        doc = {k: dict(v) if isinstance(v, dict) else v for k, v in good.items()}
+        for t, kv in edit.items():
+            doc.setdefault(t, {}).update(kv)
+        return _refused(read, doc, SRC)
+
+    err = refused({table: {"colour": 1}})
+    assert err.field == f"{table}.colour" and err.problem.startswith("unknown key (expected one of: ")
+    err = refused({table: {number: "ten"}})
+    assert err.field == f"{table}.{number}" and err.problem == "must be a finite number, got 'ten'"
+    err = refused({flag[0]: {flag[1]: "yes"}})
+    assert err.field == f"{flag[0]}.{flag[1]}" and err.problem == "must be true or false, got 'yes'"
+    assert str(_refused(read, [1], SRC)) == f"{SRC}: must be a TOML table"

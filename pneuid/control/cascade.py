@@ -501,8 +501,7 @@ def controller_from_dict(data: dict[str, Any], source: str = "controller") -> Ca
     :data:`BUFFER_MAX_SAMPLES`, :data:`TS_RANGE_S`, :data:`K_MAX`) raises an :class:`InputError`
     naming ``source``, the key and the problem; nothing else escapes.
     """
-    if not isinstance(data, dict):
-        raise InputError(source, None, "must be a TOML table")
+    tables.document(data, source)
     tables.check_keys(data, {"controller", "position", "pressure1", "pressure2", "achieved", "feedforward", "learned"},
                       source, "")
     head = tables.table(data.get("controller"), source, "controller", required=True)

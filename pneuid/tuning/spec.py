@@ -322,8 +322,7 @@ def spec_from_dict(data: dict[str, Any], source: str = "tuning spec", warn: bool
         One line naming the file, the key and the problem.
     """
     src = str(source)
-    if not isinstance(data, dict):
-        raise InputError(src, None, "must be a TOML table")
+    tables.document(data, src)
     tables.check_keys(data, _TOP_KEYS, src, "")
     accept = plausibility.parse_accept(data.get(plausibility.ACCEPT_TABLE), src, plausibility.SPEC_KEYS)
     spec = preset(tables.take(data, "preset", src, "", tables.choice, DEFAULT_PRESET, options=PRESETS))
