@@ -836,6 +836,50 @@ def fit_stderr(valve_model: Any) -> dict[str, float]:
     return out
 
 
+def load_stage_stderr(path: str | Path) -> dict[str, float]:
+    """The standard errors of a stage fit (``pneuid fit-stage --json``) that a tolerance set can use.
+
+    Parameters the plant set does not vary (Coulomb friction, sensor biases, the mode's damping and
+    mass fraction) and held parameters (no standard error) are left out.
+
+    Parameters
+    ----------
+    path : str or Path
+        The fit-stage JSON (``"format": "pneuid.stage_fit"``).
+
+    Returns
+    -------
+    dict
+        Parameter name of :data:`PARAMETERS` → standard error σ (SI).
+    """
+    import json
+
+    source = str(path)
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(source, None, "file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(source, None, f"not a readable JSON file ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != "pneuid.stage_fit":
+        raise InputError(source, "format", "not a fit-stage result (expected \"pneuid.stage_fit\", "
+                                           "as `pneuid fit-stage --json` writes)")
+    params = doc.get("parameters")
+    if not isinstance(params, dict):
+        raise InputError(source, "parameters", "missing or not a table")
+    out: dict[str, float] = {}
+    for name, entry in params.items():
+        if name not in PARAMETERS or not isinstance(entry, dict):
+            continue
+        se = entry.get("stderr")
+        if se is None:
+            continue
+        if not isinstance(se, (int, float)) or isinstance(se, bool) or not math.isfinite(se) or se < 0:
+            raise InputError(source, f"parameters.{name}.stderr", f"must be a number ≥ 0, got {se!r}")
+        out[name] = float(se)
+    return out
+
+
 def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: str | Path | None = None,
                tolerances: str | Path | None = None, samples: int = 50, seed: int = 0, jobs: int | None = None,
                executor: concurrent.futures.Executor | None = None,

@@ -112,6 +112,52 @@ def test_cli_writes_the_files_and_refuses_a_bad_tolerance_file(tuned_presets: di
     assert len(lines) == 1 and "bad.toml" in lines[0] and "[mode_Hz].rel" in lines[0] and "negative" in lines[0]
 
 
+def _stage_fit_json(tmp_path: Path, parameters: dict, name: str = "stage.json") -> Path:
+    path = tmp_path / name
+    path.write_text(json.dumps({"format": "pneuid.stage_fit", "version": 1, "parameters": parameters}))
+    return path
+
+
+def test_a_stage_fit_file_gives_the_standard_errors_the_plant_set_can_use(tmp_path: Path) -> None:
+    from pneuid.robustness import load_stage_stderr
+
+    fit = _stage_fit_json(tmp_path, {
+        "mass_kg": {"value": 9.95, "stderr": 0.05, "unit": "kg", "vary": True},
+        "viscous_N_s_m": {"value": 19.3, "stderr": 0.16, "unit": "N·s/m", "vary": True},
+        "mode_Hz": {"value": 80.0, "stderr": None, "unit": "Hz", "vary": False},  # held: no σ
+        "bias1_Pa": {"value": 150.0, "stderr": 60.0, "unit": "Pa", "vary": True},  # not in the plant set
+    })
+    assert load_stage_stderr(fit) == {"mass_kg": 0.05, "viscous_N_s_m": 0.16}
+    with pytest.raises(InputError, match="not a fit-stage result"):
+        load_stage_stderr(_tol(tmp_path, "{}", "other.json"))
+    bad = _stage_fit_json(tmp_path, {"mass_kg": {"value": 10.0, "stderr": -1.0}}, "bad.json")
+    with pytest.raises(InputError, match=r"parameters\.mass_kg\.stderr: must be a number"):
+        load_stage_stderr(bad)
+
+
+def test_cli_takes_a_stage_fit_into_the_plant_set(tuned_presets: dict, tmp_path: Path) -> None:
+    ctl = tmp_path / "case3.toml"
+    tuned_presets["case3"].save(ctl)
+    tol = _tol(tmp_path, "[fit]\nsigmas = 2\n[mode_Hz]\nrel = 0.05\n")
+    fit = _stage_fit_json(tmp_path, {"mass_kg": {"value": 10.0, "stderr": 0.25, "unit": "kg", "vary": True}})
+    out = tmp_path / "rob"
+    r = CliRunner().invoke(main, ["robustness", "--controller", str(ctl), "--tolerances", str(tol),
+                                  "--stage-fit", str(fit), "--samples", "0", "--jobs", "1", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    ranges = {d["name"]: d for d in json.loads((out / "robustness.json").read_text())["ranges"]}
+    assert set(ranges) == {"mode_Hz", "mass_kg"}
+    nominal = PlantConfig().geometry.mass_kg
+    assert (ranges["mass_kg"]["low"], ranges["mass_kg"]["high"]) == (pytest.approx(nominal - 0.5),
+                                                                     pytest.approx(nominal + 0.5))
+    bad = _stage_fit_json(tmp_path, {"mass_kg": {"stderr": "x"}}, "bad.json")
+    r = CliRunner().invoke(main, ["robustness", "--controller", str(ctl), "--stage-fit", str(bad),
+                                  "--out", str(tmp_path / "rob2")])
+    assert r.exit_code == 1
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and "bad.json" in lines[0] and "parameters.mass_kg.stderr" in lines[0]
+    assert not (tmp_path / "rob2").exists()
+
+
 def _perturbed() -> PlantConfig:
     return perturbed_plant(PlantConfig(), {"mass_kg": 11.3, "valve_delay_s": 0.0087, "supply_Pa": 480e3,
                                            "temperature_K": 301.0, "mode_Hz": 74.0, "valve_gain": 0.93,

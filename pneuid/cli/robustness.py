@@ -24,6 +24,9 @@ OUTPUTS = ("robustness.json", "robustness_plants.csv", "robustness_hist.png", "r
 @click.option("--tolerances", "tol_path", type=click.Path(dir_okay=False), default=None,
               help="Tolerance TOML: [name] tables with rel or abs ranges (see pneuid.robustness); "
                    "default: the built-in tolerances.")
+@click.option("--stage-fit", "stage_fit_path", type=click.Path(dir_okay=False), default=None,
+              help="Stage fit JSON (`pneuid fit-stage --json`): its standard errors widen (or give) the "
+                   "ranges of mass, viscous friction and mode frequency.")
 @click.option("--samples", type=click.IntRange(0, 100_000), default=50, show_default=True,
               help="Monte Carlo plants (beside the nominal plant and the corners).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the draw and of the sensor noise.")
@@ -34,7 +37,8 @@ OUTPUTS = ("robustness.json", "robustness_plants.csv", "robustness_hist.png", "r
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Folder for robustness.json, robustness_plants.csv and the plots.")
 @reports_errors
-def robustness_command(controller_path: str, plant_path: str | None, tol_path: str | None, samples: int, seed: int,
+def robustness_command(controller_path: str, plant_path: str | None, tol_path: str | None,
+                       stage_fit_path: str | None, samples: int, seed: int,
                        jobs: int | None, scheduler: str | None, out_dir: str) -> None:
     """Check a controller on the corners and Monte Carlo plants of a tolerance set (margins, stability, scan).
 
@@ -45,12 +49,13 @@ def robustness_command(controller_path: str, plant_path: str | None, tol_path: s
     from pneuid.control.cascade import load_controller
     from pneuid.errors import InputError
     from pneuid.io import check_outputs, valve_model_file
-    from pneuid.robustness import robustness
+    from pneuid.robustness import load_stage_stderr, robustness
 
     spec = load_controller(controller_path)
-    check_outputs([controller_path, plant_path, tol_path, valve_model_file(spec.valve_model, controller_path)],
+    check_outputs([controller_path, plant_path, tol_path, stage_fit_path, valve_model_file(spec.valve_model, controller_path)],
                   [Path(out_dir) / n for n in OUTPUTS])
     plant = load_plant(plant_path)
+    stage_stderr = load_stage_stderr(stage_fit_path) if stage_fit_path else None
     executor = client = None
     if scheduler is not None:
         try:
@@ -66,7 +71,8 @@ def robustness_command(controller_path: str, plant_path: str | None, tol_path: s
     t0 = time.perf_counter()
     try:
         result = robustness(spec, plant, controller_path=controller_path, tolerances=tol_path, samples=samples,
-                            seed=seed, jobs=jobs, executor=executor, progress=bar)
+                            seed=seed, jobs=jobs, executor=executor, progress=bar,
+                            stage_stderr=stage_stderr)
     finally:
         bar.close()
         if client is not None:
