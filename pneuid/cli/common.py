@@ -10,6 +10,7 @@ stays fast.
 from __future__ import annotations
 
 import functools
+import math
 import sys
 from collections.abc import Callable
 from typing import Any, TypeVar, overload
@@ -138,6 +139,28 @@ def out_dir_option(help: str, *, required: bool = True, default: str | None = No
 def out_file_option(help: str) -> Callable[[F], F]:
     """``--out FILE`` (required) → ``out_path``."""
     return click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True, help=help)
+
+
+def parse_fix(ctx: click.Context, param: click.Parameter, items: tuple[str, ...]) -> dict[str, float]:
+    """``--fix NAME=VALUE`` (repeatable) → {name: value}."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise click.BadParameter(f"expected NAME=VALUE, got {item!r}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise click.BadParameter(f"{name.strip()}: not a number: {value!r}") from None
+        if not math.isfinite(v):
+            raise click.BadParameter(f"{name.strip()}: must be finite")
+        out[name.strip()] = v
+    return out
+
+
+def fix_option(help: str) -> Callable[[F], F]:
+    """``--fix NAME=VALUE`` (repeatable) → ``fix``: {name: value}, each value a finite number."""
+    return click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE", callback=parse_fix, help=help)
 
 
 def seed_option(help: str | None = "Seed of the sensor noise.", default: int = 0) -> Callable[[F], F]:

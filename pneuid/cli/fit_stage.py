@@ -6,28 +6,9 @@ Registered lazily by one entry of ``LAZY_COMMANDS`` in :mod:`pneuid.cli`; the fi
 
 from __future__ import annotations
 
-import math
-
 import click
 
-from pneuid.cli.common import Progress, out_file_option, plant_option, reports_errors
-
-
-def _parse_fix(ctx: click.Context, param: click.Parameter, items: tuple[str, ...]) -> dict[str, float]:
-    """``--fix NAME=VALUE`` (repeatable) → {name: value}."""
-    out: dict[str, float] = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise click.BadParameter(f"expected NAME=VALUE, got {item!r}")
-        try:
-            v = float(value)
-        except ValueError:
-            raise click.BadParameter(f"{name.strip()}: not a number: {value!r}") from None
-        if not math.isfinite(v):
-            raise click.BadParameter(f"{name.strip()}: must be finite")
-        out[name.strip()] = v
-    return out
+from pneuid.cli.common import Progress, fix_option, out_file_option, plant_option, reports_errors
 
 
 @click.command("fit-stage")
@@ -39,8 +20,7 @@ def _parse_fix(ctx: click.Context, param: click.Parameter, items: tuple[str, ...
 @click.option("--validate", "validate", multiple=True, type=click.Path(dir_okay=False),
               help="Held-out free-piston run (repeatable): NRMSE only.")
 @out_file_option("Plant TOML to write (atomically; never over an input).")
-@click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE", callback=_parse_fix,
-              help="Hold a parameter, e.g. --fix coulomb_N=0 (repeatable; SI units).")
+@fix_option("Hold a parameter, e.g. --fix coulomb_N=0 (repeatable; SI units).")
 @click.option("--segment-s", type=click.FloatRange(0.0, 1e3), default=0.25, show_default=True,
               help="Cut each run into stretches of this length [s], each with its own initial state (0: whole "
                    "runs, from rest).")

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import click
 
-from pneuid.cli.common import reports_errors
+from pneuid.cli.common import fix_option, reports_errors
 
 
 def _parse_degree(ctx: click.Context, param: click.Parameter, text: str) -> tuple[int, int]:
@@ -24,23 +23,6 @@ def _parse_degree(ctx: click.Context, param: click.Parameter, text: str) -> tupl
     raise click.BadParameter(f"expected D or D,M, got {text!r}")
 
 
-def _parse_fix(ctx: click.Context, param: click.Parameter, items: tuple[str, ...]) -> dict[str, float]:
-    """``--fix NAME=VALUE`` (repeatable) → {name: value}."""
-    out: dict[str, float] = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise click.BadParameter(f"expected NAME=VALUE, got {item!r}")
-        try:
-            v = float(value)
-        except ValueError:
-            raise click.BadParameter(f"{name.strip()}: not a number: {value!r}") from None
-        if not math.isfinite(v):
-            raise click.BadParameter(f"{name.strip()}: must be finite")
-        out[name.strip()] = v
-    return out
-
-
 @click.command("fit-valve")
 @click.argument("runs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
@@ -55,8 +37,7 @@ def _parse_fix(ctx: click.Context, param: click.Parameter, items: tuple[str, ...
 @click.option("--no-lag", is_flag=True, help="Fit a pure delay (no first-order valve lag); the delay absorbs the lag.")
 @click.option("--max-delay-ms", type=click.FloatRange(0.5, 500.0), default=50.0, show_default=True,
               help="Largest valve delay searched [ms].")
-@click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE", callback=_parse_fix,
-              help="Hold a parameter, e.g. --fix u1_in.u_sat=10 or --fix lag=0.002 (repeatable; SI units).")
+@fix_option("Hold a parameter, e.g. --fix u1_in.u_sat=10 or --fix lag=0.002 (repeatable; SI units).")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for measured-vs-simulated pressure plots and the flow map.")
 @click.option("-v", "--verbose", is_flag=True, help="One progress line per solver iteration on stderr.")
