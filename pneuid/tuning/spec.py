@@ -35,6 +35,12 @@ A spec file is TOML::
     objective = "crossover"   # maximise the gain crossover ("crossover"), the −3 dB bandwidth ("bandwidth")
                               # or the integral gain k_i ("integral": least error to load disturbances)
 
+    [robust]                  # optional: hold the margins on corner plants too (docs/design.md §9.7)
+    tolerances = "tol.toml"   # a tolerance file of ``pneuid robustness`` (relative to this file), or
+                              # inline tables in its format: [robust.tolerances.valve_delay_s] abs = [0, 0.003]
+    corners = "all"           # "all" (each parameter at either end, then all low and all high) or a
+                              # number N (the first N of: all high, all low, each parameter high, low)
+
 Presets (docs/design.md §9.6; the paper's numbers in §11):
 
 * ``case1`` — conventional system (Fig. 10, no predictor); pressure PI at PM ≥ 35° (and GM ≥ 6 dB);
@@ -102,7 +108,7 @@ from pneuid import plausibility, tables
 from pneuid.errors import InputError
 from pneuid.io import read_toml
 
-__all__ = ["PRESETS", "PressureTargets", "PositionTargets", "TuneSpec", "preset", "spec_from_dict", "load_spec"]
+__all__ = ["PRESETS", "PressureTargets", "PositionTargets", "RobustSpec", "TuneSpec", "preset", "spec_from_dict", "load_spec"]
 
 PRESETS = ("case1", "case2", "case3", "beyond")
 PREDICTORS = ("none", "msp", "smith")
@@ -160,6 +166,30 @@ class PositionTargets:
 
 
 @dataclass(frozen=True)
+class RobustSpec:
+    """Corner plants the NLPs hold every margin on (docs/design.md §9.7).
+
+    Parameters
+    ----------
+    tolerances : str or None
+        Path of a tolerance file in the format of :func:`pneuid.robustness.load_tolerances`.
+    inline : tuple
+        Inline tolerance tables instead of a file, as ``((name, ((key, value), ...)), ...)``
+        (hashable; lists become tuples).
+    corners : str or int
+        ``"all"`` or the number N of corners taken (see :func:`pneuid.tuning.tuner.robust_corners`).
+    """
+
+    tolerances: str | None = None
+    inline: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = ()
+    corners: str | int = "all"
+
+    def tolerance_tables(self) -> dict[str, dict[str, Any]]:
+        """The inline tables as the dict a tolerance file parses to."""
+        return {name: {k: (list(v) if isinstance(v, tuple) else v) for k, v in items} for name, items in self.inline}
+
+
+@dataclass(frozen=True)
 class TuneSpec:
     """A complete tuning spec.
 
@@ -173,6 +203,8 @@ class TuneSpec:
     position : PositionTargets
     n_starts : int
         Starting points per NLP (deterministic grid).
+    robust : RobustSpec or None
+        Corner plants held at once (None: the nominal design model only).
     """
 
     preset: str = DEFAULT_PRESET
@@ -180,6 +212,7 @@ class TuneSpec:
     pressure: PressureTargets = field(default_factory=PressureTargets)
     position: PositionTargets = field(default_factory=PositionTargets)
     n_starts: int = 8
+    robust: RobustSpec | None = None
 
     @property
     def structure(self) -> str:
@@ -228,7 +261,7 @@ def preset(name: str) -> TuneSpec:
 
 
 # ====================================================================== reading
-_TOP_KEYS = {"preset", "name", "n_starts", "pressure", "position", plausibility.ACCEPT_TABLE}
+_TOP_KEYS = {"preset", "name", "n_starts", "pressure", "position", "robust", plausibility.ACCEPT_TABLE}
 
 
 def _target(v: Any, src: str, key: str) -> float | None:
@@ -304,6 +337,32 @@ def _position(table: Any, base: PositionTargets, src: str) -> PositionTargets:
     return tables.build(PositionTargets, table, src, "position", base, _POSITION_CHECKS)
 
 
+def _robust(table: Any, src: str) -> RobustSpec:
+    """The [robust] table: ``tolerances`` (a path, relative to the spec file, or inline tables) and ``corners``."""
+    if not isinstance(table, dict):
+        raise InputError(src, "robust", "must be a table (keys: tolerances, corners)")
+    _check_keys(table, {"tolerances", "corners"}, src, "robust")
+    if "tolerances" not in table:
+        raise InputError(src, "robust.tolerances", "is missing (a tolerance file or inline tables)")
+    tol = table["tolerances"]
+    path, inline = None, ()
+    if isinstance(tol, str) and tol.strip():
+        base = Path(src).parent if Path(src).suffix else Path(".")
+        path = str(base / tol) if not Path(tol).is_absolute() else tol
+    elif isinstance(tol, dict) and tol:
+        for name, sub in tol.items():
+            if not isinstance(sub, dict):
+                raise InputError(src, f"robust.tolerances.{name}", "must be a table (rel or abs, or [fit] sigmas)")
+        inline = tuple((name, tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in sub.items()))
+                       for name, sub in tol.items())
+    else:
+        raise InputError(src, "robust.tolerances", f"must be a file path or a table of tolerances, got {tol!r}")
+    corners = table.get("corners", "all")
+    if corners != "all" and (isinstance(corners, bool) or not isinstance(corners, int) or not 1 <= corners <= 32):
+        raise InputError(src, "robust.corners", f"must be \"all\" or a whole number in 1..32, got {corners!r}")
+    return RobustSpec(path, inline, corners)
+
+
 def spec_from_dict(data: dict[str, Any], source: str = "tuning spec", warn: bool = True) -> TuneSpec:
     """Build a :class:`TuneSpec` from the TOML layout of the module docstring.
 
@@ -335,6 +394,8 @@ def spec_from_dict(data: dict[str, Any], source: str = "tuning spec", warn: bool
         plausibility.report(plausibility.spec_findings(spec.pressure, data["pressure"]), src, accept, warn=warn)
     if "position" in data:
         spec = replace(spec, position=_position(data["position"], spec.position, src))
+    if "robust" in data:
+        spec = replace(spec, robust=_robust(data["robust"], src))
     keep = spec.position.keep_from
     if keep is not None:
         if keep == spec.preset:

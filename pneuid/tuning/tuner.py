@@ -102,7 +102,7 @@ from pneuid.tuning.sampled import (
 from pneuid.tuning.result import DB_TOL, PM_TOL_DEG, StageResult, TuneResult, _clean
 from pneuid.tuning.spec import PositionTargets, PressureTargets, TuneSpec, preset
 
-__all__ = ["StageResult", "TuneResult", "tune", "clear_cache", "tune_pressure", "tune_position", "verify_pressure",
+__all__ = ["StageResult", "TuneResult", "tune", "clear_cache", "corner_models", "robust_corners", "tune_pressure", "tune_position", "verify_pressure",
            "verify_position", "PressureStart", "PositionStart", "pressure_starts", "position_starts"]
 
 TAU = 2.0 * math.pi
@@ -673,9 +673,11 @@ def _mapped(f: ca.Function, q: Any) -> Callable[[Any], dict[str, CX]]:
 class _PressureNLP(_Problem):
     """The pressure NLP (both chambers jointly, one ω_90 for f̂/f_ref)."""
 
-    def __init__(self, model: DesignModel, t: PressureTargets, elastic: bool = False) -> None:
+    def __init__(self, model: DesignModel, t: PressureTargets, elastic: bool = False,
+                 corners: Sequence[tuple[str, DesignModel]] = ()) -> None:
         super().__init__("pressure", elastic)
-        self.model, self.t = model, t
+        self.model, self.t, self.corners = model, t, tuple(corners)
+        qs: list[Any] = []
         tg = _pressure_targets(t)
         ts = model.ts_s
         w_hi = math.pi / ts
@@ -709,6 +711,7 @@ class _PressureNLP(_Problem):
                 q.append(ca.exp(v.add(f"leps{i}", *(math.log(b) for b in t.eps_bounds_rad_s))) if t.eps_free
                          else ca.MX(t.eps_rad_s))
             lwc = v.add(f"lwc{i}", *lnw)
+            qs.append(ca.vertcat(*q))
             fn = _mapped(_pressure_function(pressure_plant(model.pressure[i], ts), ts, t), ca.vertcat(*q))
             self.loop_fns.append(fn)
             Lc = fn(ca.exp(lwc))["L"]
@@ -741,7 +744,62 @@ class _PressureNLP(_Problem):
             peak2 = ca.exp(pk_db * (math.log(10.0) / 10.0)) if elastic else 10.0 ** (t.max_peak_db / 10.0)
             c.le(force_response_cx(on_grid[0]["T"], on_grid[1]["T"]).abs2() - peak2, "peak")
             c.le(F(ca.horzcat(*self.params("F", N_EXCHANGE)))[0].abs2() - peak2, "peak")
-        self.build(-lw90, FREE_PREDICTOR_OPTIONS if (t.K_free or t.eps_free) else None)
+        objective = -lw90
+        if self.corners:
+            # every corner: the same controller variables, its own crossovers and bandwidth; the
+            # objective becomes the worst bandwidth (epigraph ln t ≤ ln ω_90,k for the nominal and each corner)
+            lt = v.add("lt", *lnw)
+            c.le(lt - lw90, "worst_bandwidth")
+            peak2_c = None
+            if t.max_peak_db is not None:
+                peak2_c = (ca.exp((t.max_peak_db + 3.0 * s_pk) * (math.log(10.0) / 10.0)) if elastic
+                           else 10.0 ** (t.max_peak_db / 10.0))
+            for k, (label, cm) in enumerate(self.corners):
+                c.le(lt - self._corner(k, label, cm, qs, tg, pm, grid, lnw, w_top, s_gm, s_ms, peak2_c),
+                     "worst_bandwidth")
+            objective = -lt
+        self.build(objective, FREE_PREDICTOR_OPTIONS if (t.K_free or t.eps_free) else None)
+
+    def _corner(self, k: int, label: str, cm: DesignModel, qs: Sequence[Any], tg: _Targets, pm: Any,
+                grid: np.ndarray, lnw: tuple[float, float], w_top: float, s_gm: Any, s_ms: Any,
+                peak2: Any) -> Any:
+        """Margin, sensitivity, single-crossover and bandwidth conditions on corner ``k``; returns its ln ω_90."""
+        v, c, t, ts = self.v, self.c, self.t, self.model.ts_s
+        fns = []
+        on_grid = []
+        for i in (0, 1):
+            fam = f"{i + 1}[{label}]"
+            fn = _mapped(_pressure_function(pressure_plant(cm.pressure[i], ts), ts, t), qs[i])
+            fns.append(fn)
+            lwc = v.add(f"lwc{i}_c{k}", *lnw)
+            Lc = fn(ca.exp(lwc))["L"]
+            c.eq(Lc.abs2() - 1.0, f"crossover{fam}")
+            c.ge(Lc.re + ca.cos(pm), f"phase_margin{fam}")
+            c.le(fn(_above(lwc, w_top))["L"].abs2() - 1.0, f"single_crossover{fam}")
+            on_grid.append(fn(grid))
+            self.nyquist(on_grid[-1]["L"], tg, fam, s_gm, s_ms)
+            self.nyquist(fn(ca.horzcat(*self.params(f"c{k}p{i + 1}", N_EXCHANGE)))["L"], tg, fam, s_gm, s_ms,
+                         aspect=1.0)
+        lw90 = v.add(f"lw90_c{k}", *lnw)
+
+        def F(w: Any) -> tuple[CX, CX, CX]:
+            T1, T2 = fns[0](w)["T"], fns[1](w)["T"]
+            return force_response_cx(T1, T2), T1, T2
+
+        w90 = ca.exp(lw90)
+        F90 = F(w90)[0]
+        c.eq(F90.re, f"bandwidth_90[{label}]")
+        c.le(F90.im, f"bandwidth_90_sign[{label}]", -1e-3)
+        Fj, T1, T2 = F(w90 * ca.DM(BW_GRID).T)
+        c.ge(Fj.re, f"bandwidth_90_first[{label}]")
+        c.ge(Fj.abs2() - 0.5, f"bandwidth_90_passband[{label}]")
+        for j, Tj in ((1, T1), (2, T2)):
+            c.ge(Tj.re, f"bandwidth_90_first_chamber{j}[{label}]")
+            c.ge(Tj.abs2() - 0.5, f"bandwidth_90_passband_chamber{j}[{label}]")
+        if peak2 is not None:
+            c.le(force_response_cx(on_grid[0]["T"], on_grid[1]["T"]).abs2() - peak2, f"peak[{label}]")
+            c.le(F(ca.horzcat(*self.params(f"c{k}F", N_EXCHANGE)))[0].abs2() - peak2, f"peak[{label}]")
+        return lw90
 
     def decode(self, x: np.ndarray) -> tuple[tuple[LoopGains, LoopGains], tuple[PredictorSpec, PredictorSpec]]:
         val = self.v.values(x)
@@ -804,7 +862,30 @@ class _PressureNLP(_Problem):
         w90 = an.phase_crossover_bandwidth(_ff(sl.force, model, "f/f_ref"), omega_limits=_limits(model))
         val["lw90"] = math.log(min(w90, 0.99 * NYQUIST_FRACTION * math.pi / model.ts_s) if math.isfinite(w90)
                                else 1.2 * start.wc)
+        if self.corners:
+            lws = [val["lw90"]]
+            for k, (_label, cm) in enumerate(self.corners):
+                slk = sampled_loops(cm, gains, preds)
+                for i in (0, 1):
+                    val[f"lwc{i}_c{k}"] = math.log(_crossover_near(lambda z, i=i: slk.loop_gain(i, z), cm, start.wc))
+                w90k = an.phase_crossover_bandwidth(_ff(slk.force, cm, "f/f_ref"), omega_limits=_limits(cm))
+                val[f"lw90_c{k}"] = math.log(min(w90k, 0.99 * NYQUIST_FRACTION * math.pi / cm.ts_s)
+                                             if math.isfinite(w90k) else 1.2 * start.wc)
+                lws.append(val[f"lw90_c{k}"])
+            val["lt"] = min(lws)
         return self.v.vector(val)
+
+
+def _crossover_near(L: Callable[[np.ndarray], np.ndarray], model: DesignModel, w0: float) -> float:
+    """The gain crossover of the sampled loop L(z) nearest ``w0`` [rad/s] (``w0`` when |L| does not cross 1 near it)."""
+    w_top = 0.99 * NYQUIST_FRACTION * math.pi / model.ts_s
+    w = np.geomspace(max(w0 / 4.0, 0.6), min(4.0 * w0, w_top), 240)
+    mag = np.abs(L(np.exp(1j * w * model.ts_s)))
+    idx = np.nonzero(np.diff(np.sign(mag - 1.0)) != 0)[0]
+    if not idx.size:
+        return float(min(max(w0, 0.6), w_top))
+    j = idx[np.argmin(np.abs(np.log(w[idx] / w0)))]
+    return float(math.sqrt(w[j] * w[j + 1]))
 
 
 def _pressure_targets_dict(t: PressureTargets) -> dict[str, Any]:
@@ -816,7 +897,8 @@ def _pressure_targets_dict(t: PressureTargets) -> dict[str, Any]:
             "integral_ratio": t.integral_ratio}
 
 
-def _pressure_eval(model: DesignModel, t: PressureTargets, decoded: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
+def _pressure_eval(model: DesignModel, t: PressureTargets, decoded: Any,
+                   corners: Sequence[tuple[str, DesignModel]] = ()) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
     gains, preds = decoded
     reached = verify_pressure(model, gains, preds)
     tg = _pressure_targets(t)
@@ -826,7 +908,76 @@ def _pressure_eval(model: DesignModel, t: PressureTargets, decoded: Any) -> tupl
     off = {f"p{i}": _offending(reached[f"pressure{i}"], tg) for i in (1, 2)}
     off["F"] = _offending({}, _Targets(0.0, None, None, t.max_peak_db), reached["peak_db"], reached["peak_hz"])
     score = reached["bandwidth_90_hz"]
+    if corners:
+        per: dict[str, dict[str, Any]] = {}
+        scores = [score]
+        for k, (label, cm) in enumerate(corners):
+            rk, vk, sk, ok = _pressure_eval(cm, t, decoded)
+            per[label] = rk
+            viol += vk
+            scores.append(sk)
+            off.update({f"c{k}{g}": ws for g, ws in ok.items()})
+        reached["robust"] = _robust_summary(reached, per, "pressure")
+        score = min(scores)
     return reached, viol, score if math.isfinite(score) else -math.inf, off
+
+
+_SUMMARY_KEYS = ("phase_margin_deg", "gain_crossover_hz", "gain_margin_db", "phase_crossover_hz",
+                 "max_sensitivity_db", "stable", "spectral_radius")
+
+
+def _robust_summary(nominal: dict[str, Any], per: dict[str, dict[str, Any]], stage: str) -> dict[str, Any]:
+    """What ``[achieved]`` says of the corners: each corner's margins, and the worst corner of each quantity, named.
+
+    ``nominal`` keeps its own values (the stage's top-level entries); the worst values are over the
+    corners only, so that nominal and worst can be read side by side.
+    """
+    loops = ("pressure1", "pressure2") if stage == "pressure" else (None,)
+    bw_key = "bandwidth_90_hz" if stage == "pressure" else "bandwidth_3db_hz"
+    corners: dict[str, Any] = {}
+    for label, r in per.items():
+        entry: dict[str, Any] = {}
+        for lp in loops:
+            d = r[lp] if lp else r
+            sub = {k: d.get(k) for k in _SUMMARY_KEYS}
+            if lp:
+                entry[lp] = sub
+            else:
+                entry.update(sub)
+        entry[bw_key] = r.get(bw_key)
+        if stage == "pressure":
+            entry["peak_db"] = r.get("peak_db")
+        else:
+            entry["gain_crossover_hz"] = r.get("gain_crossover_hz")
+        entry["stable"] = bool(r.get("stable", False))
+        corners[label] = entry
+
+    def worst(key: str, pick: Callable[[list[float]], float], default: float) -> tuple[float, str]:
+        vals = []
+        for label, r in per.items():
+            for lp in loops:
+                d = r[lp] if lp else r
+                x = d.get(key, default)
+                x = default if x is None or (isinstance(x, float) and math.isnan(x)) else float(x)
+                vals.append((x, label))
+        x = pick([v for v, _ in vals])
+        return x, next(lab for v, lab in vals if v == x)
+
+    out: dict[str, Any] = {"corners": corners}
+    for key, pick, default in (("phase_margin_deg", min, -math.inf), ("gain_margin_db", min, -math.inf),
+                               ("max_sensitivity_db", max, math.inf), ("spectral_radius", max, math.inf)):
+        x, lab = worst(key, pick, default)
+        out[f"worst_{key}"], out[f"worst_{key}_corner"] = x, lab
+    bws = [(float(r.get(bw_key, math.nan)), lab) for lab, r in per.items()]
+    bws = [(-math.inf if math.isnan(b) else b, lab) for b, lab in bws]
+    b, lab = min(bws)
+    out[f"worst_{bw_key}"], out[f"worst_{bw_key}_corner"] = b, lab
+    if stage == "position":
+        g, lab = min((float(r.get("gain_crossover_hz", -math.inf)), lab) for lab, r in per.items())
+        out["worst_gain_crossover_hz"], out["worst_gain_crossover_hz_corner"] = g, lab
+    out["all_stable"] = all(bool(r.get("stable", False)) for r in per.values())
+    out["nominal_" + bw_key] = nominal.get(bw_key)
+    return out
 
 
 @dataclass
@@ -1000,18 +1151,23 @@ def _best_compromise(elastic: Any, starts: Sequence[Any], evaluate: Any, cands: 
 
 def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
                   starts: Sequence[PressureStart] | None = None,
-                  progress: Callable[[int, int], None] | None = None
+                  progress: Callable[[int, int], None] | None = None,
+                  corners: Sequence[tuple[str, DesignModel]] = ()
                   ) -> tuple[StageResult, tuple[LoopGains, LoopGains], tuple[PredictorSpec, PredictorSpec]]:
     """Tune both pressure loops for ``t``: the stage result, the gains and the predictors.
 
-    ``starts`` overrides the deterministic starting points (:func:`pressure_starts`).
+    ``starts`` overrides the deterministic starting points (:func:`pressure_starts`).  ``corners``
+    (label, design model) are plants on which every target is held too, with the same controller;
+    the objective is then the worst −90° bandwidth ω_90 [rad/s] over the nominal and the corners
+    (docs/design.md §9.7).
     """
     t0 = time.perf_counter()
+    corners = tuple(corners)
     starts = list(starts) if starts is not None else pressure_starts(model, t, n_starts)
-    nlp = _PressureNLP(model, t)
+    nlp = _PressureNLP(model, t, corners=corners)
 
     def evaluate(decoded: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
-        return _pressure_eval(model, t, decoded)
+        return _pressure_eval(model, t, decoded, corners)
 
     cands, history = _multistart(nlp, starts, evaluate, "bandwidth_90_hz", progress)
     feasible = sorted((c for c in cands if c.violation == 0.0 and math.isfinite(c.score)), key=lambda c: -c.score)
@@ -1020,9 +1176,12 @@ def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
         best = feasible[0]
         status, unmet = "ok", []
     else:
-        best = _best_compromise(_PressureNLP(model, t, elastic=True), starts, evaluate, cands, "pressure")
+        best = _best_compromise(_PressureNLP(model, t, elastic=True, corners=corners), starts, evaluate, cands,
+                                "pressure")
         status = "infeasible"
         unmet = _pressure_unmet(best.reached, t)
+        for label, cm in corners:
+            unmet += [f"[{label}] {u}" for u in _pressure_unmet(_pressure_eval(cm, t, best.decoded)[0], t)]
         if not unmet and best.violation == 0.0:
             # the elastic re-solve found what no plain start did: a design that meets every target,
             # verified like the others on the sampled loop
@@ -1139,9 +1298,11 @@ class _PositionNLP(_Problem):
     """The position NLP on fixed inner loops."""
 
     def __init__(self, model: DesignModel, t: PositionTargets, gains: Sequence[LoopGains],
-                 preds: Sequence[PredictorSpec], elastic: bool = False) -> None:
+                 preds: Sequence[PredictorSpec], elastic: bool = False,
+                 corners: Sequence[tuple[str, DesignModel]] = ()) -> None:
         super().__init__("position", elastic)
         self.model, self.t, self.gains, self.preds = model, t, tuple(gains), tuple(preds)
+        self.corners = tuple(corners)
         tg = _position_targets(t)
         ts = model.ts_s
         w_top = NYQUIST_FRACTION * math.pi / ts
@@ -1210,12 +1371,71 @@ class _PositionNLP(_Problem):
 
             c.eq(bw_expr(wb), "bandwidth_3db")
             c.ge(bw_expr(wb * ca.DM(BW_GRID).T), "bandwidth_3db_first")
+        if self.corners:
+            # the same C_x on every corner's inner loops and mechanics; the crossover or bandwidth
+            # objective becomes the worst one (epigraph), k_i is one variable for all corners anyway
+            Cq = ca.vertcat(*q)
+            objs = [lwb if t.objective == "bandwidth" else lwc]
+            for k, (label, cm) in enumerate(self.corners):
+                objs.append(self._corner(k, label, cm, Cq, tg, pm, lnw, w_top, s_gm, s_ms, pk))
+            if t.objective == "integral":
+                self.build(-(lkp + lwi))
+            else:
+                lt = v.add("lt", *lnw)
+                for o in objs:
+                    c.le(lt - o, "worst_" + ("bandwidth" if t.objective == "bandwidth" else "crossover"))
+                self.build(-lt)
+            return
         if t.objective == "bandwidth":
             self.build(-lwb)
         elif t.objective == "integral":
             self.build(-(lkp + lwi))  # ln k_i
         else:
             self.build(-lwc)
+
+    def _corner(self, k: int, label: str, cm: DesignModel, Cq: Any, tg: _Targets, pm: Any,
+                lnw: tuple[float, float], w_top: float, s_gm: Any, s_ms: Any, pk: Any) -> Any:
+        """The position loop's conditions on corner ``k`` (its own inner loops, mass and mode); returns its ln ω_c or ln ω_b."""
+        v, c, t, ts = self.v, self.c, self.t, self.model.ts_s
+        band = _mode_band(cm)
+        grid = np.unique(np.concatenate([_design_grid(0.5, w_top), band]))
+        Gx_num = sampled_loops(cm, self.gains, self.preds).position_plant(np.exp(1j * grid * ts))
+        Cfn = _mapped(_controller_function(ts, t.lead, t.notch), Cq)
+        Gfn = _mapped(_position_plant_function(cm, self.gains, self.preds), ca.MX(0, 1))
+
+        def fn(w: Any, Gx: CX | None = None) -> dict[str, CX]:
+            return position_loop_cx(Cfn(w)["L"], Gx if Gx is not None else Gfn(w)["L"])
+
+        fam = f"[{label}]"
+        lwc = v.add(f"lwc_c{k}", *lnw)
+        Lc = fn(ca.exp(lwc))["L"]
+        c.eq(Lc.abs2() - 1.0, f"crossover{fam}")
+        c.ge(Lc.re + ca.cos(pm), f"phase_margin{fam}")
+        c.le(_scaled(fn(_above(lwc, w_top))["L"].abs2() - 1.0, CX(0.0)), f"single_crossover{fam}")
+        L = fn(grid, CX(ca.DM(Gx_num.real), ca.DM(Gx_num.imag)))["L"]
+        self.nyquist(L, tg, fam, s_gm, s_ms)
+        if pk is not None:
+            c.le(_scaled(L.abs2() - pk * (L + 1.0).abs2(), L), f"peak{fam}")
+        in_band = np.isin(grid, band)
+        if in_band.any():
+            Lb = fn(grid[in_band], CX(ca.DM(Gx_num[in_band].real), ca.DM(Gx_num[in_band].imag)))["L"]
+            c.le(_scaled(Lb.abs2() - 1.0, CX(0.0)), f"mode_gain{fam}")
+        L = fn(ca.horzcat(*self.params(f"c{k}x", N_EXCHANGE)))["L"]
+        self.nyquist(L, tg, fam, s_gm, s_ms, aspect=1.0)
+        if pk is not None:
+            c.le(_scaled(L.abs2() - pk * (L + 1.0).abs2(), L), f"peak{fam}")
+        if t.objective != "bandwidth":
+            return lwc
+        lwb = v.add(f"lwb_c{k}", *lnw)
+        wb = ca.exp(lwb)
+
+        def bw_expr(w: Any) -> Any:
+            L = fn(w)["L"]
+            return _scaled(2.0 * L.abs2() - (L + 1.0).abs2(), L)
+
+        c.eq(bw_expr(wb), f"bandwidth_3db{fam}")
+        c.ge(bw_expr(wb * ca.DM(BW_GRID).T), f"bandwidth_3db_first{fam}")
+        return lwb
 
     def decode(self, x: np.ndarray) -> LoopGains:
         val = self.v.values(x)
@@ -1260,6 +1480,25 @@ class _PositionNLP(_Problem):
             val["ph"] = math.radians(max(lead_ph, 1.0))
         if t.notch:
             val.update({"lnotch": math.log(model.mech.mode_hz), "depth": 0.3, "zeta": 0.3})
+        if self.corners:
+            Cd = g.block().discrete(model.ts_s)
+            objs = [val.get("lwb", val["lwc"])]
+            for k, (_label, cm) in enumerate(self.corners):
+                slk = sampled_loops(cm, self.gains, self.preds)
+
+                def Lk(z: np.ndarray, slk: Any = slk) -> np.ndarray:
+                    return Cd(z) * slk.position_plant(z)
+
+                val[f"lwc_c{k}"] = math.log(_crossover_near(Lk, cm, st.wc))
+                if t.objective == "bandwidth":
+                    try:
+                        wb = an.bandwidth(_ff(lambda z, Lk=Lk: Lk(z) / (1.0 + Lk(z)), cm, "x/x_ref"),
+                                          omega_limits=_limits(cm))
+                    except ValueError:
+                        wb = math.nan
+                    val[f"lwb_c{k}"] = math.log(wb if math.isfinite(wb) else 1.3 * st.wc)
+                objs.append(val.get(f"lwb_c{k}", val[f"lwc_c{k}"]))
+            val["lt"] = min(objs)
         return self.v.vector(val)
 
 
@@ -1275,25 +1514,44 @@ def _position_targets_dict(t: PositionTargets) -> dict[str, Any]:
 
 
 def _position_eval(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGains], preds: Sequence[PredictorSpec],
-                   xg: LoopGains) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
+                   xg: LoopGains, corners: Sequence[tuple[str, DesignModel]] = ()
+                   ) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
     reached = verify_position(model, xg, gains, preds)
     tg = _position_targets(t)
     viol = _violation(reached, tg, reached["peak_db"])
     off = {"x": _offending(reached, tg, reached["peak_db"], reached["peak_hz"])}
     score = xg.ki if t.objective == "integral" else reached[_OBJECTIVE_KEYS[t.objective]]
+    if corners:
+        per: dict[str, dict[str, Any]] = {}
+        scores = [score]
+        for k, (label, cm) in enumerate(corners):
+            rk, vk, sk, ok = _position_eval(cm, t, gains, preds, xg)
+            per[label] = rk
+            viol += vk
+            scores.append(sk)
+            off[f"c{k}x"] = ok["x"]
+        reached["robust"] = _robust_summary(reached, per, "position")
+        score = min(scores)
     return reached, viol, score if math.isfinite(score) else -math.inf, off
 
 
 def tune_position(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGains], preds: Sequence[PredictorSpec],
                   n_starts: int = 8, starts: Sequence[PositionStart] | None = None,
-                  progress: Callable[[int, int], None] | None = None) -> tuple[StageResult, LoopGains]:
-    """Tune C_fb^x on the closed inner loops (``gains``, ``preds``) for ``t``."""
+                  progress: Callable[[int, int], None] | None = None,
+                  corners: Sequence[tuple[str, DesignModel]] = ()) -> tuple[StageResult, LoopGains]:
+    """Tune C_fb^x on the closed inner loops (``gains``, ``preds``) for ``t``.
+
+    ``corners`` (label, design model): plants on which every target is held too (each with the same
+    inner-loop gains on its own pressure plant); a crossover or bandwidth objective becomes the
+    worst one over the nominal and the corners (docs/design.md §9.7).
+    """
     t0 = time.perf_counter()
+    corners = tuple(corners)
     starts = list(starts) if starts is not None else position_starts(model, t, gains, preds, n_starts)
-    nlp = _PositionNLP(model, t, gains, preds)
+    nlp = _PositionNLP(model, t, gains, preds, corners=corners)
 
     def evaluate(xg: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
-        return _position_eval(model, t, gains, preds, xg)
+        return _position_eval(model, t, gains, preds, xg, corners)
 
     cands, history = _multistart(nlp, starts, evaluate, _OBJECTIVE_KEYS[t.objective], progress)
     feasible = [c for c in cands if c.violation == 0.0 and math.isfinite(c.score)]
@@ -1301,10 +1559,13 @@ def tune_position(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGa
         best = max(feasible, key=lambda c: c.score)
         status, unmet = "ok", []
     else:
-        best = _best_compromise(_PositionNLP(model, t, gains, preds, elastic=True), starts, evaluate, cands,
-                                "position")
+        best = _best_compromise(_PositionNLP(model, t, gains, preds, elastic=True, corners=corners), starts, evaluate,
+                                cands, "position")
         status = "infeasible"
         unmet = [f"position: {s}" for s in _shortfalls(best.reached, _position_targets(t), best.reached["peak_db"])]
+        for label, r in best.reached.get("robust", {}).get("corners", {}).items():
+            full = verify_position(dict(corners)[label], best.decoded, gains, preds)
+            unmet += [f"[{label}] position: {s}" for s in _shortfalls(full, _position_targets(t), full["peak_db"])]
         if not unmet and best.violation == 0.0:  # the elastic re-solve met every target (verified)
             status, feasible = "ok", [best]
     best.reached["at_bounds"] = best.at_bounds
@@ -1320,6 +1581,75 @@ def _as_model(plant: PlantConfig | DesignModel, valve_timing: Any) -> DesignMode
     if isinstance(plant, DesignModel):
         return plant
     return DesignModel.from_plant(plant, valve_timing)
+
+
+def robust_corners(ranges: Sequence[Any], corners: str | int = "all") -> list[tuple[str, dict[str, float]]]:
+    """The corner plants (label, parameter values) the robust NLPs hold (docs/design.md §9.7).
+
+    ``"all"``: each uncertain parameter at its low and at its high end with the others nominal, then
+    all low and all high (the corners of ``pneuid robustness``); a number N: the first N of all high,
+    all low, then each parameter's high and low end.  All high comes first because a longer delay
+    and a heavier mass both cost phase, the usual worst case; all low is the other extreme of the box.
+    """
+    from pneuid.robustness import plant_set
+
+    found = [(label, values) for kind, label, values in plant_set(ranges, samples=0).plants if kind == "corner"]
+    if corners == "all":
+        return found
+    by_label = dict(found)
+    order = ["all high", "all low"] + [f"{r.name} {end}" for r in ranges for end in ("high", "low")]
+    return [(lab, by_label[lab]) for lab in order if lab in by_label][: int(corners)]
+
+
+def _shifted_timing(timing: Any, shift: float, dlag: float) -> Any:
+    """``timing`` (one or per chamber) with ``shift`` [s] added to the delay and ``dlag`` [s] to the lag."""
+    from pneuid.tuning.model import ValveTiming, as_valve_timing
+
+    if isinstance(timing, (tuple, list)):
+        return tuple(_shifted_timing(x, shift, dlag) for x in timing)
+    vt = as_valve_timing(timing)
+    return ValveTiming(max(vt.delay_s + shift, 0.0), max(vt.lag_s + dlag, 0.0), vt.measured)
+
+
+def corner_models(plant: PlantConfig, valve_timing: Any, robust: Any) -> tuple[tuple[str, DesignModel], ...]:
+    """(label, design model) of every corner plant of ``robust`` (a :class:`~pneuid.tuning.spec.RobustSpec`).
+
+    The plant is perturbed as ``pneuid robustness`` perturbs it (:func:`pneuid.robustness.perturbed_plant`,
+    the valve timing shifted by the same delay and lag offsets, ``valve_gain`` on the pressure plant);
+    a fitted valve model's standard errors add ``fit_delay_s`` / ``fit_lag_s`` as there.
+
+    Raises
+    ------
+    InputError
+        The tolerance file or the inline tables are not valid (file, key and problem).
+    """
+    import tempfile
+
+    from pneuid import robustness as rb
+    from pneuid.io import write_toml
+
+    stderr = rb.fit_stderr(valve_timing) if valve_timing is not None and not isinstance(valve_timing, (tuple, list)) \
+        else None
+    if robust.tolerances is not None:
+        ranges = rb.load_tolerances(robust.tolerances, plant, stderr)
+    else:
+        # the inline tables go through the same reader as a file, so they are checked the same way
+        with tempfile.TemporaryDirectory() as d:
+            path = write_toml(Path(d) / "robust.tolerances.toml", robust.tolerance_tables())
+            ranges = rb.load_tolerances(path, plant, stderr)
+    out = []
+    for label, values in robust_corners(ranges, robust.corners):
+        p = rb.perturbed_plant(plant, values)
+        timing = None
+        if valve_timing is not None:
+            shift = values.get("valve_delay_s", plant.timing.valve_delay_s) - plant.timing.valve_delay_s
+            timing = _shifted_timing(valve_timing, shift + values.get("fit_delay_s", 0.0), values.get("fit_lag_s", 0.0))
+        model = DesignModel.from_plant(p, timing)
+        gain = values.get("valve_gain", 1.0)
+        if gain != 1.0:
+            model = replace(model, pressure=tuple(replace(m, gain=gain) for m in model.pressure))
+        out.append((label, model))
+    return tuple(out)
 
 
 _CACHE: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
@@ -1383,7 +1713,12 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
         spec = preset("case3")
     elif isinstance(spec, str):
         spec = preset(spec)
-    result = _tune(model, spec, valve_model, progress)
+    corners: tuple[tuple[str, DesignModel], ...] = ()
+    if spec.robust is not None:
+        if not isinstance(plant, PlantConfig):
+            raise ValueError("robust tuning perturbs a plant configuration: pass a PlantConfig, not a DesignModel")
+        corners = corner_models(plant, valve_timing, spec.robust)
+    result = _tune(model, spec, valve_model, progress, corners)
     if isinstance(plant, PlantConfig) and result.spec.structure == "proposed" and spec.preset not in PAPER_PRESETS:
         # beyond the paper: the model feedforward with the delay as preview (docs/design.md §6); the
         # paper's cases keep (9) so that their tables stay comparable
@@ -1392,7 +1727,8 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
     return result.with_inputs(plant, valve_timing)
 
 
-def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callable[[int, int], None] | None) -> TuneResult:
+def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callable[[int, int], None] | None,
+          corners: tuple[tuple[str, DesignModel], ...] = ()) -> TuneResult:
     t0 = time.perf_counter()
     n = spec.n_starts
     keep = spec.position.keep_from
@@ -1404,14 +1740,20 @@ def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callab
         if progress:
             progress(done[0], total)
 
-    (pres, gains, preds), hit = _cached(("pressure", model, spec.pressure, n),
-                                        lambda: tune_pressure(model, spec.pressure, n, progress=tick))
+    # the corners' pressure plants only: a corner that changes the mechanics alone adds no pressure constraints
+    pcorners = tuple((lab, cm) for lab, cm in corners if cm.pressure != model.pressure)
+    pcorners = tuple((lab, cm) for j, (lab, cm) in enumerate(pcorners)
+                     if all(cm.pressure != other.pressure for _l, other in pcorners[:j]))
+    (pres, gains, preds), hit = _cached(("pressure", model, spec.pressure, n) + ((pcorners,) if pcorners else ()),
+                                        lambda: tune_pressure(model, spec.pressure, n, progress=tick,
+                                                              corners=pcorners))
     if hit:
         for _ in range(n):
             tick(0, n)
     if keep is None:
-        (xres, xg), hit = _cached(("position", model, spec.position, gains, preds, n),
-                                  lambda: tune_position(model, spec.position, gains, preds, n, progress=tick))
+        (xres, xg), hit = _cached(("position", model, spec.position, gains, preds, n) + ((corners,) if corners else ()),
+                                  lambda: tune_position(model, spec.position, gains, preds, n, progress=tick,
+                                                        corners=corners))
         if hit:
             for _ in range(n):
                 tick(0, n)
@@ -1423,6 +1765,9 @@ def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callab
         targets = _position_targets_dict(t)
         targets["note"] = (f"position gains kept from {keep} (tuned there for its own targets) and not retuned; "
                            "the margins they have on these inner loops are reported")
+        if corners:
+            per = {lab: verify_position(cm, xg, gains, preds) for lab, cm in corners}
+            reached["robust"] = _robust_summary(reached, per, "position")
         reached["kept_from"] = keep
         reached["kept_from_reached"] = {k: ref.position.reached.get(k) for k in (
             "gain_margin_db", "phase_crossover_hz", "phase_margin_deg", "gain_crossover_hz", "bandwidth_3db_hz")}
@@ -1433,6 +1778,12 @@ def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callab
         xres.notes += [f"kept gains (not retuned, not required): {m}"
                        for m in _shortfalls(reached, _position_targets(t), reached["peak_db"])
                        if "not stable" not in m]
+        for lab, d in (per.items() if corners else ()):
+            if not d.get("stable", False):  # a corner the kept gains do not hold: the tuning is not ok
+                xres.unmet.append(f"[{lab}] position: closed loop not stable with the kept gains")
+                xres.status = "infeasible"
+            xres.notes += [f"[{lab}] kept gains (not retuned, not required): {m}"
+                           for m in _shortfalls(d, _position_targets(t), d["peak_db"]) if "not stable" not in m]
         done[0] += n
         if progress:
             progress(done[0], total)
@@ -1457,5 +1808,13 @@ def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callab
         "pressure": pres.as_dict(),
         "position": xres.as_dict(),
     }
+    if corners:
+        achieved["robust"] = {
+            "corners": [lab for lab, _m in corners],
+            "pressure_corners": [lab for lab, _m in pcorners],
+            "note": ("every target is held on the nominal design model and on each corner at once, the "
+                     "objective the worst bandwidth; each stage's [robust] gives every corner's margins and "
+                     "the worst corner of each quantity; status ok only when every corner meets every target"),
+        }
     result.spec = replace(result.spec, achieved=_clean(achieved))
     return result
