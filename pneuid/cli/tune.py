@@ -1,6 +1,7 @@
 """``pneuid tune``: tune the cascade on the design model and write the controller file.
 
-    pneuid tune --valve valve.json [--plant plant.toml] [--spec spec.toml] [--preset case2] --out controller.toml
+    pneuid tune --valve valve.json [--plant plant.toml] [--spec spec.toml] [--preset case2]
+                [--robust tol.toml [--corners all|N]] --out controller.toml
 
 ``--valve plant`` takes the valve delay and lags from the plant configuration and makes the
 controller use the plant's own valve law (``valve_model = "plant"``); otherwise the fitted valve
@@ -11,6 +12,10 @@ and lag enter the design model, and the controller file points at it
 Exit status: 0 when every target is met and both loops are proven stable; 1 for bad input (one
 line on stderr); 2 when a target cannot be met — the best compromise is then written only with
 ``--allow-infeasible``.
+
+``--robust tol.toml`` is the spec's ``[robust] tolerances`` (a tolerance file of ``pneuid robustness``):
+every target is then held on the corner plants of that set too, and the worst bandwidth maximised
+(docs/design.md §9.7); ``--corners`` sets ``[robust] corners``.
 """
 
 from __future__ import annotations
@@ -38,10 +43,14 @@ EXIT_INFEASIBLE = 2
               help="Preset (overrides the spec file's 'preset'; default case3).")
 @out_file_option("Controller file to write (TOML).")
 @click.option("--starts", type=click.IntRange(1, 64), default=None, help="Starting points per NLP (overrides the spec).")
+@click.option("--robust", "robust_path", type=click.Path(dir_okay=False), default=None,
+              help="Tolerance TOML (pneuid robustness format): hold every target on its corner plants too.")
+@click.option("--corners", default=None, metavar="all|N",
+              help="Corner plants of --robust (or of the spec's [robust]): 'all' or their number N.")
 @click.option("--allow-infeasible", is_flag=True, help="Write the best compromise when a target cannot be met (exit status stays 2).")
 @reports_errors
 def tune_command(valve: str, plant_path: str | None, spec_path: str | None, preset_name: str | None, out_path: str,
-                 starts: int | None, allow_infeasible: bool) -> None:
+                 starts: int | None, robust_path: str | None, corners: str | None, allow_infeasible: bool) -> None:
     """Tune pressure loops (PI, lead, notch, MSP K and ε) and the position loop for target margins on the sampled 1 kHz loop.
 
     Margins, bandwidths and the stability proof are those of the implemented loop (discrete blocks and
@@ -57,11 +66,13 @@ def tune_command(valve: str, plant_path: str | None, spec_path: str | None, pres
     from pneuid.tuning.tuner import tune
 
     # Before the solves: the controller file must not replace an input, and its folder must take it.
-    check_outputs([None if valve == "plant" else valve, plant_path, spec_path], [out_path])
+    check_outputs([None if valve == "plant" else valve, plant_path, spec_path, robust_path], [out_path])
     plant = load_plant(plant_path)
     spec = load_spec(spec_path, preset_name)
     if starts is not None:
         spec = replace(spec, n_starts=starts)
+    if robust_path is not None or corners is not None:
+        spec = replace(spec, robust=_robust_option(spec.robust, robust_path, corners))
     timing, valve_model, vm = load_valve_timing(valve, plant)
     if vm is not None:
         # The controller file names its valve model relative to its own folder.
@@ -89,3 +100,21 @@ def tune_command(valve: str, plant_path: str | None, spec_path: str | None, pres
         hint = "" if allow_infeasible else " (nothing written; --allow-infeasible writes the best compromise)"
         click.echo(f"Error: targets not met: {why}{hint}", err=True)
         sys.exit(EXIT_INFEASIBLE)
+
+
+def _robust_option(current: object, path: str | None, corners: str | None) -> object:
+    """The spec's [robust] with --robust / --corners applied (the flags win)."""
+    from dataclasses import replace
+
+    from pneuid.errors import InputError
+    from pneuid.tuning.spec import RobustSpec
+
+    if path is None and current is None:
+        raise InputError("--corners", None, "needs --robust (or a [robust] table in the spec)")
+    rob = RobustSpec(tolerances=path) if path is not None else current
+    if corners is not None:
+        c = corners.strip()
+        if c != "all" and not (c.isdigit() and 1 <= int(c) <= 32):
+            raise InputError("--corners", None, f"must be 'all' or a whole number in 1..32, got {corners!r}")
+        rob = replace(rob, corners=c if c == "all" else int(c))  # type: ignore[type-var]
+    return rob
