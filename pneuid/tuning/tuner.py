@@ -60,6 +60,12 @@ fails is discarded; the best verified start wins.  If none passes, the NLP is so
 10³ against ln(bandwidth)); the result with the least violation is returned as the best
 compromise, the stage is reported **infeasible**, and the report names each target missed.
 
+**Robust tuning** (a ``[robust]`` spec key, docs/design.md §9.7): both NLPs hold their constraints on
+corner plants too (:func:`corner_models`), with the same controller variables and each corner's own
+crossover and bandwidth variables, and maximise the worst bandwidth through an epigraph variable
+(ln t ≤ ln ω_k); the verification runs on every corner, and ``reached["robust"]`` names the worst.
+Without the key the NLPs are built exactly as above.
+
 Tolerances of the verification: phase margins 0.5°, gain margins, sensitivity and peak bounds
 0.2 dB (a target missed by more is unmet).  Frequencies in the controller file's ``[achieved]``
 table are in Hz.
@@ -1208,7 +1214,7 @@ def _pressure_unmet(reached: dict[str, Any], t: PressureTargets) -> list[str]:
 
 _VAR_WORDS = {"ph": "lead phase", "lkp": "k_p", "lwi": "PI zero", "llead": "lead centre", "K": "predictor K",
               "leps": "predictor eps", "lnotch": "notch centre", "depth": "notch depth", "zeta": "notch width",
-              "lwc": "crossover", "lw90": "bandwidth", "lwb": "bandwidth"}
+              "lwc": "crossover", "lw90": "bandwidth", "lwb": "bandwidth", "lt": "worst bandwidth"}
 
 
 def _limit_notes(c: _Candidate) -> list[str]:
@@ -1216,10 +1222,14 @@ def _limit_notes(c: _Candidate) -> list[str]:
     out = []
     for b in c.at_bounds:
         name, side = b.split(" ", 1)
-        base = name.rstrip("0123456789")
+        corner = ""
+        head, _, k = name.rpartition("_c")
+        if head and k.isdigit():  # a corner's own variable (robust tuning): lwc0_c2 is chamber 1 on corner 2
+            name, corner = head, f" on corner {int(k) + 1}"
+        base = name if name in _VAR_WORDS else name.rstrip("0123456789")  # lw90 is a name, not lw of chamber 90
         idx = name[len(base):]
         where = f" (chamber {int(idx) + 1})" if idx and base not in ("lw90",) else ""
-        out.append(f"{_VAR_WORDS.get(base, base)}{where} at its {side.strip('()')} bound")
+        out.append(f"{_VAR_WORDS.get(base, base)}{where}{corner} at its {side.strip('()')} bound")
     if c.active:
         out.append("active constraints: " + ", ".join(c.active))
     return out
