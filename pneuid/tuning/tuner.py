@@ -108,8 +108,8 @@ from pneuid.tuning.sampled import (
 from pneuid.tuning.result import DB_TOL, PM_TOL_DEG, StageResult, TuneResult, _clean
 from pneuid.tuning.spec import PositionTargets, PressureTargets, TuneSpec, preset
 
-__all__ = ["StageResult", "TuneResult", "tune", "clear_cache", "corner_models", "robust_corners", "tune_pressure", "tune_position", "verify_pressure",
-           "verify_position", "PressureStart", "PositionStart", "pressure_starts", "position_starts"]
+__all__ = ["StageResult", "TuneResult", "tune", "clear_cache", "corner_models", "robust_corners", "tune_pressure",
+           "tune_position", "verify_pressure", "verify_position", "PressureStart", "PositionStart", "pressure_starts", "position_starts"]
 
 TAU = 2.0 * math.pi
 IPOPT_OPTIONS = {
@@ -1634,6 +1634,7 @@ def corner_models(plant: PlantConfig, valve_timing: Any, robust: Any) -> tuple[t
         The tolerance file or the inline tables are not valid (file, key and problem).
     """
     import tempfile
+    from pathlib import Path
 
     from pneuid import robustness as rb
     from pneuid.io import write_toml
