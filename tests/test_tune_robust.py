@@ -112,6 +112,9 @@ def test_robust_spec_key_is_parsed_and_checked(tmp_path: Path) -> None:
     bad = replace(ROBUST, inline=(("mass_kg", (("rel", -0.1),)),))
     with pytest.raises(InputError, match=r"\[mass_kg\]\.rel"):
         tuner.corner_models(PlantConfig(), None, bad)
+    # a ready design model has no plant to perturb
+    with pytest.raises(InputError, match="PlantConfig"):
+        tuner.tune(tuner.DesignModel.from_plant(PlantConfig()), None, replace(preset("case1"), robust=ROBUST))
 
 
 def test_a_number_of_corners_takes_the_extremes_first(tmp_path: Path) -> None:

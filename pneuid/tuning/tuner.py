@@ -1705,7 +1705,8 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
         One object or one per chamber with ``delay_s`` and ``lag_s`` (a fitted valve model works:
         its ``transport_delay_s`` is used), see :func:`pneuid.tuning.model.as_valve_timing`.
     spec : TuneSpec or preset name, optional
-        What to reach (default preset case3).
+        What to reach (default preset case3).  With ``spec.robust`` every target is held on the
+        corner plants of its tolerance set too (:func:`corner_models`, docs/design.md §9.7).
     progress : callable(done, total), optional
         Called after each start of each NLP.
     valve_model : str
@@ -1727,7 +1728,10 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
     corners: tuple[tuple[str, DesignModel], ...] = ()
     if spec.robust is not None:
         if not isinstance(plant, PlantConfig):
-            raise ValueError("robust tuning perturbs a plant configuration: pass a PlantConfig, not a DesignModel")
+            from pneuid.errors import InputError
+
+            raise InputError("tune", "plant", "robust tuning perturbs a plant configuration: pass a PlantConfig, "
+                             "not a DesignModel")
         corners = corner_models(plant, valve_timing, spec.robust)
     result = _tune(model, spec, valve_model, progress, corners)
     if isinstance(plant, PlantConfig) and result.spec.structure == "proposed" and spec.preset not in PAPER_PRESETS:
