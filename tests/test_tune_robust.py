@@ -80,6 +80,9 @@ def test_achieved_names_the_worst_corner(designs: tuple[tuner.TuneResult, tuner.
     # the mass changes only the mechanics and the low delay end is the nominal one: the pressure NLP
     # holds the one corner whose pressure plant differs
     assert ach["robust"]["pressure_corners"] == ["valve_delay_s high"]
+    dm, hi = ach["design_model"], ach["robust"]["design_models"]["all high"]
+    assert hi["delay_s"] == [pytest.approx(d + 0.002) for d in dm["delay_s"]]
+    assert hi["mass_kg"] == pytest.approx(1.2 * dm["mass_kg"])
     pr = ach["pressure"]["robust"]
     assert pr["worst_gain_margin_db_corner"] == "valve_delay_s high"
     worst = pr["corners"]["valve_delay_s high"]

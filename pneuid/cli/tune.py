@@ -15,7 +15,9 @@ line on stderr); 2 when a target cannot be met — the best compromise is then w
 
 ``--robust tol.toml`` is the spec's ``[robust] tolerances`` (a tolerance file of ``pneuid robustness``):
 every target is then held on the corner plants of that set too, and the worst bandwidth maximised
-(docs/design.md §9.7); ``--corners`` sets ``[robust] corners``.
+(docs/design.md §9.7); ``--corners`` sets ``[robust] corners``.  With a fitted valve model its
+standard errors add the ``fit_delay_s`` / ``fit_lag_s`` ranges (±k σ, ``[fit] sigmas`` of the
+tolerance file), as in ``pneuid robustness``.
 """
 
 from __future__ import annotations
@@ -84,7 +86,9 @@ def tune_command(valve: str, plant_path: str | None, spec_path: str | None, pres
     bar = Progress("tune", 2 * spec.n_starts)
     try:
         # Ctrl-C here leaves nothing written: an existing --out stays as it was.
-        result = tune(plant, timing, spec, progress=bar, valve_model=valve_model)
+        # robust: the fitted model itself (the same timing), so that its standard errors join the corners
+        result = tune(plant, vm if (spec.robust is not None and vm is not None) else timing, spec, progress=bar,
+                      valve_model=valve_model)
     finally:
         bar.close()
     click.echo(result.report())

@@ -1827,6 +1827,10 @@ def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callab
         achieved["robust"] = {
             "corners": [lab for lab, _m in corners],
             "pressure_corners": [lab for lab, _m in pcorners],
+            "design_models": {lab: {"delay_s": [m.delay_s for m in cm.pressure],
+                                    "valve_lag_s": [m.valve_lag_s for m in cm.pressure],
+                                    "valve_gain": cm.pressure[0].gain, "mass_kg": cm.mech.mass_kg,
+                                    "mode_hz": cm.mech.mode_hz} for lab, cm in corners},
             "note": ("every target is held on the nominal design model and on each corner at once, the "
                      "objective the worst bandwidth; each stage's [robust] gives every corner's margins and "
                      "the worst corner of each quantity; status ok only when every corner meets every target"),
