@@ -108,7 +108,8 @@ from pneuid import plausibility, tables
 from pneuid.errors import InputError
 from pneuid.io import read_toml
 
-__all__ = ["PRESETS", "PressureTargets", "PositionTargets", "RobustSpec", "TuneSpec", "preset", "spec_from_dict", "load_spec"]
+__all__ = ["PRESETS", "PressureTargets", "PositionTargets", "RobustSpec", "TuneSpec", "preset", "spec_from_dict",
+           "load_spec"]
 
 PRESETS = ("case1", "case2", "case3", "beyond")
 PREDICTORS = ("none", "msp", "smith")
@@ -339,9 +340,8 @@ def _position(table: Any, base: PositionTargets, src: str) -> PositionTargets:
 
 def _robust(table: Any, src: str) -> RobustSpec:
     """The [robust] table: ``tolerances`` (a path, relative to the spec file, or inline tables) and ``corners``."""
-    if not isinstance(table, dict):
-        raise InputError(src, "robust", "must be a table (keys: tolerances, corners)")
-    _check_keys(table, {"tolerances", "corners"}, src, "robust")
+    table = tables.table(table, src, "robust")
+    tables.check_keys(table, {"tolerances", "corners"}, src, "robust")
     if "tolerances" not in table:
         raise InputError(src, "robust.tolerances", "is missing (a tolerance file or inline tables)")
     tol = table["tolerances"]
@@ -356,10 +356,13 @@ def _robust(table: Any, src: str) -> RobustSpec:
         inline = tuple((name, tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in sub.items()))
                        for name, sub in tol.items())
     else:
-        raise InputError(src, "robust.tolerances", f"must be a file path or a table of tolerances, got {tol!r}")
+        raise InputError(src, "robust.tolerances",
+                         f"must be a file path or a table of tolerances, got {tables.shown(tol)}")
     corners = table.get("corners", "all")
-    if corners != "all" and (isinstance(corners, bool) or not isinstance(corners, int) or not 1 <= corners <= 32):
-        raise InputError(src, "robust.corners", f"must be \"all\" or a whole number in 1..32, got {corners!r}")
+    if corners != "all":
+        if isinstance(corners, str):
+            raise InputError(src, "robust.corners", f"must be \"all\" or a whole number in 1..32, got {corners!r}")
+        corners = tables.whole(corners, src, "robust.corners", 1, 32)
     return RobustSpec(path, inline, corners)
 
 
