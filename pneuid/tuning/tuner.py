@@ -109,7 +109,8 @@ from pneuid.tuning.result import DB_TOL, PM_TOL_DEG, StageResult, TuneResult, _c
 from pneuid.tuning.spec import PositionTargets, PressureTargets, TuneSpec, preset
 
 __all__ = ["StageResult", "TuneResult", "tune", "clear_cache", "corner_models", "robust_corners", "tune_pressure",
-           "tune_position", "verify_pressure", "verify_position", "PressureStart", "PositionStart", "pressure_starts", "position_starts"]
+           "tune_position", "verify_pressure", "verify_position", "PressureStart", "PositionStart", "pressure_starts",
+           "position_starts"]
 
 TAU = 2.0 * math.pi
 IPOPT_OPTIONS = {
@@ -904,7 +905,8 @@ def _pressure_targets_dict(t: PressureTargets) -> dict[str, Any]:
 
 
 def _pressure_eval(model: DesignModel, t: PressureTargets, decoded: Any,
-                   corners: Sequence[tuple[str, DesignModel]] = ()) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
+                   corners: Sequence[tuple[str, DesignModel]] = ()
+                   ) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
     gains, preds = decoded
     reached = verify_pressure(model, gains, preds)
     tg = _pressure_targets(t)
@@ -1405,7 +1407,10 @@ class _PositionNLP(_Problem):
 
     def _corner(self, k: int, label: str, cm: DesignModel, Cq: Any, tg: _Targets, pm: Any,
                 lnw: tuple[float, float], w_top: float, s_gm: Any, s_ms: Any, pk: Any) -> Any:
-        """The position loop's conditions on corner ``k`` (its own inner loops, mass and mode); returns its ln ω_c or ln ω_b."""
+        """The position loop's conditions on corner ``k`` (its own inner loops, mass and mode).
+
+        Returns its ln ω_c, or ln ω_b for the ``bandwidth`` objective.
+        """
         v, c, t, ts = self.v, self.c, self.t, self.model.ts_s
         band = _mode_band(cm)
         grid = np.unique(np.concatenate([_design_grid(0.5, w_top), band]))
