@@ -2,7 +2,8 @@
 
 Each row is a ratio measured within this one run (both sides timed on the same machine, minutes
 apart at most), so the ratios, not the absolute seconds, are what carries over between machines.
-Usage: ``python benchmarks/run_all.py [--quick]``.
+Usage: ``python benchmarks/run_all.py [--quick] [--only SECTION ...]``; ``--only`` re-runs the named
+sections and keeps the others from the last ``results.json`` (the header says which were re-run).
 """
 
 from __future__ import annotations
@@ -57,8 +58,13 @@ class _LoadRows:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller problems (a smoke run)")
-    quick = ap.parse_args().quick
+    ap.add_argument("--only", nargs="+", metavar="SECTION", default=None,
+                    help="re-run only these sections (e.g. tuner robustness); keep the rest from results.json")
+    args = ap.parse_args()
+    quick, only = args.quick, args.only
     sections = {}
+    if only:
+        sections = json.loads((HERE / "results.json").read_text())
     t0 = time.perf_counter()
     for name, mod, what in [
         ("simulator", bench_sim, "closed-loop scan at 1 kHz control, 10 kHz RK4: compiled mapaccum vs CasADi VM vs plain Python, and real time"),
@@ -73,11 +79,15 @@ def main() -> None:
         ("robustness", bench_robustness, "pneuid robustness: wall time for 200 sampled plants (quick: 20), "
                                          "1 worker against the default number; target 200 plants ≤ 60 s on 2 cores"),
     ]:
+        if only and name not in only:
+            continue
         print(f"running {name} …", file=sys.stderr)
         sections[name] = {"what": what, "rows": mod.run(quick)}
     lines = ["# Benchmarks", "",
              f"`python benchmarks/run_all.py{' --quick' if quick else ''}` on {platform.machine()}, "
-             f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}; {time.perf_counter() - t0:.0f} s in all.", ""]
+             f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}; {time.perf_counter() - t0:.0f} s in all"
+             + (f" (re-run: {', '.join(only)}; the other sections are from the previous full run)." if only else "."),
+             ""]
     for name, s in sections.items():
         lines += [f"## {name}", "", s["what"], ""] + _table(s["rows"]) + [""]
     text = "\n".join(lines)

@@ -613,7 +613,12 @@ def _model(plant: PlantConfig, timing: Any, gain: float) -> Any:
 
 
 def _evaluate_task(args: tuple[Any, ...]) -> dict[str, Any]:
-    return evaluate_plant(*args)
+    from threadpoolctl import threadpool_limits
+
+    # One BLAS thread per plant: the matrices are small, and BLAS threads in every worker on top of
+    # the worker processes oversubscribe the cores (benchmarks/RESULTS.md, "robustness").
+    with threadpool_limits(limits=1):
+        return evaluate_plant(*args)
 
 
 # ====================================================================== the study
@@ -920,6 +925,20 @@ def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: 
     InputError
         A bad tolerance file, or a controller that does not fit the plant (sample time, valve model).
     """
+    from threadpoolctl import threadpool_limits
+
+    # One BLAS thread here and in the workers (which fork from here): the matrices are small, and
+    # BLAS threads beside the worker processes oversubscribe the cores.
+    with threadpool_limits(limits=1):
+        return _robustness(spec, plant, controller_path=controller_path, tolerances=tolerances, samples=samples,
+                           seed=seed, jobs=jobs, executor=executor, progress=progress, stage_stderr=stage_stderr)
+
+
+def _robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: str | Path | None = None,
+                tolerances: str | Path | None = None, samples: int = 50, seed: int = 0, jobs: int | None = None,
+                executor: concurrent.futures.Executor | None = None,
+                progress: Callable[[int, int], None] | None = None,
+                stage_stderr: Mapping[str, float] | None = None) -> RobustnessResult:
     from pneuid.control.cascade import controller_for
     from pneuid.tuning.model import as_valve_timing
 

@@ -92,6 +92,12 @@ def test_achieved_names_the_worst_corner(designs: tuple[tuner.TuneResult, tuner.
     assert set(xr["corners"]) == set(ach["robust"]["corners"])
     assert xr["worst_gain_margin_db"] == min(c["gain_margin_db"] for c in xr["corners"].values())
     assert xr["all_stable"] is True
+    # the printed report shows the worst corner beside the nominal values, named by its corner
+    text = robust.report()
+    gm_row = next(line for line in text.splitlines() if "worst" in line and "pressure gain margin" in line)
+    assert "[valve_delay_s high]" in gm_row and f"{pr['worst_gain_margin_db']:.2f}" in gm_row
+    assert gm_row.rstrip().endswith("yes")
+    assert "pressure gain margin [" not in nominal.report()
 
 
 def test_robust_spec_key_is_parsed_and_checked(tmp_path: Path) -> None:

@@ -391,7 +391,31 @@ def _rows(res: TuneResult) -> list[tuple[str, str, Any, Any, str, bool | None]]:
                  None if ms is None else (xr.get("max_sensitivity_db", math.inf) <= ms + DB_TOL)))
     rows.append(("position", "-3 dB bandwidth (max)", None, xr.get("bandwidth_3db_hz"), "Hz", None))
     rows.append(("position", "stable (sampled cascade)", None, xr.get("stable"), "", xr.get("stable")))
+    for stage, reached, targets in (("pressure", pr, pt), ("position", xr, xt)):
+        rows += _robust_rows(stage, reached.get("robust"), targets)
     return rows
+
+
+def _robust_rows(stage: str, rob: Any, targets: dict[str, Any]) -> list[tuple[str, str, Any, Any, str, bool | None]]:
+    """The worst corner of a robust design (docs/design.md §9.7), one row per margin, named by its corner."""
+    if not isinstance(rob, dict):
+        return []
+    name = "worst"
+    out: list[tuple[str, str, Any, Any, str, bool | None]] = []
+    for key, what, unit, tol in (("phase_margin_deg", "phase margin", "deg", PM_TOL_DEG),
+                                 ("gain_margin_db", "gain margin", "dB", DB_TOL)):
+        x = rob.get(f"worst_{key}")
+        out.append((name, f"{stage} {what} [{rob.get(f'worst_{key}_corner')}]", targets.get(key), x, unit,
+                    _ge(x, targets.get(key), tol)))
+    ms = targets.get("max_sensitivity_db")
+    x = rob.get("worst_max_sensitivity_db")
+    out.append((name, f"{stage} max sensitivity [{rob.get('worst_max_sensitivity_db_corner')}]", ms, x, "dB",
+                None if ms is None or x is None else bool(x <= ms + DB_TOL)))
+    bw = "bandwidth_90_hz" if stage == "pressure" else "bandwidth_3db_hz"
+    out.append((name, f"{stage} bandwidth [{rob.get(f'worst_{bw}_corner')}]", None, rob.get(f"worst_{bw}"), "Hz", None))
+    stable = rob.get("all_stable")
+    out.append((name, f"{stage} stable on every corner", None, stable, "", None if stable is None else bool(stable)))
+    return out
 
 
 def _ge(reached: Any, target: Any, tol: float) -> bool | None:
