@@ -341,14 +341,13 @@ class LearnResult:
         dict
             ``{"json": path, "csv": path}``.
         """
-        from pneuid.io import atomic_open, check_outputs, write_json
+        from pneuid.io import check_outputs, write_json, write_with
 
         out = Path(out_dir)
         paths = {"json": out / "learn.json", "csv": out / "feedforward.csv"}
         src = self.meta.get("controller")
         check_outputs([src] if isinstance(src, (str, Path)) else [], paths.values())
-        with atomic_open(paths["csv"]) as fh:
-            self.feedforward_frame().to_csv(fh, index=False, float_format="%.17g")
+        write_with(paths["csv"], lambda fh: self.feedforward_frame().to_csv(fh, index=False, float_format="%.17g"))
         write_json(paths["json"], self.to_dict())
         return paths
 

@@ -21,7 +21,7 @@ import numpy as np
 from pneuid.config import VALVE_NAMES
 from pneuid.errors import IdentifiabilityError, SolverError, interruptible
 from pneuid.identify.chamber import F_RANGE, ChamberKernel, Segment, layout, segment_consts, split_delay
-from pneuid.identify.params import Parameters
+from pneuid.identify.params import Parameters, ScaledProblem
 
 P_SCALE = 1.0e3
 """Pressure residual scale [Pa] of the objective."""
@@ -67,7 +67,7 @@ def stderr_progress(p: FitProgress) -> None:
         print(f"  [{p.stage}] {p.message}", file=sys.stderr, flush=True)
 
 
-class OutputErrorProblem:
+class OutputErrorProblem(ScaledProblem):
     """The output-error least-squares problem in scaled variables ξ (with one evaluation cache).
 
     Parameters
@@ -134,14 +134,6 @@ class OutputErrorProblem:
         return out
 
     # -- parameters ------------------------------------------------------------------------------
-    def theta(self, xi: np.ndarray) -> np.ndarray:
-        th = np.array([p.value for p in self.params])
-        th[self.free] = self.ref + self.scale * np.asarray(xi, dtype=float).ravel()
-        return th
-
-    def xi(self, theta: np.ndarray) -> np.ndarray:
-        return (theta[self.free] - self.ref) / self.scale
-
     def seg_theta(self, j: int, th: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         s = self.segs[j]
         ts = np.zeros(self.kern.npar)

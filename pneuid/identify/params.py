@@ -125,3 +125,25 @@ class Parameters:
             note = f"  [at {flag}]" if flag else ""
             lines.append(f"  {p.name:<20} {p.value:>13.6g} {err:>11}  {p.unit}{note}")
         return "\n".join(lines)
+
+
+class ScaledProblem:
+    """The optimiser's O(1) variables ξ of a fit problem and the model's parameter vector θ.
+
+    θ[free] = ref + scale · ξ, the other entries at their values. A subclass sets ``params``
+    (:class:`Parameters`), ``free`` (indices into θ), ``ref`` and ``scale`` (one entry per free index).
+    """
+
+    params: Parameters
+    free: list[int]
+    ref: np.ndarray
+    scale: np.ndarray
+
+    def theta(self, xi: np.ndarray) -> np.ndarray:
+        th = np.array([p.value for p in self.params])
+        th[self.free] = self.ref + self.scale * np.asarray(xi, dtype=float).ravel()
+        return th
+
+    def xi(self, theta: np.ndarray) -> np.ndarray:
+        return (theta[self.free] - self.ref) / self.scale
+

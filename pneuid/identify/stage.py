@@ -32,7 +32,7 @@ import pandas as pd
 
 from pneuid.config import R_AIR, PlantConfig
 from pneuid.errors import IdentifiabilityError, InputError, SolverError
-from pneuid.identify.params import Parameters
+from pneuid.identify.params import Parameters, ScaledProblem
 from pneuid.identify.valve_model import ValveModel
 from pneuid.models.ops import CASADI
 from pneuid.identify import basis
@@ -333,7 +333,7 @@ def prepare_segments(run: Any, name: str, valve: ValveModel, substeps: int,
 
 # --------------------------------------------------------------------------------------------------
 # The least-squares problem (the interface :func:`pneuid.identify.oe.solve_window` drives)
-class StageProblem:
+class StageProblem(ScaledProblem):
     """Weighted output error over the runs in scaled variables ξ = (θ − θ_start)/scale."""
 
     def __init__(self, segs: list[StageSegment], kern: StageKernel, params: Parameters,
@@ -352,14 +352,6 @@ class StageProblem:
         # Global index of each entry of a run's local parameter vector.
         self._maps = [[self.pos[n] for n in GLOBAL_NAMES] + [self.pos[f"p0.{s.name}.{k}"] for k in INITIAL_NAMES]
                       for s in segs]
-
-    def theta(self, xi: np.ndarray) -> np.ndarray:
-        th = np.array([p.value for p in self.params])
-        th[self.free] = self.ref + self.scale * np.asarray(xi, dtype=float).ravel()
-        return th
-
-    def xi(self, theta: np.ndarray) -> np.ndarray:
-        return (theta[self.free] - self.ref) / self.scale
 
     def local(self, j: int, th: np.ndarray) -> np.ndarray:
         return th[self._maps[j]]
