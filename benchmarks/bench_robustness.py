@@ -45,7 +45,7 @@ def _per_plant(spec, plant, values_list) -> tuple[float, float]:  # noqa: ANN001
     plant's parameters as constants. Current: :func:`pneuid.robustness.evaluate_plant` on the
     compiled run-time-parameter simulator. Taking them in turn gives both the same machine load.
     """
-    from pneuid.robustness import _Context, _model, _scan, evaluate_plant, perturbed_plant
+    from pneuid.robustness import _Context, _scan, evaluate_plant, perturbed_model, perturbed_plant
     from pneuid.tuning.tuner import verify_position, verify_pressure
 
     max_delay = max(perturbed_plant(plant, v).timing.valve_delay_s for v in values_list)
@@ -55,7 +55,7 @@ def _per_plant(spec, plant, values_list) -> tuple[float, float]:  # noqa: ANN001
     for values in values_list:
         t = _cpu()
         p = perturbed_plant(plant, values)
-        model = _model(p, None, values.get("valve_gain", 1.0))
+        model = perturbed_model(plant, None, values)
         verify_pressure(model, spec.pressure, spec.predictor)
         verify_position(model, spec.position, spec.pressure, spec.predictor)
         _scan(old, p)

@@ -222,7 +222,9 @@ def _nominals(plant: PlantConfig) -> dict[str, float]:
 
 def load_tolerances(path: str | Path | None, plant: PlantConfig,
                     fit_stderr: Mapping[str, float] | None = None,
-                    stage_stderr: Mapping[str, float] | None = None) -> tuple[ParameterRange, ...]:
+                    stage_stderr: Mapping[str, float] | None = None, *,
+                    tables: Mapping[str, Any] | None = None,
+                    source: str | None = None) -> tuple[ParameterRange, ...]:
     """The parameter ranges of a tolerance file (module docstring), resolved on ``plant``.
 
     Parameters
@@ -239,6 +241,11 @@ def load_tolerances(path: str | Path | None, plant: PlantConfig,
         units (e.g. ``{"mass_kg": 0.05, "mode_Hz": 0.8}``): each finite, positive one adds ±k σ
         to that parameter's range (module docstring). An unknown name or a σ that is not a
         number ≥ 0 is an :class:`~pneuid.errors.InputError`.
+    tables : mapping, optional
+        The tolerance tables themselves (the file's layout), checked as a file's are; ``path`` is
+        then not read.
+    source : str, optional
+        The name the error lines give ``tables`` (e.g. the spec file and its table).
 
     Returns
     -------
@@ -251,8 +258,12 @@ def load_tolerances(path: str | Path | None, plant: PlantConfig,
     """
     from pneuid.io import read_toml
 
-    source = str(path) if path is not None else "default tolerances"
-    raw = dict(read_toml(path)) if path is not None else {k: dict(v) for k, v in DEFAULT_TOLERANCES.items()}
+    if tables is not None:
+        source = source or "tolerance tables"
+        raw = {k: dict(v) if isinstance(v, Mapping) else v for k, v in tables.items()}
+    else:
+        source = str(path) if path is not None else "default tolerances"
+        raw = dict(read_toml(path)) if path is not None else {k: dict(v) for k, v in DEFAULT_TOLERANCES.items()}
     fit = raw.pop("fit", {})
     if not isinstance(fit, Mapping):
         raise InputError(source, "[fit]", "must be a table (key: sigmas)")
@@ -539,16 +550,7 @@ def evaluate_plant(ctx: _Context, index: int, kind: str, label: str, values: Map
     """Margins, stability and scan errors of the controller on one plant of the set (one CSV row)."""
     spec = ctx.spec
     p = perturbed_plant(ctx.plant, values)
-    timing = None
-    if ctx.valve_timing is not None:
-        from pneuid.tuning.model import ValveTiming
-
-        vt = ctx.valve_timing
-        shift = values.get("valve_delay_s", ctx.plant.timing.valve_delay_s) - ctx.plant.timing.valve_delay_s
-        shift += values.get("fit_delay_s", 0.0)
-        timing = ValveTiming(max(vt.delay_s + shift, 0.0), max(vt.lag_s + values.get("fit_lag_s", 0.0), 0.0),
-                             vt.measured)
-    model = _model(p, timing, values.get("valve_gain", 1.0))
+    model = perturbed_model(ctx.plant, ctx.valve_timing, values)
     row: dict[str, Any] = {"index": index, "kind": kind, "label": label, **{k: float(v) for k, v in values.items()}}
     loops: dict[str, dict[str, Any]] = {}
     try:
@@ -603,10 +605,41 @@ def _scan(ctx: _Context, plant: PlantConfig) -> dict[str, Any]:
     return scan_metrics(sim, traj.constant_velocity_mask)
 
 
-def _model(plant: PlantConfig, timing: Any, gain: float) -> Any:
+def _shifted_timing(timing: Any, shift: float, dlag: float) -> Any:
+    """``timing`` (one or per chamber) with ``shift`` [s] added to the delay and ``dlag`` [s] to the lag."""
+    from pneuid.tuning.model import ValveTiming, as_valve_timing
+
+    if isinstance(timing, (tuple, list)):
+        return tuple(_shifted_timing(x, shift, dlag) for x in timing)
+    vt = as_valve_timing(timing)
+    return ValveTiming(max(vt.delay_s + shift, 0.0), max(vt.lag_s + dlag, 0.0), vt.measured)
+
+
+def perturbed_model(plant: PlantConfig, valve_timing: Any, values: Mapping[str, float]) -> Any:
+    """The design model of one plant of the set: :func:`perturbed_plant`, the valve timing shifted by the
+    same delay (and the fit's delay and lag offsets), ``valve_gain`` on the pressure plant.
+
+    Parameters
+    ----------
+    plant : PlantConfig
+        The nominal plant.
+    valve_timing : ValveTiming, ValveModel, tuple or None
+        The controller's valve timing (None: the plant's own).
+    values : mapping
+        Parameter name → value of this plant (:data:`PARAMETERS`, :data:`FIT_PARAMETERS`).
+
+    Returns
+    -------
+    pneuid.tuning.model.DesignModel
+    """
     from pneuid.tuning.model import DesignModel
 
-    model = DesignModel.from_plant(plant, timing)
+    timing = None
+    if valve_timing is not None:
+        shift = values.get("valve_delay_s", plant.timing.valve_delay_s) - plant.timing.valve_delay_s
+        timing = _shifted_timing(valve_timing, shift + values.get("fit_delay_s", 0.0), values.get("fit_lag_s", 0.0))
+    model = DesignModel.from_plant(perturbed_plant(plant, values), timing)
+    gain = values.get("valve_gain", 1.0)
     if gain != 1.0:
         model = dataclasses.replace(model, pressure=tuple(dataclasses.replace(m, gain=gain) for m in model.pressure))
     return model

@@ -158,10 +158,12 @@ def test_cli_takes_a_stage_fit_into_the_plant_set(tuned_presets: dict, tmp_path:
     assert not (tmp_path / "rob2").exists()
 
 
+PERTURBED = {"mass_kg": 11.3, "valve_delay_s": 0.0087, "supply_Pa": 480e3, "temperature_K": 301.0,
+             "mode_Hz": 74.0, "valve_gain": 0.93, "fit_lag_s": 2e-4}
+
+
 def _perturbed() -> PlantConfig:
-    return perturbed_plant(PlantConfig(), {"mass_kg": 11.3, "valve_delay_s": 0.0087, "supply_Pa": 480e3,
-                                           "temperature_K": 301.0, "mode_Hz": 74.0, "valve_gain": 0.93,
-                                           "fit_lag_s": 2e-4})
+    return perturbed_plant(PlantConfig(), PERTURBED)
 
 
 @pytest.mark.parametrize("compiled", [False, True])
@@ -192,11 +194,11 @@ def test_the_run_time_plant_simulator_matches_the_constant_plant_one(tuned_prese
 
 
 def test_the_margins_are_the_tuners_verification_numbers(tuned_presets: dict) -> None:
-    from pneuid.robustness import _model, verify_margins
+    from pneuid.robustness import perturbed_model, verify_margins
     from pneuid.tuning.tuner import verify_position, verify_pressure
 
     spec = tuned_presets["case3"].spec
-    model = _model(_perturbed(), None, 0.93)
+    model = perturbed_model(PlantConfig(), None, PERTURBED)
     got = verify_margins(model, spec)
     want = dict(verify_pressure(model, spec.pressure, spec.predictor))
     want["position"] = verify_position(model, spec.position, spec.pressure, spec.predictor)

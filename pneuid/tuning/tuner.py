@@ -1616,16 +1616,6 @@ def robust_corners(ranges: Sequence[Any], corners: str | int = "all") -> list[tu
     return [(lab, by_label[lab]) for lab in order if lab in by_label][: int(corners)]
 
 
-def _shifted_timing(timing: Any, shift: float, dlag: float) -> Any:
-    """``timing`` (one or per chamber) with ``shift`` [s] added to the delay and ``dlag`` [s] to the lag."""
-    from pneuid.tuning.model import ValveTiming, as_valve_timing
-
-    if isinstance(timing, (tuple, list)):
-        return tuple(_shifted_timing(x, shift, dlag) for x in timing)
-    vt = as_valve_timing(timing)
-    return ValveTiming(max(vt.delay_s + shift, 0.0), max(vt.lag_s + dlag, 0.0), vt.measured)
-
-
 def corner_models(plant: PlantConfig, valve_timing: Any, robust: Any) -> tuple[tuple[str, DesignModel], ...]:
     """(label, design model) of every corner plant of ``robust`` (a :class:`~pneuid.tuning.spec.RobustSpec`).
 
@@ -1638,34 +1628,17 @@ def corner_models(plant: PlantConfig, valve_timing: Any, robust: Any) -> tuple[t
     InputError
         The tolerance file or the inline tables are not valid (file, key and problem).
     """
-    import tempfile
-    from pathlib import Path
-
     from pneuid import robustness as rb
-    from pneuid.io import write_toml
 
     stderr = rb.fit_stderr(valve_timing) if valve_timing is not None and not isinstance(valve_timing, (tuple, list)) \
         else None
     if robust.tolerances is not None:
         ranges = rb.load_tolerances(robust.tolerances, plant, stderr)
     else:
-        # the inline tables go through the same reader as a file, so they are checked the same way
-        with tempfile.TemporaryDirectory() as d:
-            path = write_toml(Path(d) / "robust.tolerances.toml", robust.tolerance_tables())
-            ranges = rb.load_tolerances(path, plant, stderr)
-    out = []
-    for label, values in robust_corners(ranges, robust.corners):
-        p = rb.perturbed_plant(plant, values)
-        timing = None
-        if valve_timing is not None:
-            shift = values.get("valve_delay_s", plant.timing.valve_delay_s) - plant.timing.valve_delay_s
-            timing = _shifted_timing(valve_timing, shift + values.get("fit_delay_s", 0.0), values.get("fit_lag_s", 0.0))
-        model = DesignModel.from_plant(p, timing)
-        gain = values.get("valve_gain", 1.0)
-        if gain != 1.0:
-            model = replace(model, pressure=tuple(replace(m, gain=gain) for m in model.pressure))
-        out.append((label, model))
-    return tuple(out)
+        ranges = rb.load_tolerances(None, plant, stderr, tables=robust.tolerance_tables(),
+                                    source="[robust].tolerances")
+    return tuple((label, rb.perturbed_model(plant, valve_timing, values))
+                 for label, values in robust_corners(ranges, robust.corners))
 
 
 _CACHE: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
