@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pneuid import plausibility
+from pneuid import plausibility, tables
 from pneuid.errors import InputError
 from pneuid.io import atomic_open, read_toml, to_toml_plain
 
@@ -281,39 +281,27 @@ class RunMeta:
                                  f"[{plausibility.ACCEPT_TABLE}])")
         accept = plausibility.parse_accept(raw.get(plausibility.ACCEPT_TABLE), source,
                                            (*plausibility.SIDECAR_KEYS, *plausibility.RUN_KEYS))
+        src = str(source)
         values: dict[str, float | None] = {}
-        for table, keys in _TABLES.items():
-            if table not in raw:
-                raise InputError(source, f"[{table}]", f"missing table (needs keys {', '.join(keys)})")
-            tab = raw[table]
-            if not isinstance(tab, Mapping):
-                raise InputError(source, f"[{table}]", f"must be a table, got {type(tab).__name__}")
-            allowed = (*keys, *_OPTIONAL_KEYS[table])
+        for name, keys in _TABLES.items():
+            where = f"[{name}]"  # a sidecar names its tables as TOML writes them
+            if name not in raw:
+                raise InputError(src, where, f"missing table (needs keys {', '.join(keys)})")
+            tab = tables.table(raw[name], src, where)
+            allowed = (*keys, *_OPTIONAL_KEYS[name])
             unknown = [k for k in tab if k not in allowed]
             for key in keys:
                 if key not in tab:
+                    # a required key missing beside an unknown one is most likely that one misspelt
                     hint = f" (found unknown key {', '.join(map(repr, unknown))}: misspelt?)" if unknown else ""
-                    raise InputError(source, f"[{table}].{key}", f"missing key{hint}")
-            if unknown:
-                raise InputError(source, f"[{table}].{unknown[0]}",
-                                 f"unknown key (allowed: {', '.join(allowed)}; put extra information in [notes])")
+                    raise InputError(src, tables.key(where, key), f"missing key{hint}")
+            tables.check_keys(tab, allowed, src, where, hint="put extra information in [notes]")
             for key in allowed:
-                if key not in tab:
-                    values[key] = None
-                    continue
-                try:
-                    v = _as_float(tab[key])
-                except TypeError as exc:
-                    raise InputError(source, f"[{table}].{key}", str(exc)) from None
-                if not math.isfinite(v):
-                    raise InputError(source, f"[{table}].{key}", f"must be finite, got {v!r}")
-                values[key] = v
+                values[key] = tables.take(tab, key, src, where, default=None)
         problems = _meta_problems(values, accept)
         if problems:
-            raise InputError(source, *problems[0])
-        notes = raw.get("notes", {})
-        if not isinstance(notes, Mapping):
-            raise InputError(source, "[notes]", f"must be a table, got {type(notes).__name__}")
+            raise InputError(src, *problems[0])
+        notes = tables.table(raw.get("notes", {}), src, "[notes]")
         plausibility.report(plausibility.sidecar_findings(values), source, accept)
         return cls(notes=dict(notes), accept=accept, **values)  # type: ignore[arg-type]
 

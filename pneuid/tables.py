@@ -1,7 +1,8 @@
-"""Checking the tables of a TOML file against what a reader expects: one error line per problem.
+"""Checking the tables of a TOML (or JSON) file against what a reader expects: one error line per problem.
 
-The plant file (:mod:`pneuid.config`), the tuning spec (:mod:`pneuid.tuning.spec`) and the
-controller file (:mod:`pneuid.control.cascade`) are read with these checks, so a problem reads the
+The plant file (:mod:`pneuid.config`), the tuning spec (:mod:`pneuid.tuning.spec`), the
+controller file (:mod:`pneuid.control.cascade`), the run sidecar (:mod:`pneuid.data`) and the valve
+model (:mod:`pneuid.identify.valve_model`, JSON) are read with these checks, so a problem reads the
 same whichever file has it: ``<file>: <table>.<key>: <problem>`` (one :class:`~pneuid.errors.InputError`).
 
 Every check has the form ``check(value, source, field, **options)`` and returns the value converted
@@ -74,7 +75,8 @@ def as_float(value: Any) -> float | None:
     return f if math.isfinite(f) else None
 
 
-def check_keys(data: Mapping[str, Any], allowed: Iterable[str], source: str, where: str, what: str = "key") -> None:
+def check_keys(data: Mapping[str, Any], allowed: Iterable[str], source: str, where: str, what: str = "key",
+               hint: str = "") -> None:
     """Refuse a key of ``data`` outside ``allowed`` (the first in sorted order is named).
 
     Parameters
@@ -89,6 +91,8 @@ def check_keys(data: Mapping[str, Any], allowed: Iterable[str], source: str, whe
         The table's name ("" for the top level of the file).
     what : str
         What a key is called in the message ("key"; "section" for the tables of a file).
+    hint : str
+        Advice appended to the message, e.g. where extra information belongs.
 
     Raises
     ------
@@ -98,7 +102,8 @@ def check_keys(data: Mapping[str, Any], allowed: Iterable[str], source: str, whe
     allowed = sorted(allowed)
     extra = sorted(str(k) for k in data if k not in allowed)
     if extra:
-        raise InputError(source, key(where, extra[0]), f"unknown {what} (expected one of: {', '.join(allowed)})")
+        raise InputError(source, key(where, extra[0]),
+                         f"unknown {what} (expected one of: {', '.join(allowed)}{'; ' + hint if hint else ''})")
 
 
 def document(data: Any, source: str) -> dict[str, Any]:
@@ -108,12 +113,15 @@ def document(data: Any, source: str) -> dict[str, Any]:
     return data
 
 
-def table(value: Any, source: str, field: str, required: bool = False) -> dict[str, Any]:
-    """``value`` if it is a table; None is a missing table when ``required``."""
+def table(value: Any, source: str, field: str | None, required: bool = False, what: str = "table") -> dict[str, Any]:
+    """``value`` if it is a table; None is a missing table when ``required``.
+
+    ``what`` is what a table is called in the message: "table" in TOML, "object" in JSON.
+    """
     if value is None and required:
-        raise InputError(source, field, "missing table")
+        raise InputError(source, field, f"missing {what}")
     if not isinstance(value, dict):
-        raise InputError(source, field, f"must be a table, got {shown(value)}")
+        raise InputError(source, field, f"must be a{'n' if what[:1] in 'aeiou' else ''} {what}, got {shown(value)}")
     return value
 
 

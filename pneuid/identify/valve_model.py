@@ -13,7 +13,6 @@ controller's ṁ_ref and this model speak the same units.
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -23,7 +22,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from pneuid import plausibility
+from pneuid import plausibility, tables
 from pneuid.config import VALVE_NAMES
 from pneuid.errors import InputError
 from pneuid.identify import basis
@@ -390,23 +389,17 @@ def _numbers(src: str, where: str, value: Any) -> None:
         if isinstance(v, list):
             stack.extend(v)
         elif isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise InputError(src, where, f"must be an array of numbers, found {v!r}")
+            raise InputError(src, where, f"must be an array of numbers, found {tables.shown(v)}")
 
 
-def _num(src: str, where: str, value: Any, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(src, where, f"must be a finite number, got {value!r}")
-    if positive and not value > 0:
-        raise InputError(src, where, f"must be positive, got {value!r}")
-    return float(value)
+def _object(data: Any, src: str, where: str) -> dict[str, Any]:
+    """``data`` if it is a JSON object."""
+    return tables.table(data, src, where or None, what="object")
 
 
-def _get(src: str, table: Any, key: str, where: str) -> Any:
-    if not isinstance(table, dict):
-        raise InputError(src, where, "must be an object")
-    if key not in table:
-        raise InputError(src, f"{where}.{key}" if where else key, "missing key")
-    return table[key]
+def _take(data: Any, name: str, src: str, where: str, check: Any = tables.number, **options: Any) -> Any:
+    """``data[name]`` of the object ``data`` (a missing key is an error), passed through ``check``."""
+    return tables.take(_object(data, src, where), name, src, where, check, **options)
 
 
 def _from_dict(data: Any, src: str, warn: bool = True) -> ValveModel:
@@ -416,46 +409,33 @@ def _from_dict(data: Any, src: str, warn: bool = True) -> ValveModel:
         raise InputError(src, "format", f"not a pneuid valve model (expected format {FORMAT!r})")
     if data.get("version") != VERSION:
         raise InputError(src, "version", f"unsupported version {data.get('version')!r} (this pneuid reads {VERSION})")
-    deg = _get(src, data, "degree", "")
-    d = _get(src, deg, "command", "degree")
-    m = _get(src, deg, "pressure", "degree")
-    if not (isinstance(d, int) and isinstance(m, int) and not isinstance(d, bool) and not isinstance(m, bool)
-            and 1 <= d <= 12 and 0 <= m <= 12):
-        raise InputError(src, "degree", "command degree must be an integer in 1..12 and pressure degree in 0..12")
-    delay = _get(src, data, "delay", "")
-    tau = _num(src, "delay.transport_s", _get(src, delay, "transport_s", "delay"))
-    lag = _num(src, "delay.lag_s", _get(src, delay, "lag_s", "delay"))
-    if tau < 0 or lag < 0:
-        raise InputError(src, "delay", "delay and lag must not be negative")
-    cond = _get(src, data, "conditions", "")
-    ps = _num(src, "conditions.p_supply_Pa", _get(src, cond, "p_supply_Pa", "conditions"), True)
-    pa = _num(src, "conditions.p_ambient_Pa", _get(src, cond, "p_ambient_Pa", "conditions"), True)
-    temp = _num(src, "conditions.temperature_K", _get(src, cond, "temperature_K", "conditions"), True)
+    deg = _take(data, "degree", src, "", _object)
+    d = _take(deg, "command", src, "degree", tables.whole, lo=1, hi=12)
+    m = _take(deg, "pressure", src, "degree", tables.whole, lo=0, hi=12)
+    delay = _take(data, "delay", src, "", _object)
+    tau = _take(delay, "transport_s", src, "delay", ge=0.0)
+    lag = _take(delay, "lag_s", src, "delay", ge=0.0)
+    cond = _take(data, "conditions", src, "", _object)
+    ps = _take(cond, "p_supply_Pa", src, "conditions", gt=0.0)
+    pa = _take(cond, "p_ambient_Pa", src, "conditions", gt=0.0)
+    temp = _take(cond, "temperature_K", src, "conditions", gt=0.0)
     park = data.get("park", {"mode": "crack", "margin_V": 0.1})
-    mode = _get(src, park, "mode", "park")
-    if not isinstance(mode, str) or mode not in ("crack", "zero"):
-        raise InputError(src, "park.mode", "must be 'crack' or 'zero'")
-    margin = _num(src, "park.margin_V", _get(src, park, "margin_V", "park"))
-    valves_raw = _get(src, data, "valves", "")
+    mode = _take(park, "mode", src, "park", tables.choice, options=("crack", "zero"))
+    margin = _take(park, "margin_V", src, "park")
+    valves_raw = _take(data, "valves", src, "", lambda v, *_: v)
     if not isinstance(valves_raw, list) or len(valves_raw) != 4:
         raise InputError(src, "valves", "must be a list of 4 valves (u1_in, u1_out, u2_in, u2_out)")
     valves = []
     for j, (name, raw) in enumerate(zip(VALVE_NAMES, valves_raw)):
-        where = f"valves[{j}]"
-        if _get(src, raw, "name", where) != name:
-            raise InputError(src, f"{where}.name", f"expected {name!r}, got {raw.get('name')!r}")
-        uc = _num(src, f"{where}.u_crack_V", _get(src, raw, "u_crack_V", where))
-        us = _num(src, f"{where}.u_sat_V", _get(src, raw, "u_sat_V", where))
+        where = tables.key("valves", j)
+        if _take(raw, "name", src, where, lambda v, *_: v) != name:
+            raise InputError(src, f"{where}.name", f"expected {name!r}, got {tables.shown(raw['name'])}")
+        uc = _take(raw, "u_crack_V", src, where)
+        us = _take(raw, "u_sat_V", src, where)
         if not us > uc:
             raise InputError(src, f"{where}.u_sat_V", f"must exceed u_crack_V ({us!r} ≤ {uc!r})")
-        pr = _get(src, raw, "p_range_Pa", where)
-        if not (isinstance(pr, list) and len(pr) == 2):
-            raise InputError(src, f"{where}.p_range_Pa", "must be [p_lo, p_hi]")
-        plo = _num(src, f"{where}.p_range_Pa[0]", pr[0], True)
-        phi = _num(src, f"{where}.p_range_Pa[1]", pr[1], True)
-        if not phi > plo:
-            raise InputError(src, f"{where}.p_range_Pa", "p_hi must exceed p_lo")
-        coef = _get(src, raw, "coefficients_kg_s", where)
+        plo, phi = _take(raw, "p_range_Pa", src, where, tables.bounds_pair, gt=0.0)
+        coef = _take(raw, "coefficients_kg_s", src, where, lambda v, *_: v)
         _numbers(src, f"{where}.coefficients_kg_s", coef)
         try:
             a = np.array(coef, dtype=float)
@@ -469,20 +449,13 @@ def _from_dict(data: Any, src: str, warn: bool = True) -> ValveModel:
         if np.any(np.diff(a, axis=0) < 0):
             raise InputError(src, f"{where}.coefficients_kg_s",
                              "must be non-decreasing down each column (the map must be monotone in the command)")
-        var = raw.get("pressure_variable", "pressure")
-        if not isinstance(var, str) or var not in basis.VARIABLES:
-            raise InputError(src, f"{where}.pressure_variable", f"must be one of {', '.join(basis.VARIABLES)}")
-        xr = raw.get("variable_range", [plo, phi] if var == "pressure" else None)
-        if not (isinstance(xr, list) and len(xr) == 2):
-            raise InputError(src, f"{where}.variable_range", "must be [x_lo, x_hi]")
-        xlo = _num(src, f"{where}.variable_range[0]", xr[0])
-        xhi = _num(src, f"{where}.variable_range[1]", xr[1])
-        if not xhi > xlo:
-            raise InputError(src, f"{where}.variable_range", "x_hi must exceed x_lo")
+        var = tables.take(raw, "pressure_variable", src, where, tables.choice, default="pressure",
+                          options=basis.VARIABLES)
+        # a pressure-variable map spans its pressure range unless it says otherwise
+        xlo, xhi = tables.take(raw, "variable_range", src, where, tables.bounds_pair,
+                               default=(plo, phi) if var == "pressure" else tables.REQUIRED)
         valves.append(ValveMap(name, uc, us, plo, phi, a, var, xlo, xhi, ps, pa))
-    fit = data.get("fit", {})
-    if not isinstance(fit, dict):
-        raise InputError(src, "fit", "must be an object")
+    fit = _object(data.get("fit", {}), src, "fit")
     accept = plausibility.parse_accept(data.get(plausibility.ACCEPT_TABLE), src, plausibility.VALVE_MODEL_KEYS,
                                        plausibility.ACCEPT_TABLE)
     model = ValveModel(tuple(valves), tau, lag, ps, pa, temp, mode, margin, fit)  # type: ignore[arg-type]
