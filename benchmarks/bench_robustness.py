@@ -46,7 +46,7 @@ def _per_plant(spec, plant, values_list) -> tuple[float, float]:  # noqa: ANN001
     compiled run-time-parameter simulator. Taking them in turn gives both the same machine load.
     """
     from pneuid.robustness import _Context, _scan, evaluate_plant, perturbed_model, perturbed_plant
-    from pneuid.tuning.tuner import verify_position, verify_pressure
+    from pneuid.tuning.verify import verify_position, verify_pressure
 
     max_delay = max(perturbed_plant(plant, v).timing.valve_delay_s for v in values_list)
     old, new = _Context(spec, None, plant, None, 0, None), _Context(spec, None, plant, None, 0, max_delay)

@@ -4,7 +4,7 @@ For each plant of the set :func:`robustness` evaluates
 
 * the **sampled-loop margins and stability** of the controller on that plant's design model
   (docs/design.md §9.1–§9.2, §8): :class:`~pneuid.tuning.model.DesignModel` of the perturbed plant,
-  :func:`~pneuid.tuning.tuner.verify_pressure` and :func:`~pneuid.tuning.tuner.verify_position`
+  :func:`~pneuid.tuning.verify.verify_pressure` and :func:`~pneuid.tuning.verify.verify_position`
   (phase margin PM [deg], gain margin GM [dB] and the spectral-radius verdict per loop, the whole
   cascade's for the position loop);
 * a **scan on the nonlinear simulator** (docs/design.md §10.1): the maximum position error
@@ -504,8 +504,8 @@ def _discrete(spec: Any, ts: float) -> _Discrete:
 def verify_margins(model: Any, spec: Any) -> dict[str, dict[str, Any]]:
     """Phase and gain margins and the stability verdict of the three sampled loops on ``model``.
 
-    The numbers of :func:`~pneuid.tuning.tuner.verify_pressure` and
-    :func:`~pneuid.tuning.tuner.verify_position` (the same sampled loops, frequency range and
+    The numbers of :func:`~pneuid.tuning.verify.verify_pressure` and
+    :func:`~pneuid.tuning.verify.verify_position` (the same sampled loops, frequency range and
     margin search, docs/design.md §9.2), without the bandwidths and peaks they also find: the
     plant set needs only margins and stability, and those are most of the analysis's cost.
 

@@ -32,15 +32,15 @@ def mark():
     (marks / str(os.getpid())).touch()
 which = sys.argv[1]
 if which == "tune":
-    from pneuid.tuning import tuner
+    from pneuid.tuning import nlp
     # a tolerance IPOPT never reaches: every solve runs until max_cpu_time, so the SIGINT lands in IPOPT
-    tuner.IPOPT_OPTIONS.update({"ipopt.tol": 1e-300, "ipopt.acceptable_iter": 0, "ipopt.max_iter": 10**6,
-                                "ipopt.max_cpu_time": 60.0})
-    solve = tuner._Problem.solve
+    nlp.IPOPT_OPTIONS.update({"ipopt.tol": 1e-300, "ipopt.acceptable_iter": 0, "ipopt.max_iter": 10**6,
+                              "ipopt.max_cpu_time": 60.0})
+    solve = nlp._Problem.solve
     def marked(self, *a, **k):
         mark()
         return solve(self, *a, **k)
-    tuner._Problem.solve = marked
+    nlp._Problem.solve = marked
 else:
     from pneuid.identify import oe
     window = oe.solve_window

@@ -195,7 +195,7 @@ def test_the_run_time_plant_simulator_matches_the_constant_plant_one(tuned_prese
 
 def test_the_margins_are_the_tuners_verification_numbers(tuned_presets: dict) -> None:
     from pneuid.robustness import perturbed_model, verify_margins
-    from pneuid.tuning.tuner import verify_position, verify_pressure
+    from pneuid.tuning.verify import verify_position, verify_pressure
 
     spec = tuned_presets["case3"].spec
     model = perturbed_model(PlantConfig(), None, PERTURBED)

@@ -15,7 +15,7 @@ from pneuid import analysis as an
 from pneuid.config import PlantConfig
 from pneuid.control.cascade import LoopGains, PredictorSpec
 from pneuid.tuning import sampled as S
-from pneuid.tuning import tuner
+from pneuid.tuning import verify
 from pneuid.tuning.model import DesignModel, ValveTiming
 
 TS = 1e-3
@@ -126,7 +126,7 @@ def test_sampled_margins_equal_python_control(model: DesignModel) -> None:
     reports crossings where |L| is far from 1 on this 20-state loop (root finding of a high-degree
     polynomial on the unit circle), which its own frequency response contradicts.
     """
-    reached = tuner.verify_pressure(model, GAINS, PREDS)
+    reached = verify.verify_pressure(model, GAINS, PREDS)
     for i in (0, 1):
         L = _control_loop(model, i)
         gm, pm, _, wpc, wgc, _ = control.stability_margins(L, method="frd")
@@ -143,7 +143,7 @@ def test_sampled_margins_equal_python_control(model: DesignModel) -> None:
 def test_gain_margin_is_where_the_loop_goes_unstable(model: DesignModel) -> None:
     """Scaling C_fb^P by the verified GM ± 0.05 dB moves the closed-loop spectral radius across 1, and
     scaling C_fb^x by the position GM does the same for the whole cascade."""
-    reached = tuner.verify_pressure(model, GAINS, PREDS)
+    reached = verify.verify_pressure(model, GAINS, PREDS)
     for i in (0, 1):
         gm = reached[f"pressure{i + 1}"]["gain_margin_db"]
         for dg, stable in ((gm - 0.05, True), (gm + 0.05, False)):
@@ -152,7 +152,7 @@ def test_gain_margin_is_where_the_loop_goes_unstable(model: DesignModel) -> None
             g[i] = LoopGains(GAINS[i].kp * k, GAINS[i].ki * k, GAINS[i].lead_f_hz, GAINS[i].lead_phase_deg, GAINS[i].notches)
             rho = S.spectral_radius(S.sampled_loops(model, g, PREDS).pressure_state_matrix(i))
             assert (rho < 1.0) == stable, (i, dg, rho)
-    x = tuner.verify_position(model, XGAINS, GAINS, PREDS)
+    x = verify.verify_position(model, XGAINS, GAINS, PREDS)
     assert x["stable"]
     for dg, stable in ((x["gain_margin_db"] - 0.05, True), (x["gain_margin_db"] + 0.05, False)):
         k = 10 ** (dg / 20)
@@ -162,12 +162,12 @@ def test_gain_margin_is_where_the_loop_goes_unstable(model: DesignModel) -> None
 
 
 def test_cascade_matrix_sees_an_unstable_inner_loop(model: DesignModel) -> None:
-    reached = tuner.verify_pressure(model, GAINS, PREDS)
+    reached = verify.verify_pressure(model, GAINS, PREDS)
     k = 10 ** ((reached["pressure1"]["gain_margin_db"] + 1.0) / 20)
     g = (LoopGains(GAINS[0].kp * k, GAINS[0].ki * k, GAINS[0].lead_f_hz, GAINS[0].lead_phase_deg, GAINS[0].notches),
          GAINS[1])
-    assert not tuner.verify_pressure(model, g, PREDS)["pressure1"]["stable"]
-    assert not tuner.verify_position(model, XGAINS, g, PREDS)["stable"]
+    assert not verify.verify_pressure(model, g, PREDS)["pressure1"]["stable"]
+    assert not verify.verify_position(model, XGAINS, g, PREDS)["stable"]
 
 
 def test_spectral_radius_agrees_with_the_argument_principle_for_whole_sample_delays() -> None:

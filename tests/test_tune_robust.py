@@ -13,7 +13,9 @@ from pneuid.cli import main
 from pneuid.config import PlantConfig
 from pneuid.errors import InputError
 from pneuid.robustness import load_tolerances
-from pneuid.tuning import tuner
+from pneuid.tuning import tuner, verify
+from pneuid.tuning.model import DesignModel
+from pneuid.tuning.result import DB_TOL, PM_TOL_DEG
 from pneuid.tuning.spec import RobustSpec, preset, spec_from_dict
 
 TOL = "[valve_delay_s]\nabs = [0.0, 0.002]\n[mass_kg]\nrel = 0.2\n"
@@ -32,8 +34,8 @@ def designs() -> tuple[tuner.TuneResult, tuner.TuneResult]:
 def _on_corners(res: tuner.TuneResult) -> dict[str, tuple[dict, dict]]:
     """Each corner's pressure and position verification of ``res``'s controller (the tuner's verify functions)."""
     s = res.spec
-    return {lab: (tuner.verify_pressure(cm, s.pressure, s.predictor),
-                  tuner.verify_position(cm, s.position, s.pressure, s.predictor))
+    return {lab: (verify.verify_pressure(cm, s.pressure, s.predictor),
+                  verify.verify_position(cm, s.position, s.pressure, s.predictor))
             for lab, cm in tuner.corner_models(PlantConfig(), None, ROBUST)}
 
 
@@ -56,12 +58,12 @@ def test_nominal_design_misses_a_corner_the_robust_design_holds(
         for i in (1, 2):
             d = vp[f"pressure{i}"]
             assert d["stable"], lab
-            assert d["gain_margin_db"] >= pt.gain_margin_db - tuner.DB_TOL, lab
-            assert d["phase_margin_deg"] >= pt.phase_margin_deg - tuner.PM_TOL_DEG, lab
-            assert d["max_sensitivity_db"] <= pt.max_sensitivity_db + tuner.DB_TOL, lab
+            assert d["gain_margin_db"] >= pt.gain_margin_db - DB_TOL, lab
+            assert d["phase_margin_deg"] >= pt.phase_margin_deg - PM_TOL_DEG, lab
+            assert d["max_sensitivity_db"] <= pt.max_sensitivity_db + DB_TOL, lab
         assert vx["stable"], lab
-        assert vx["gain_margin_db"] >= xt.gain_margin_db - tuner.DB_TOL, lab
-        assert vx["phase_margin_deg"] >= xt.phase_margin_deg - tuner.PM_TOL_DEG, lab
+        assert vx["gain_margin_db"] >= xt.gain_margin_db - DB_TOL, lab
+        assert vx["phase_margin_deg"] >= xt.phase_margin_deg - PM_TOL_DEG, lab
     # the worst-case bandwidth is bought with nominal bandwidth
     rp, rx = robust.pressure.reached, robust.position.reached
     assert rp["robust"]["worst_bandwidth_90_hz"] <= rp["bandwidth_90_hz"]
@@ -123,7 +125,7 @@ def test_robust_spec_key_is_parsed_and_checked(tmp_path: Path) -> None:
         tuner.corner_models(PlantConfig(), None, bad)
     # a ready design model has no plant to perturb
     with pytest.raises(InputError, match="PlantConfig"):
-        tuner.tune(tuner.DesignModel.from_plant(PlantConfig()), None, replace(preset("case1"), robust=ROBUST))
+        tuner.tune(DesignModel.from_plant(PlantConfig()), None, replace(preset("case1"), robust=ROBUST))
 
 
 def test_a_number_of_corners_takes_the_extremes_first(tmp_path: Path) -> None:
@@ -133,7 +135,7 @@ def test_a_number_of_corners_takes_the_extremes_first(tmp_path: Path) -> None:
     assert labels == ["all high", "all low", "valve_delay_s high"]
     assert len(tuner.robust_corners(ranges, "all")) == 6
     models = dict(tuner.corner_models(PlantConfig(), None, RobustSpec(str(tmp_path / "tol.toml"), (), 3)))
-    nom = tuner.DesignModel.from_plant(PlantConfig())
+    nom = DesignModel.from_plant(PlantConfig())
     assert models["all high"].pressure[0].delay_s == pytest.approx(nom.pressure[0].delay_s + 0.002)
     assert models["all high"].mech.mass_kg == pytest.approx(1.2 * nom.mech.mass_kg)
     assert models["valve_delay_s high"].mech.mass_kg == pytest.approx(nom.mech.mass_kg)
@@ -148,6 +150,6 @@ def test_cli_robust_flag_end_to_end(tmp_path: Path) -> None:
     ach = tomllib.loads(out.read_text())["achieved"]
     assert ach["robust"]["corners"] == ["all high", "all low"]
     assert ach["status"] == "ok"
-    assert ach["position"]["robust"]["worst_gain_margin_db"] >= 7.0 - tuner.DB_TOL
+    assert ach["position"]["robust"]["worst_gain_margin_db"] >= 7.0 - DB_TOL
     r = CliRunner().invoke(main, ["tune", "--valve", "plant", "--corners", "2", "--out", str(tmp_path / "d.toml")])
     assert r.exit_code == 1 and "--corners" in r.output

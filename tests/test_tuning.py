@@ -13,7 +13,7 @@ import control
 
 from pneuid.config import PlantConfig
 from pneuid.control.cascade import LoopGains, PredictorSpec, load_controller
-from pneuid.tuning import tuner
+from pneuid.tuning import nlp, position, pressure, tuner, verify
 from pneuid.tuning.model import DesignModel
 from pneuid.tuning.sampled import pressure_plant
 from pneuid.tuning.spec import PositionTargets, preset
@@ -42,7 +42,7 @@ def test_pm_target_reached_and_verified_on_the_sampled_loop(model: DesignModel) 
     """PM is the active target (no GM target): the NLP meets it within 0.5° on the sampled loop, python-control
     agrees on the same discrete loop, and the continuous exact-delay model is close (a cross-check)."""
     t = replace(preset("case1").pressure, gain_margin_db=None)
-    res, gains, preds = tuner.tune_pressure(model, t, n_starts=3)
+    res, gains, preds = pressure.tune_pressure(model, t, n_starts=3)
     assert res.status == "ok" and res.starts_feasible >= 1
     for i in (0, 1):
         reached = res.reached[f"pressure{i + 1}"]
@@ -63,9 +63,9 @@ def test_multistart_beats_a_single_bad_start(model: DesignModel, presets: dict[s
     r1 = presets["case1"]
     gains, preds = r1.spec.pressure, r1.spec.predictor
     t = preset("case1").position
-    bad = tuner.PositionStart(wc=2 * math.pi * 1.0, ratio=4.5, lead_deg=30.0)
-    single, _ = tuner.tune_position(model, t, gains, preds, starts=[bad])
-    multi, _ = tuner.tune_position(model, t, gains, preds, n_starts=N)
+    bad = position.PositionStart(wc=2 * math.pi * 1.0, ratio=4.5, lead_deg=30.0)
+    single, _ = position.tune_position(model, t, gains, preds, starts=[bad])
+    multi, _ = position.tune_position(model, t, gains, preds, n_starts=N)
     assert single.status == multi.status == "ok"
     assert multi.reached["gain_crossover_hz"] >= single.reached["gain_crossover_hz"] - 1e-9
     assert multi.reached["gain_crossover_hz"] > single.reached["gain_crossover_hz"] + 0.3
@@ -75,7 +75,7 @@ def test_multistart_beats_a_single_bad_start(model: DesignModel, presets: dict[s
 
 def test_impossible_target_is_reported_not_raised(model: DesignModel) -> None:
     t = replace(preset("case1").pressure, phase_margin_deg=89.0)
-    res, gains, preds = tuner.tune_pressure(model, t, n_starts=2)
+    res, gains, preds = pressure.tune_pressure(model, t, n_starts=2)
     assert res.status == "infeasible" and res.starts_feasible == 0
     assert any("phase margin" in u for u in res.unmet)
     # the compromise is the most phase margin a PI on an integrator with delay can have with the integral bound
@@ -88,9 +88,9 @@ def test_elastic_resolve_that_meets_every_target_is_ok(model: DesignModel, monke
     """No plain start comes back (forced here); the elastic re-solve meets every target, verified on the
     sampled loop: the stage is ok, not a compromise."""
     t = preset("case1").pressure
-    real = tuner._multistart
-    monkeypatch.setattr(tuner, "_multistart", lambda nlp, *a: ([], real(nlp, *a)[1]) if not nlp.elastic else real(nlp, *a))
-    res, gains, preds = tuner.tune_pressure(model, t, n_starts=2)
+    real = pressure._multistart
+    monkeypatch.setattr(pressure, "_multistart", lambda nlp, *a: ([], real(nlp, *a)[1]) if not nlp.elastic else real(nlp, *a))
+    res, gains, preds = pressure.tune_pressure(model, t, n_starts=2)
     assert res.status == "ok" and res.unmet == [] and res.starts_feasible == 1
     for i in (1, 2):
         assert res.reached[f"pressure{i}"]["stable"]
@@ -101,7 +101,7 @@ def test_a_target_missed_on_the_sampled_loop_is_not_ok(model: DesignModel, monke
     """The verification decides: when the implemented loop's gain margin falls short (here 1 dB taken off
     what the verification measures), the stage is infeasible and says which target, even though the
     NLP believed it met."""
-    real = tuner.verify_pressure
+    real = pressure.verify_pressure
 
     def short(*args: object, **kw: object) -> dict:
         out = real(*args, **kw)
@@ -110,8 +110,8 @@ def test_a_target_missed_on_the_sampled_loop_is_not_ok(model: DesignModel, monke
             out[f"pressure{i}"]["all_gain_margins_db"] = [g - 1.0 for g in out[f"pressure{i}"]["all_gain_margins_db"]]
         return out
 
-    monkeypatch.setattr(tuner, "verify_pressure", short)
-    res, _, _ = tuner.tune_pressure(model, preset("case1").pressure, n_starts=2)
+    monkeypatch.setattr(pressure, "verify_pressure", short)
+    res, _, _ = pressure.tune_pressure(model, preset("case1").pressure, n_starts=2)
     assert res.status == "infeasible"
     assert any("gain margin" in u for u in res.unmet), res.unmet
 
@@ -156,7 +156,7 @@ def test_integral_objective_maximises_ki_at_the_same_margins(presets: dict[str, 
     """objective = "integral" (MIGO) gives a larger k_i than the crossover objective, margins held."""
     c3 = presets["case3"]
     t = replace(preset("case3").position, objective="integral")
-    res, xg = tuner.tune_position(c3.model, t, c3.spec.pressure, c3.spec.predictor, n_starts=N)
+    res, xg = position.tune_position(c3.model, t, c3.spec.pressure, c3.spec.predictor, n_starts=N)
     assert res.status == "ok" and res.targets["objective"] == "integral gain"
     assert xg.ki > 1.2 * c3.spec.position.ki
     assert res.reached["gain_margin_db"] >= 9.6 - 0.2 and res.reached["phase_margin_deg"] >= 26.0 - 0.5
@@ -243,7 +243,7 @@ def test_cascade_stability_verdict_where_analysis_aliases() -> None:
             d = (q(np.array([s + h]))[0] - q(np.array([s - h]))[0]) / (2 * h)
             s = s - q(np.array([s]))[0] / d
         assert s.real < 0.0
-    assert tuner.verify_position(dm, xg, g, p)["stable"]
+    assert verify.verify_position(dm, xg, g, p)["stable"]
 
 
 def test_result_does_not_depend_on_the_number_of_workers(model: DesignModel, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -269,9 +269,9 @@ def _radical_inverse(i: int, base: int) -> float:
 
 def test_starts_follow_the_unscrambled_halton_sequence() -> None:
     """Point 0 is the centre of the box, point i ≥ 1 the i-th Halton point (radical inverses in bases 2, 3, 5, ...)."""
-    assert tuner._halton_point(0, 5) == [0.5] * 5
+    assert nlp._halton_point(0, 5) == [0.5] * 5
     for i in (1, 2, 7, 31):
-        assert tuner._halton_point(i, 5) == [_radical_inverse(i, b) for b in (2, 3, 5, 7, 11)]
+        assert nlp._halton_point(i, 5) == [_radical_inverse(i, b) for b in (2, 3, 5, 7, 11)]
 
 
 def test_stage_cache_is_bounded_and_hands_out_copies(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -306,7 +306,7 @@ def test_free_predictor_pressure_stage_does_not_depend_on_the_number_of_workers(
     out = []
     for jobs in ("1", "2"):
         monkeypatch.setenv("PNEUID_JOBS", jobs)
-        res, gains, preds = tuner.tune_pressure(model, t, n_starts=2)
+        res, gains, preds = pressure.tune_pressure(model, t, n_starts=2)
         out.append((gains, preds, res.history))
     assert out[0] == out[1]
     assert all(p.type == "msp" for p in out[0][1])

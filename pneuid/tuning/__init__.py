@@ -3,7 +3,11 @@ position loop, by CasADi/IPOPT on the exact-delay linear design model, verified 
 
 * :mod:`pneuid.tuning.model` -- the linear design model, numeric and symbolic;
 * :mod:`pneuid.tuning.spec` -- the tuning spec (targets, presets case1/case2/case3/beyond);
-* :mod:`pneuid.tuning.tuner` -- :func:`tune`, the optimiser and the verification (``pneuid tune`` is :mod:`pneuid.cli.tune`).
+* :mod:`pneuid.tuning.tuner` -- :func:`tune`: both stages, robust corners and the cache (``pneuid tune`` is
+  :mod:`pneuid.cli.tune`);
+* :mod:`pneuid.tuning.pressure`, :mod:`pneuid.tuning.position` -- the two stages' NLPs;
+* :mod:`pneuid.tuning.nlp` -- the NLP scaffolding (variables, constraints, IPOPT, multistart);
+* :mod:`pneuid.tuning.verify` -- the verification on the sampled loop and the targets' checks.
 """
 
 from __future__ import annotations
