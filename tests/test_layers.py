@@ -213,3 +213,34 @@ def test_imports_follow_the_layer_order() -> None:
     for pkg in {p for pair in BELOW for p in pair}:
         assert pkg in graph, f"{pkg} is gone: the layer rules name it"
     assert _violations(graph) == []
+
+
+# modules split out of one file: each imports only those before it (its TYPE_CHECKING imports aside)
+SPLITS = (
+    ("pneuid.tuning.nlp", "pneuid.tuning.verify", ("pneuid.tuning.pressure", "pneuid.tuning.position"),
+     "pneuid.tuning.tuner"),
+    ("pneuid.sim.freqresp.excitation", "pneuid.sim.freqresp.estimation", "pneuid.sim.freqresp.crossings",
+     "pneuid.sim.freqresp.plots", "pneuid.sim.freqresp.result", "pneuid.sim.freqresp.experiment",
+     "pneuid.sim.freqresp"),
+)
+
+
+def _split_violations(graph: dict[str, set[str]], chain: tuple) -> list[str]:
+    """Imports against the order of ``chain`` (a tuple inside it: modules of one rank, which do not import each other)."""
+    rank = {m: i for i, step in enumerate(chain) for m in (step if isinstance(step, tuple) else (step,))}
+    return [f"{src} -> {dst}" for src in sorted(rank) for dst in sorted(graph.get(src, ()))
+            if dst in rank and rank[dst] >= rank[src]]
+
+
+def test_split_modules_import_one_way() -> None:
+    graph = _graph()
+    for chain in SPLITS:
+        for step in chain:
+            for m in step if isinstance(step, tuple) else (step,):
+                assert m in graph, f"{m} is gone: the split's order names it"
+        assert _split_violations(graph, chain) == []
+    bad = {k: set(v) for k, v in graph.items()}
+    bad["pneuid.tuning.pressure"].add("pneuid.tuning.position")
+    bad["pneuid.tuning.nlp"].add("pneuid.tuning.verify")
+    assert _split_violations(bad, SPLITS[0]) == ["pneuid.tuning.nlp -> pneuid.tuning.verify",
+                                                 "pneuid.tuning.pressure -> pneuid.tuning.position"]
