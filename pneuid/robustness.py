@@ -646,11 +646,10 @@ def perturbed_model(plant: PlantConfig, valve_timing: Any, values: Mapping[str, 
 
 
 def _evaluate_task(args: tuple[Any, ...]) -> dict[str, Any]:
-    from threadpoolctl import threadpool_limits
+    from pneuid.runtime.threads import one_blas_thread
 
-    # One BLAS thread per plant: the matrices are small, and BLAS threads in every worker on top of
-    # the worker processes oversubscribe the cores (benchmarks/RESULTS.md, "robustness").
-    with threadpool_limits(limits=1):
+    # Per plant too: a Dask worker does not inherit the limit from the study's process.
+    with one_blas_thread():
         return evaluate_plant(*args)
 
 
@@ -958,11 +957,9 @@ def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: 
     InputError
         A bad tolerance file, or a controller that does not fit the plant (sample time, valve model).
     """
-    from threadpoolctl import threadpool_limits
+    from pneuid.runtime.threads import one_blas_thread
 
-    # One BLAS thread here and in the workers (which fork from here): the matrices are small, and
-    # BLAS threads beside the worker processes oversubscribe the cores.
-    with threadpool_limits(limits=1):
+    with one_blas_thread():  # here and in the workers, which fork from here
         return _robustness(spec, plant, controller_path=controller_path, tolerances=tolerances, samples=samples,
                            seed=seed, jobs=jobs, executor=executor, progress=progress, stage_stderr=stage_stderr)
 

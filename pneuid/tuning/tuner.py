@@ -1711,7 +1711,10 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
             raise InputError("tune", "plant", "robust tuning perturbs a plant configuration: pass a PlantConfig, "
                              "not a DesignModel")
         corners = corner_models(plant, valve_timing, spec.robust)
-    result = _tune(model, spec, valve_model, progress, corners)
+    from pneuid.runtime.threads import one_blas_thread
+
+    with one_blas_thread():  # the starts' workers fork from here and inherit it
+        result = _tune(model, spec, valve_model, progress, corners)
     if isinstance(plant, PlantConfig) and result.spec.structure == "proposed" and spec.preset not in PAPER_PRESETS:
         # beyond the paper: the model feedforward with the delay as preview (docs/design.md §6); the
         # paper's cases keep (9) so that their tables stay comparable
