@@ -82,7 +82,7 @@ def controllers(args: argparse.Namespace) -> dict[str, tuple[Any, Path | None, s
                 spec = dataclasses.replace(spec, n_starts=N_STARTS_QUICK)
             print(f"tuning {case} on the default plant …", file=sys.stderr)
             out[case] = (tuner.tune(PlantConfig(), None, spec).spec, None,
-                         f"tuned on the default plant (preset {case}, {spec.n_starts} starts)")
+                         f"tuned on the default plant (preset {case}, {spec.pressure_starts} + {spec.position_starts} starts)")
     spec, path, _ = out["case3"]
     scaled = tuple(dataclasses.replace(g, kp=g.kp * FRAGILE_GAIN, ki=g.ki * FRAGILE_GAIN) for g in spec.pressure)
     fragile = dataclasses.replace(spec, name="fragile", pressure=scaled)

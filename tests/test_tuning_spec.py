@@ -55,6 +55,27 @@ def test_file_overrides_keep_the_rest(tmp_path: Path) -> None:
     assert k.pressure.K == (0.25, 0.25)
 
 
+def test_starts_per_stage(tmp_path: Path) -> None:
+    # each stage its own count; a top-level n_starts (and --starts) sets both
+    s = load_spec(None, "case3")
+    assert (s.n_starts, s.pressure_starts, s.position_starts) == (None, 4, 8)
+    s = load_spec(_write(tmp_path, "[pressure]\nn_starts = 2\n[position]\nn_starts = 5\n"))
+    assert (s.pressure_starts, s.position_starts) == (2, 5)
+    s = load_spec(_write(tmp_path, "n_starts = 3\n[pressure]\nn_starts = 2\n"))
+    assert (s.pressure_starts, s.position_starts) == (3, 3)
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "words"),
+    [("[pressure]\nn_starts = 2.5\n", "pressure.n_starts", "whole number"),
+     ("[position]\nn_starts = 65\n", "position.n_starts", "1..64")],
+)
+def test_bad_stage_starts(tmp_path: Path, text: str, key: str, words: str) -> None:
+    with pytest.raises(InputError) as exc:
+        load_spec(_write(tmp_path, text))
+    assert exc.value.field == key and words in str(exc.value)
+
+
 @pytest.mark.parametrize(
     ("text", "key", "words"),
     [

@@ -44,7 +44,7 @@ EXIT_INFEASIBLE = 2
 @click.option("--preset", "preset_name", type=click.Choice(["case1", "case2", "case3", "beyond"]), default=None,
               help="Preset (overrides the spec file's 'preset'; default case3).")
 @out_file_option("Controller file to write (TOML).")
-@click.option("--starts", type=click.IntRange(1, 64), default=None, help="Starting points per NLP (overrides the spec).")
+@click.option("--starts", type=click.IntRange(1, 64), default=None, help="Starting points of each NLP (overrides the spec's).")
 @click.option("--robust", "robust_path", type=click.Path(dir_okay=False), default=None,
               help="Tolerance TOML (pneuid robustness format): hold every target on its corner plants too.")
 @click.option("--corners", default=None, metavar="all|N",
@@ -83,7 +83,7 @@ def tune_command(valve: str, plant_path: str | None, spec_path: str | None, pres
         if ps is not None and abs(ps - plant.p_supply) > 0.02 * plant.p_supply:
             click.echo(f"warning: the valve model was identified at {ps:.0f} Pa supply, the plant has "
                        f"{plant.p_supply:.0f} Pa", err=True)
-    bar = Progress("tune", 2 * spec.n_starts)
+    bar = Progress("tune", spec.pressure_starts + spec.position_starts)
     try:
         # Ctrl-C here leaves nothing written: an existing --out stays as it was.
         # robust: the fitted model itself (the same timing), so that its standard errors join the corners

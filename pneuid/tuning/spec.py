@@ -4,7 +4,7 @@ A spec file is TOML::
 
     preset = "case2"          # case1 | case2 | case3 | beyond (default case3)
     name = "my controller"    # optional; default the preset's name
-    n_starts = 8              # starting points per NLP
+    n_starts = 8              # optional: starting points of both NLPs (overrides each stage's n_starts)
 
     [pressure]                # every key optional: absent keys keep the preset's value
     phase_margin_deg = 35.0   # minimum phase margin of each pressure loop
@@ -21,6 +21,7 @@ A spec file is TOML::
     lead_max_deg = 60.0       # upper bound of the lead's phase
     K_bounds = [0.1, 1.0]     # range of a free K
     eps_bounds_rad_s = [1.0, 30.0]   # range of a free ε
+    n_starts = 4              # starting points of the pressure NLP
 
     [position]
     phase_margin_deg = 26.0
@@ -34,6 +35,7 @@ A spec file is TOML::
     lead_max_deg = 80.0
     objective = "crossover"   # maximise the gain crossover ("crossover"), the −3 dB bandwidth ("bandwidth")
                               # or the integral gain k_i ("integral": least error to load disturbances)
+    n_starts = 8              # starting points of the position NLP
 
     [robust]                  # optional: hold the margins on corner plants too (docs/design.md §9.7)
     tolerances = "tol.toml"   # a tolerance file of ``pneuid robustness`` (relative to this file), or
@@ -138,6 +140,9 @@ class PressureTargets:
     lead_max_deg: float = 60.0
     K_bounds: tuple[float, float] = (0.1, 1.0)
     eps_bounds_rad_s: tuple[float, float] = (1.0, 30.0)
+    n_starts: int = 4
+    """Starting points of the pressure NLP, fewer than the position NLP's: each is a full solve of the
+    larger NLP (docs/design.md §9.4)."""
 
     @property
     def K_free(self) -> bool:
@@ -164,6 +169,8 @@ class PositionTargets:
     integral_ratio: float = 5.0
     lead_max_deg: float = 80.0
     objective: str = "crossover"
+    n_starts: int = 8
+    """Starting points of the position NLP (a small NLP with more local optima than the pressure one)."""
 
 
 @dataclass(frozen=True)
@@ -202,8 +209,8 @@ class TuneSpec:
         Name of the controller it produces.
     pressure : PressureTargets
     position : PositionTargets
-    n_starts : int
-        Starting points per NLP (deterministic grid).
+    n_starts : int or None
+        Starting points of both NLPs (deterministic grid); None: each stage's own ``n_starts``.
     robust : RobustSpec or None
         Corner plants held at once (None: the nominal design model only).
     """
@@ -212,8 +219,18 @@ class TuneSpec:
     name: str = DEFAULT_PRESET
     pressure: PressureTargets = field(default_factory=PressureTargets)
     position: PositionTargets = field(default_factory=PositionTargets)
-    n_starts: int = 8
+    n_starts: int | None = None
     robust: RobustSpec | None = None
+
+    @property
+    def pressure_starts(self) -> int:
+        """Starting points of the pressure NLP."""
+        return self.n_starts if self.n_starts is not None else self.pressure.n_starts
+
+    @property
+    def position_starts(self) -> int:
+        """Starting points of the position NLP."""
+        return self.n_starts if self.n_starts is not None else self.position.n_starts
 
     @property
     def structure(self) -> str:
@@ -303,6 +320,7 @@ _SHARED_CHECKS = {
     "lead": tables.boolean, "notch": tables.boolean,
     "integral_ratio": partial(tables.number, ge=1.0),
     "lead_max_deg": partial(tables.number, gt=0.0, lt=90.0),
+    "n_starts": partial(tables.whole, lo=1, hi=64),
 }
 """Keys the [pressure] and [position] tables share, with the same meaning and range."""
 

@@ -1726,9 +1726,9 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
 def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callable[[int, int], None] | None,
           corners: tuple[tuple[str, DesignModel], ...] = ()) -> TuneResult:
     t0 = time.perf_counter()
-    n = spec.n_starts
+    n_p, n_x = spec.pressure_starts, spec.position_starts
     keep = spec.position.keep_from
-    total = 2 * n
+    total = n_p + n_x
     done = [0]
 
     def tick(_k: int, _n: int) -> None:
@@ -1740,21 +1740,21 @@ def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callab
     pcorners = tuple((lab, cm) for lab, cm in corners if cm.pressure != model.pressure)
     pcorners = tuple((lab, cm) for j, (lab, cm) in enumerate(pcorners)
                      if all(cm.pressure != other.pressure for _l, other in pcorners[:j]))
-    (pres, gains, preds), hit = _cached(("pressure", model, spec.pressure, n) + ((pcorners,) if pcorners else ()),
-                                        lambda: tune_pressure(model, spec.pressure, n, progress=tick,
+    (pres, gains, preds), hit = _cached(("pressure", model, spec.pressure, n_p) + ((pcorners,) if pcorners else ()),
+                                        lambda: tune_pressure(model, spec.pressure, n_p, progress=tick,
                                                               corners=pcorners))
     if hit:
-        for _ in range(n):
-            tick(0, n)
+        for _ in range(n_p):
+            tick(0, n_p)
     if keep is None:
-        (xres, xg), hit = _cached(("position", model, spec.position, gains, preds, n) + ((corners,) if corners else ()),
-                                  lambda: tune_position(model, spec.position, gains, preds, n, progress=tick,
+        (xres, xg), hit = _cached(("position", model, spec.position, gains, preds, n_x) + ((corners,) if corners else ()),
+                                  lambda: tune_position(model, spec.position, gains, preds, n_x, progress=tick,
                                                         corners=corners))
         if hit:
-            for _ in range(n):
-                tick(0, n)
+            for _ in range(n_x):
+                tick(0, n_x)
     else:
-        ref = _tune_cached(model, replace(preset(keep), n_starts=n), valve_model)
+        ref = _tune_cached(model, replace(preset(keep), n_starts=spec.n_starts), valve_model)
         xg = ref.spec.position
         reached = verify_position(model, xg, gains, preds)
         t = spec.position
@@ -1780,7 +1780,7 @@ def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callab
                 xres.status = "infeasible"
             xres.notes += [f"[{lab}] kept gains (not retuned, not required): {m}"
                            for m in _shortfalls(d, _position_targets(t), d["peak_db"]) if "not stable" not in m]
-        done[0] += n
+        done[0] += n_x
         if progress:
             progress(done[0], total)
     structure = "conventional" if all(p.type == "none" for p in preds) else "proposed"
