@@ -357,10 +357,13 @@ def _position_eval(model: DesignModel, t: PositionTargets, gains: Sequence[LoopG
 
 
 def tune_position(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGains], preds: Sequence[PredictorSpec],
-                  n_starts: int = 8, starts: Sequence[PositionStart] | None = None,
+                  n_starts: int | None = None, starts: Sequence[PositionStart] | None = None,
                   progress: Callable[[int, int], None] | None = None,
                   corners: Sequence[tuple[str, DesignModel]] = ()) -> tuple[StageResult, LoopGains]:
     """Tune C_fb^x on the closed inner loops (``gains``, ``preds``) for ``t``.
+
+    ``n_starts`` (default ``t.n_starts``) deterministic starting points (:func:`position_starts`),
+    or ``starts`` instead.
 
     ``corners`` (label, design model): plants on which every target is held too (each with the same
     inner-loop gains on its own pressure plant); a crossover or bandwidth objective becomes the
@@ -368,7 +371,7 @@ def tune_position(model: DesignModel, t: PositionTargets, gains: Sequence[LoopGa
     """
     t0 = time.perf_counter()
     corners = tuple(corners)
-    starts = list(starts) if starts is not None else position_starts(model, t, gains, preds, n_starts)
+    starts = list(starts) if starts is not None else position_starts(model, t, gains, preds, n_starts or t.n_starts)
     nlp = _PositionNLP(model, t, gains, preds, corners=corners)
 
     def evaluate(xg: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:

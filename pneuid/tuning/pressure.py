@@ -376,21 +376,22 @@ def _pressure_eval(model: DesignModel, t: PressureTargets, decoded: Any,
     return reached, viol, score if math.isfinite(score) else -math.inf, off
 
 
-def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int = 8,
+def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int | None = None,
                   starts: Sequence[PressureStart] | None = None,
                   progress: Callable[[int, int], None] | None = None,
                   corners: Sequence[tuple[str, DesignModel]] = ()
                   ) -> tuple[StageResult, tuple[LoopGains, LoopGains], tuple[PredictorSpec, PredictorSpec]]:
     """Tune both pressure loops for ``t``: the stage result, the gains and the predictors.
 
-    ``starts`` overrides the deterministic starting points (:func:`pressure_starts`).  ``corners``
+    ``n_starts`` (default ``t.n_starts``) deterministic starting points (:func:`pressure_starts`),
+    or ``starts`` instead.  ``corners``
     (label, design model) are plants on which every target is held too, with the same controller;
     the objective is then the worst −90° bandwidth ω_90 [rad/s] over the nominal and the corners
     (docs/design.md §9.7).
     """
     t0 = time.perf_counter()
     corners = tuple(corners)
-    starts = list(starts) if starts is not None else pressure_starts(model, t, n_starts)
+    starts = list(starts) if starts is not None else pressure_starts(model, t, n_starts or t.n_starts)
     nlp = _PressureNLP(model, t, corners=corners)
 
     def evaluate(decoded: Any) -> tuple[dict[str, Any], float, float, dict[str, list[float]]]:
