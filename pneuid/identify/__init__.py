@@ -11,18 +11,33 @@ inverse) are described in :mod:`pneuid.identify.basis`; the simulated chamber mo
 :mod:`pneuid.identify.chamber`.
 """
 
-from pneuid.identify.fit import FitProgress, ValveFit, fit_valve
-from pneuid.identify.params import Parameter, Parameters
-from pneuid.identify.valve_model import ValveCommands, ValveMap, ValveModel, load_valve
+from __future__ import annotations
 
-__all__ = [
-    "FitProgress",
-    "Parameter",
-    "Parameters",
-    "ValveCommands",
-    "ValveFit",
-    "ValveMap",
-    "ValveModel",
-    "fit_valve",
-    "load_valve",
-]
+from importlib import import_module
+from typing import Any
+
+# Imported on first use: the valve-model reader (which tune and simulate need) does not pull in the
+# fit's pandas and scipy.stats.
+_LAZY = {
+    "FitProgress": "pneuid.identify.fit",
+    "ValveFit": "pneuid.identify.fit",
+    "fit_valve": "pneuid.identify.fit",
+    "Parameter": "pneuid.identify.params",
+    "Parameters": "pneuid.identify.params",
+    "ValveCommands": "pneuid.identify.valve_model",
+    "ValveMap": "pneuid.identify.valve_model",
+    "ValveModel": "pneuid.identify.valve_model",
+    "load_valve": "pneuid.identify.valve_model",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'pneuid.identify' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
