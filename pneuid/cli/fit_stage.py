@@ -24,19 +24,27 @@ from pneuid.cli.common import Progress, fix_option, out_file_option, plant_optio
 @click.option("--segment-s", type=click.FloatRange(0.0, 1e3), default=0.25, show_default=True,
               help="Cut each run into stretches of this length [s], each with its own initial state (0: whole "
                    "runs, from rest).")
+@click.option("--method", type=click.Choice(["staged", "joint"]), default="staged", show_default=True,
+              help="staged: the mechanics from the measured pressures, then n and the biases from the chambers "
+                   "(the valve model's mismatch does not reach the mechanics); joint: one fit of the whole plant.")
+@click.option("--sensor-lag-s", type=click.FloatRange(0.0, 0.1, max_open=True), default=None,
+              help="Pressure-sensor lag the staged fit models [s] (default: the plant's sensors.pressure_lag_s).")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for measured-vs-simulated plots (stage_<run>.png).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
               help="Also write the fit summary (parameters ± standard errors, NRMSE) as JSON.")
 @reports_errors
 def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | None, validate: tuple[str, ...],
-                      out_path: str, fix: dict[str, float], segment_s: float, plot_dir: str | None,
+                      out_path: str, fix: dict[str, float], segment_s: float, method: str,
+                      sensor_lag_s: float | None, plot_dir: str | None,
                       json_path: str | None) -> None:
     """Identify mass, friction, polytropic index, structural mode and sensor biases from free-piston RUNS.
 
-    The valve model (--valve) is held fixed. Prints the fit report (values ± standard errors,
-    parameters at a bound flagged, NRMSE of the fitted and held-out runs) and writes the plant
-    TOML that `pneuid tune --plant` and `pneuid simulate --plant` read.
+    The valve model (--valve) is held fixed; by default (--method staged) it enters only the fit
+    of the polytropic index and the biases, the mechanics being fitted to the measured pressures.
+    Prints the fit report (values ± standard errors, parameters at a bound flagged, NRMSE of the
+    fitted and held-out runs) and writes the plant TOML that `pneuid tune --plant` and
+    `pneuid simulate --plant` read.
     """
     import json
 
@@ -60,6 +68,7 @@ def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | 
     bar = Progress("fit-stage", 0)
     try:
         fit = fit_stage(fit_runs, valve, start=start, validate=val_runs, fix=fix, segment_s=segment_s or None,
+                        method=method, sensor_lag_s=sensor_lag_s,
                         progress=lambda it, cost: bar(it, it))
     finally:
         bar.close()

@@ -77,6 +77,7 @@ _WHY = {
     "piston_fraction": "the structural mode needs excitation near its frequency (a chirp or multisine through it)",
     "bias1_Pa": "a sensor bias needs valve flow at several pressures (it is otherwise an initial pressure)",
     "bias2_Pa": "a sensor bias needs valve flow at several pressures (it is otherwise an initial pressure)",
+    "force_offset_N": "the biases' force offset needs the stage accelerated (a run without motion cannot give it)",
 }
 
 
@@ -345,13 +346,18 @@ class StageProblem(ScaledProblem):
         self.scale = np.array([params[self.names[i]].scale for i in self.free])
         self.ref = np.array([params[self.names[i]].value for i in self.free])
         self.sigma = np.asarray(sigma, dtype=float)
-        self.n_total = sum(s.n * N_OUT for s in segs)
+        # The staged fit's kernels (pneuid.identify.mechanics) name their own parameters and outputs.
+        self.global_names = tuple(getattr(kern, "global_names", GLOBAL_NAMES))
+        self.initial_names = tuple(getattr(kern, "initial_names", INITIAL_NAMES))
+        self.n_out = int(getattr(kern, "n_out", N_OUT))
+        self.n_local = len(self.global_names) + len(self.initial_names)
+        self.n_total = sum(s.n * self.n_out for s in segs)
         self.iteration = 0
         self._cache_r: tuple[bytes, float] | None = None
         self._cache_j: tuple[bytes, float, np.ndarray, np.ndarray] | None = None
         # Global index of each entry of a run's local parameter vector.
-        self._maps = [[self.pos[n] for n in GLOBAL_NAMES] + [self.pos[f"p0.{s.name}.{k}"] for k in INITIAL_NAMES]
-                      for s in segs]
+        self._maps = [[self.pos[n] for n in self.global_names]
+                      + [self.pos[f"p0.{s.name}.{k}"] for k in self.initial_names] for s in segs]
 
     def local(self, j: int, th: np.ndarray) -> np.ndarray:
         return th[self._maps[j]]
@@ -375,7 +381,7 @@ class StageProblem(ScaledProblem):
         rs, Js = [], []
         for j, s in enumerate(self.segs):
             r, J = self.kern.run(s, self.local(j, th), True)
-            A = np.zeros((N_LOCAL, len(self.free)))
+            A = np.zeros((self.n_local, len(self.free)))
             for li, gi in enumerate(self._maps[j]):
                 if gi in col:
                     A[li, col[gi]] = self.scale[col[gi]]
@@ -404,7 +410,13 @@ class StageProblem(ScaledProblem):
 # --------------------------------------------------------------------------------------------------
 def _identifiability(prob: StageProblem, J: np.ndarray, cov: np.ndarray | None = None,
                      values: np.ndarray | None = None) -> None:
-    """Raise :class:`IdentifiabilityError` naming what the data cannot determine.
+    """Raise :class:`IdentifiabilityError` naming what the data cannot determine (see :func:`_undetermined`)."""
+    _raise_undetermined(_undetermined(prob, J, cov, values))
+
+
+def _undetermined(prob: StageProblem, J: np.ndarray, cov: np.ndarray | None = None,
+                  values: np.ndarray | None = None) -> list[str]:
+    """The parameters the data cannot determine.
 
     From the Jacobian: a parameter with no effect on the outputs, a direction the normalised
     information matrix is singular in, or (after the fit, ``cov``) a standard error larger than
@@ -431,9 +443,14 @@ def _identifiability(prob: StageProblem, J: np.ndarray, cov: np.ndarray | None =
             floor = {"coulomb_N": 1.0, "bias1_Pa": 2e3, "bias2_Pa": 2e3}.get(n, 0.0)
             if n in GLOBAL_NAMES and math.sqrt(max(cov[k, k], 0.0)) > 0.5 * max(abs(values[k]), floor):
                 bad.append(n)
+    return bad
+
+
+def _raise_undetermined(bad: Sequence[str]) -> None:
+    """Raise the one-line :class:`IdentifiabilityError` for ``bad`` (nothing when it is empty)."""
     if not bad:
         return
-    glob = [n for n in GLOBAL_NAMES if n in bad]
+    glob = [n for n in (*GLOBAL_NAMES, "force_offset_N") if n in bad]
     segs = sorted({n.split(".")[1] for n in bad if n.startswith("p0.")})
     what = ", ".join(glob) + (("; " if glob else "") + f"the initial state of {len(segs)} run segment(s)"
                               if segs else "")
@@ -494,9 +511,10 @@ def _covariance(prob: StageProblem, r: np.ndarray, J: np.ndarray) -> np.ndarray:
     omega = np.zeros((p, p))
     start = 0
     for s in prob.segs:
-        rows = s.n * N_OUT
-        rr, JJ = r[start:start + rows].reshape(s.n, N_OUT), J[start:start + rows].reshape(s.n, N_OUT, p)
-        L = max(min(batch_length(rr[:, k]) for k in range(N_OUT)), 1)
+        no = prob.n_out
+        rows = s.n * no
+        rr, JJ = r[start:start + rows].reshape(s.n, no), J[start:start + rows].reshape(s.n, no, p)
+        L = max(min(batch_length(rr[:, k]) for k in range(no)), 1)
         for b0 in range(0, s.n - L + 1, L):
             g = np.einsum("nk,nkp->p", rr[b0:b0 + L], JJ[b0:b0 + L])
             omega += np.outer(g, g)
@@ -599,9 +617,7 @@ class StageFit:
         lines = ["stage fit (pneuid fit-stage)", "=" * 28,
                  f"runs: {', '.join(st['runs'])} ({st['samples']} samples)"
                  + (f"; held out: {', '.join(st['validation_runs'])}" if st["validation_runs"] else ""),
-                 f"model: fitted valve NL held fixed (delay {self.valve.transport_delay_s * 1e3:.2f} ms, lag "
-                 f"{self.valve.lag_s * 1e3:.2f} ms), polytropic chambers, two-mass stage with viscous and Coulomb "
-                 f"friction, sensor biases; RK4, {st['substeps']} sub-steps per sample",
+                 *self._model_lines(),
                  f"solver: IPOPT, Gauss–Newton Hessian, {st['iterations']} iterations, status {st['status']}, "
                  f"{st['time_s']:.1f} s; residual noise p1 {st['sigma'][0]:.3g} Pa, p2 {st['sigma'][1]:.3g} Pa, "
                  f"x {st['sigma'][2] * 1e6:.3g} µm", ""]
@@ -611,11 +627,30 @@ class StageFit:
             for name, v in table.items():
                 lines.append(f"  {name:<16} p1 {v['p1'] * 100:6.2f} %   p2 {v['p2'] * 100:6.2f} %   "
                              f"x {v['x'] * 100:6.3f} %{label}")
-        lines += ["", "standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate; they do not include "
-                  "the bias of the model's mismatch (the valve model is held fixed)"]
+        if st.get("method") == "staged":
+            lines += ["", "standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate per stage; those of "
+                      "n and the biases include the mechanics' uncertainty (propagated); they do not include the "
+                      "bias of the valve model's mismatch, which reaches n and the biases only",
+                      "NRMSE: the whole fitted plant (valve model, chambers, stage) simulated segment by segment"]
+        else:
+            lines += ["", "standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate; they do not include "
+                      "the bias of the model's mismatch (the valve model is held fixed)"]
         if self.warnings:
             lines += ["", "warnings:"] + [f"  - {w}" for w in self.warnings]
         return "\n".join(lines)
+
+    def _model_lines(self) -> list[str]:
+        st = self.stats
+        valve = (f"fitted valve NL held fixed (delay {self.valve.transport_delay_s * 1e3:.2f} ms, lag "
+                 f"{self.valve.lag_s * 1e3:.2f} ms)")
+        if st.get("method") == "staged":
+            return [f"model (staged): 1. two-mass stage with viscous and Coulomb friction driven by the measured "
+                    f"piston force (sensor lag {st['sensor_lag_s'] * 1e3:.2f} ms undone, force offset of the biases), "
+                    "output error on x; 2. polytropic chambers with the " + valve + f", the sensor lag and biases, "
+                    f"the stage of 1 held, output error on p1, p2; RK4, {st['substeps']} sub-steps per sample",
+                    f"force offset F_0 = {self.value('force_offset_N'):.4g} N (−A(β1 − β2) from the mechanics)"]
+        return [f"model: {valve}, polytropic chambers, two-mass stage with viscous and Coulomb "
+                f"friction, sensor biases; RK4, {st['substeps']} sub-steps per sample"]
 
     def simulate(self, name: str) -> pd.DataFrame:
         """Measured and simulated p1, p2, x of a fitted run (segment by segment, as fitted) or a held-out run.
@@ -731,7 +766,7 @@ def _nrmse(r: np.ndarray, meas: np.ndarray) -> dict[str, float]:
 
 def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: PlantConfig | None = None,
               validate: Sequence[Any] = (), fix: Mapping[str, float] | None = None, substeps: int = 4,
-              segment_s: float | None = 0.25,
+              segment_s: float | None = 0.25, method: str = "staged", sensor_lag_s: float | None = None,
               max_iter: int = 200, compiled: bool = True,
               progress: Callable[[int, float], None] | None = None) -> StageFit:
     """Identify the stage of free-piston runs with the valve model held fixed (docs/design.md §5.5).
@@ -756,6 +791,13 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
         (pressures, position, velocity, the mode's deflection), so that a small force error of the
         fixed valve model does not integrate into a large position error over a long run; None
         fits every run as one stretch from rest.
+    method : str
+        ``"staged"`` (default): the mechanics from the measured pressures, then n and the biases
+        from the chambers (:mod:`pneuid.identify.mechanics`), so the valve model's mismatch does not
+        reach the mechanics; ``"joint"``: one output-error problem over the whole plant.
+    sensor_lag_s : float, optional
+        Pressure-sensor lag τ_m [s] the staged fit undoes and models; default the start plant's
+        ``sensors.pressure_lag_s``; 0 ignores it. The joint fit has no sensor lag.
     max_iter : int
         IPOPT iterations per pass.
     compiled : bool
@@ -800,6 +842,16 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
         names.append(n)
     for r, n in zip([*runs, *validate], names):
         _check_run(r, n, valve)
+    if method not in ("staged", "joint"):
+        raise InputError("--method", None, f"{method!r}: one of staged, joint")
+    if method == "staged":
+        from pneuid.identify.mechanics import fit_staged
+
+        lag = start.sensors.pressure_lag_s if sensor_lag_s is None else float(sensor_lag_s)
+        if not (math.isfinite(lag) and 0.0 <= lag < 0.1):
+            raise InputError("--sensor-lag-s", None, f"{lag!r} s: a pressure-sensor lag in [0, 0.1) s")
+        return fit_staged(runs, names[:len(runs)], validate, names[len(runs):], valve, start, fix, substeps,
+                          segment_s, lag, max_iter, compiled, progress)
     kern = stage_kernel(valve, substeps, compiled)
     by_run = {n: prepare_segments(r, n, valve, substeps, segment_s) for r, n in zip(runs, names)}
     segs = [s for v in by_run.values() for s in v]
@@ -870,7 +922,7 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
     fit.stats = {"runs": list(by_run), "validation_runs": list(vsegs),
                  "samples": int(sum(s.n for s in segs)), "segments": len(segs), "segment_s": segment_s,
                  "iterations": iterations, "status": status, "substeps": substeps,
-                 "sigma": [float(x) for x in sigma], "time_s": time.process_time() - t0}
+                 "sigma": [float(x) for x in sigma], "time_s": time.process_time() - t0, "method": "joint"}
     return fit
 
 

@@ -1,0 +1,845 @@
+"""The staged stage fit (``pneuid fit-stage --method staged``, the default), docs/design.md §5.5.
+
+Two output-error problems instead of one, so that the fitted valve model's mismatch does not reach
+the mechanics:
+
+1. **Mechanics.** The piston force A(P1 − P2) is (nearly) measured: the logged pressures, the
+   sensor lag τ_m undone on a cubic spline of each (P̂ = P_m + τ_m·Ṗ_m), give the force at every
+   RK4 stage time. The two-mass stage of docs/design.md §4.3 driven by it,
+   F = A(P̂1 − P̂2) + F_0 − b·v_p − F_c·tanh(v_p/v_c), is fitted to the encoder by output error:
+   M, b, F_c, f_m, ζ_m, φ and the force offset F_0 = −A(β1 − β2) the sensor biases make.
+2. **Chambers.** With the mechanics held (the same stage, driven by the same measured force, so the
+   piston motion is the fitted one), the chambers Ṗ_i = (R T q_i − n P_i V̇_i)/V_i with the fitted
+   valve model NL (delay τ, lag T) and the sensor lag τ_m give the logged pressures P_i,m − β_i:
+   n, β1, β2 and each segment's initial pressures are fitted by output error on p1, p2.
+
+The second stage's standard errors include the first stage's uncertainty, propagated through the
+second stage's sensitivity to the held parameters (a first-order sandwich).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from pneuid.config import R_AIR
+from pneuid.identify import basis
+from pneuid.identify.valve_model import ValveModel
+from pneuid.models.ops import CASADI
+from pneuid.runtime.compile import compile_function
+
+MECH_NAMES = ("mass_kg", "viscous_N_s_m", "coulomb_N", "mode_Hz", "mode_zeta", "piston_fraction", "force_offset_N")
+"""The parameters of the mechanics stage, in the order of its parameter vector."""
+MECH_INITIAL = ("x", "v", "dx_mode", "dv_mode")
+"""The mechanics' initial state per segment: piston position [m], velocity [m/s], the table's
+deflection from the piston [m] and its relative velocity [m/s]."""
+CHAMBER_NAMES = ("polytropic_n", "bias1_Pa", "bias2_Pa")
+"""The parameters of the chamber stage."""
+CHAMBER_INITIAL = ("p1", "p2")
+"""The chambers' initial (true) pressures per segment [Pa]."""
+CHUNK = 250
+"""Samples per compiled ``mapaccum`` call."""
+COULOMB_V_M_S = 1.0e-3
+"""Velocity scale v_c of the smoothed Coulomb friction F_c·tanh(v/v_c) [m/s] (as the joint fit)."""
+
+
+def _mech_rhs(z: Any, force_in: Any, th: Any) -> Any:
+    """dz/dt of the two-mass stage (x_p, v_p, x_t, v_t) driven by the measured piston force [N]."""
+    xp, vp, xt, vt = (z[i] for i in range(4))
+    M, b, fc, fm, zeta, phi, f0 = (th[i] for i in range(7))
+    force = force_in + f0 - b * vp - fc * ca.tanh(vp * (1.0 / COULOMB_V_M_S))
+    mp, mt = M * phi, M * (1.0 - phi)
+    mu = M * phi * (1.0 - phi)
+    om = 2.0 * math.pi * fm
+    coupling = mu * om * om * (xt - xp) + 2.0 * zeta * mu * om * (vt - vp)
+    return ca.vertcat(vp, (force + coupling) / mp, vt, -coupling / mt)
+
+
+class _Kernel:
+    """A one-sample model step run over a segment by a compiled ``mapaccum`` with forward sensitivities.
+
+    A subclass sets ``n_state``, ``n_in``, ``n_out``, ``n_const``, ``global_names``,
+    ``initial_names`` and ``label`` and defines ``_step`` and ``initial_state``.
+    """
+
+    n_state: int
+    n_in: int
+    n_out: int
+    n_const: int
+    global_names: tuple[str, ...]
+    initial_names: tuple[str, ...]
+    label: str
+
+    @property
+    def n_local(self) -> int:
+        return len(self.global_names) + len(self.initial_names)
+
+    def _build(self, compiled: bool) -> None:
+        step = self._step()
+        self._plain, self.native = self._chunk(step, False, compiled)
+        self._sens, _ = self._chunk(step, True, compiled)
+
+    def _step(self) -> ca.Function:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _outputs(self, z: Any, th: Any) -> Any:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _chunk(self, step: ca.Function, sens: bool, compiled: bool) -> tuple[ca.Function, bool]:
+        nl = self.n_local
+        z = ca.SX.sym("z", self.n_state)
+        inp = ca.SX.sym("in", self.n_in)
+        th = ca.SX.sym("theta", nl)
+        c = ca.SX.sym("c", self.n_const)
+        ymeas = inp[self.n_in - self.n_out:]
+        y = self._outputs(z, th)
+        zn = step(z, inp, th, c)
+        if sens:
+            S = ca.SX.sym("S", self.n_state, nl)
+            sn = ca.jacobian(zn, z) @ S + ca.jacobian(zn, th)
+            dy = ca.jacobian(y, z) @ S + ca.jacobian(y, th)
+            f = ca.Function(f"{self.label}_sens_step", [ca.vertcat(z, ca.vec(S)), inp, th, c],
+                            [ca.vertcat(zn, ca.vec(sn)), ca.vertcat(y - ymeas, ca.vec(dy))])
+            nz = self.n_state * (1 + nl)
+        else:
+            f = ca.Function(f"{self.label}_plain_step", [z, inp, th, c], [zn, y - ymeas])
+            nz = self.n_state
+        acc = f.mapaccum("acc", CHUNK)
+        Z = ca.MX.sym("z", nz)
+        D = ca.MX.sym("D", self.n_in, CHUNK)
+        X = ca.MX.sym("theta", nl)
+        C = ca.MX.sym("c", self.n_const)
+        zs, out = acc(Z, D, ca.repmat(X, 1, CHUNK), ca.repmat(C, 1, CHUNK))
+        name = f"pneuid_{self.label}_{'sens' if sens else 'sim'}_{CHUNK}"
+        return compile_function(ca.Function(name, [Z, D, X, C], [zs[:, -1], out]), compiled)
+
+    def initial_state(self, seg: Any, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+        raise NotImplementedError
+
+    def run(self, seg: Any, theta: np.ndarray, sens: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """Residuals model − measured (N, n_out) and, with ``sens``, their Jacobian (N, n_out, n_local)."""
+        fun = self._sens if sens else self._plain
+        nl, no = self.n_local, self.n_out
+        z, S = self.initial_state(seg, theta)
+        if sens:
+            z = np.concatenate([z, S.ravel(order="F")])
+        inputs = self.inputs(seg)
+        n = len(inputs)
+        out = np.empty((n, no * (1 + (nl if sens else 0))))
+        th = np.asarray(theta, dtype=float)
+        consts = self.consts(seg)
+        pad = np.zeros((CHUNK, self.n_in))
+        for start in range(0, n, CHUNK):
+            stop = min(start + CHUNK, n)
+            k = stop - start
+            blk = inputs[start:stop]
+            if k < CHUNK:
+                pad[:k] = blk
+                pad[k:] = blk[-1]
+                blk = pad
+            zn, o = fun(z, blk.T, th, consts)
+            z = np.asarray(zn).ravel()
+            out[start:stop] = np.asarray(o).T[:k]
+        r = out[:, :no]
+        if not sens:
+            return r, None
+        return r, out[:, no:].reshape(n, nl, no).transpose(0, 2, 1)
+
+    def inputs(self, seg: Any) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def consts(self, seg: Any) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class MechanicsKernel(_Kernel):
+    """The two-mass stage driven by the measured piston force; output the table position x_t.
+
+    Inputs per sample: the force at the 2S + 1 half-sub-step times of the sample [N], then the
+    measured x [m]. Constants: the sub-step h [s].
+    """
+
+    global_names = MECH_NAMES
+    initial_names = MECH_INITIAL
+    n_state, n_out, n_const = 4, 1, 1
+
+    def __init__(self, substeps: int, compiled: bool = True) -> None:
+        self.substeps = substeps
+        self.n_in = 2 * substeps + 1 + 1
+        self.label = f"mech_s{substeps}"
+        self._build(compiled)
+
+    def _outputs(self, z: Any, th: Any) -> Any:
+        return z[2]
+
+    def _step(self) -> ca.Function:
+        z = ca.SX.sym("z", self.n_state)
+        inp = ca.SX.sym("in", self.n_in)
+        th = ca.SX.sym("theta", self.n_local)
+        c = ca.SX.sym("c", self.n_const)
+        h = c[0]
+        x = z
+        for j in range(self.substeps):
+            fa, fm, fb = inp[2 * j], inp[2 * j + 1], inp[2 * j + 2]
+            k1 = _mech_rhs(x, fa, th)
+            k2 = _mech_rhs(x + h / 2 * k1, fm, th)
+            k3 = _mech_rhs(x + h / 2 * k2, fm, th)
+            k4 = _mech_rhs(x + h * k3, fb, th)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("mech_step", [z, inp, th, c], [x])
+
+    def initial_state(self, seg: Any, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nb = len(MECH_NAMES)
+        x0, v0, dx, dv = theta[nb:nb + 4]
+        S = np.zeros((4, self.n_local))
+        S[0, nb] = S[2, nb] = 1.0
+        S[1, nb + 1] = S[3, nb + 1] = 1.0
+        S[2, nb + 2] = S[3, nb + 3] = 1.0
+        return np.array([x0, v0, x0 + dx, v0 + dv]), S
+
+    def inputs(self, seg: Any) -> np.ndarray:
+        return seg.mech_inputs
+
+    def consts(self, seg: Any) -> np.ndarray:
+        return np.array([seg.dt / self.substeps])
+
+
+def _valve_consts(valve: ValveModel) -> np.ndarray:
+    out = []
+    for vm in valve.valves:
+        out += [vm.u_crack_V, vm.u_sat_V, float(vm.x_lo), float(vm.x_hi), vm.p_supply_Pa]
+        out += list(np.asarray(vm.coefficients, dtype=float).ravel())
+    return np.asarray(out, dtype=float)
+
+
+class ChamberKernel(_Kernel):
+    """The chambers with the fitted valve model, the sensor lag and the held mechanics; outputs p1, p2.
+
+    State: P1, P2, the four valve-lag states, the two sensor outputs (after τ_m), and the stage
+    (x_p, v_p, x_t, v_t) driven by the measured force, as in :class:`MechanicsKernel`. Inputs per
+    sample: the delayed commands of each sub-step (4·S), the force at the half-sub-step times
+    (2S + 1), then the measured p1, p2. Constants: the valve maps, p_s, p_a, A, L/2, V0, R·T,
+    the valve lag T, the sensor lag τ_m and the sub-step h.
+    """
+
+    global_names = CHAMBER_NAMES + MECH_NAMES
+    initial_names = CHAMBER_INITIAL + MECH_INITIAL
+    n_state, n_out = 12, 2
+
+    def __init__(self, degree: tuple[int, int], variable: str, lag: bool, substeps: int,
+                 compiled: bool = True, sensor_lag: bool = True) -> None:
+        self.d, self.m = degree
+        self.variable, self.lag, self.substeps, self.sensor_lag = variable, lag, substeps, sensor_lag
+        self.n_valve = 5 + (self.d + 1) * (self.m + 1)
+        self.n_const = 4 * self.n_valve + 9
+        self.n_in = 4 * substeps + 3 * (2 * substeps + 1) + 2
+        self._trace: ca.Function | None = None
+        self.label = (f"chamber_d{self.d}m{self.m}{'s' if variable == 'sqrt_ratio' else 'p'}"
+                      f"{'_lag' if lag else ''}{'_slag' if sensor_lag else ''}_s{substeps}")
+        self._build(compiled)
+
+    def _outputs(self, z: Any, th: Any) -> Any:
+        return ca.vertcat(z[6] + th[1], z[7] + th[2])
+
+    def _rhs(self, z: Any, u: Any, w: tuple[Any, Any, Any], th: Any, c: Any) -> Any:
+        """dz/dt; ``w`` = (measured force [N], the mechanics' drift from the encoder [m] and its rate [m/s])."""
+        force_in, drift_x, drift_v = w
+        d, m, nv = self.d, self.m, self.n_valve
+        P1, P2 = z[0], z[1]
+        e = [z[2 + i] for i in range(4)]
+        s1, s2 = z[6], z[7]
+        mech = z[8:12]
+        # The volumes follow the measured motion: the simulated piston less its drift from the encoder.
+        xp, vp = mech[0] - drift_x, mech[1] - drift_v
+        n = th[0]
+        r0 = 4 * nv
+        ps, pa, A, half, V0, RT, T_lag, tau_m = (c[r0 + i] for i in range(8))
+        eff = e if self.lag else [u[i] for i in range(4)]
+        flows = []
+        for j in range(4):
+            base = j * nv
+            uc, us, xlo, xhi, pref = (c[base + i] for i in range(5))
+            a = [[c[base + 5 + i * (m + 1) + k] for k in range(m + 1)] for i in range(d + 1)]
+            p = P1 if j < 2 else P2
+            fac, w = basis.pressure_feature(p, j % 2 == 0, self.variable, xlo, xhi, ps, pa, pref, CASADI)
+            v = basis.unit_interval(eff[j], uc, us, CASADI)
+            flows.append(fac * basis.bernstein_eval(basis.command_coefficients(a, w, d, m), v))
+        m1, m2 = flows[0] - flows[1], flows[2] - flows[3]
+        V1 = ca.fmax(V0 + A * (half + xp), 0.2 * V0)
+        V2 = ca.fmax(V0 + A * (half - xp), 0.2 * V0)
+        dP1 = (m1 * RT - n * P1 * A * vp) / V1
+        dP2 = (m2 * RT + n * P2 * A * vp) / V2
+        de = [(u[i] - e[i]) / T_lag for i in range(4)] if self.lag else [0.0 * vp] * 4
+        # A lag shorter than half a sub-step would make RK4 unstable: the sensor then follows P.
+        ds = [(P1 - s1) / tau_m, (P2 - s2) / tau_m] if self.sensor_lag else [dP1, dP2]
+        return ca.vertcat(dP1, dP2, *de, *ds, _mech_rhs(mech, force_in, th[3:10]))
+
+    def _w(self, inp: Any, i: int) -> tuple[Any, Any, Any]:
+        """Force, drift and drift rate at the i-th half-sub-step time of the sample."""
+        b, k = 4 * self.substeps, 2 * self.substeps + 1
+        return inp[b + i], inp[b + k + i], inp[b + 2 * k + i]
+
+    def _step(self) -> ca.Function:
+        z = ca.SX.sym("z", self.n_state)
+        inp = ca.SX.sym("in", self.n_in)
+        th = ca.SX.sym("theta", self.n_local)
+        c = ca.SX.sym("c", self.n_const)
+        h = c[4 * self.n_valve + 8]
+        S = self.substeps
+        x = z
+        for j in range(S):
+            u = inp[4 * j:4 * j + 4]
+            fa, fm, fb = (self._w(inp, 2 * j + i) for i in range(3))
+            k1 = self._rhs(x, u, fa, th, c)
+            k2 = self._rhs(x + h / 2 * k1, u, fm, th, c)
+            k3 = self._rhs(x + h / 2 * k2, u, fm, th, c)
+            k4 = self._rhs(x + h * k3, u, fb, th, c)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("chamber_step", [z, inp, th, c], [x])
+
+    def initial_state(self, seg: Any, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nb = len(self.global_names)
+        p1, p2, x0, v0, dx, dv = theta[nb:nb + 6]
+        # The sensor starts behind the true pressure by τ_m·Ṗ (from the data's spline).
+        s0 = np.array([p1, p2]) - seg.sensor_offset
+        z = np.array([p1, p2, *(seg.e0 if self.lag else np.zeros(4)), *s0, x0, v0, x0 + dx, v0 + dv])
+        S = np.zeros((self.n_state, self.n_local))
+        S[0, nb] = S[6, nb] = 1.0
+        S[1, nb + 1] = S[7, nb + 1] = 1.0
+        S[8, nb + 2] = S[10, nb + 2] = 1.0
+        S[9, nb + 3] = S[11, nb + 3] = 1.0
+        S[10, nb + 4] = S[11, nb + 5] = 1.0
+        return z, S
+
+    def inputs(self, seg: Any) -> np.ndarray:
+        return seg.chamber_inputs
+
+    def trace(self, seg: Any, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The model's true force A(P1 − P2) at the 2S + 1 half-sub-step times of every sample [N]
+        and its sensor outputs s1, s2 at the samples [Pa] (biases not added).
+
+        Sub-step ends come from the RK4 steps, their midpoints from the cubic Hermite of P and Ṗ
+        there (no command changes inside a sub-step, so the pressures are smooth across it).
+        """
+        if self._trace is None:
+            S, nv = self.substeps, self.n_valve
+            z = ca.SX.sym("z", self.n_state)
+            inp = ca.SX.sym("in", self.n_in)
+            th = ca.SX.sym("theta", self.n_local)
+            c = ca.SX.sym("c", self.n_const)
+            h = c[4 * nv + 8]
+            x, rows = z, []
+            for j in range(S):
+                u = inp[4 * j:4 * j + 4]
+                fa, fm, fb = (self._w(inp, 2 * j + i) for i in range(3))
+                k1 = self._rhs(x, u, fa, th, c)
+                k2 = self._rhs(x + h / 2 * k1, u, fm, th, c)
+                k3 = self._rhs(x + h / 2 * k2, u, fm, th, c)
+                k4 = self._rhs(x + h * k3, u, fb, th, c)
+                xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                db = self._rhs(xn, u, fb, th, c)
+                mid = (x[:2] + xn[:2]) / 2 + h / 8 * (k1[:2] - db[:2])
+                if j == 0:
+                    rows.append(x[0] - x[1])
+                rows += [mid[0] - mid[1], xn[0] - xn[1]]
+                x = xn
+            f = ca.Function("chamber_trace", [z, inp, th, c], [x, ca.vertcat(*rows, z[6], z[7])])
+            self._trace = f
+        z0, _ = self.initial_state(seg, theta)
+        inputs, consts = self.inputs(seg), self.consts(seg)
+        out = np.empty((len(inputs), 2 * self.substeps + 3))
+        z = z0
+        fun = self._trace
+        for k in range(len(inputs)):
+            zn, o = fun(z, inputs[k], theta, consts)
+            z = np.asarray(zn).ravel()
+            out[k] = np.asarray(o).ravel()
+        area = float(consts[4 * self.n_valve + 2])
+        return area * out[:, :2 * self.substeps + 1], out[:, -2:]
+
+    def consts(self, seg: Any) -> np.ndarray:
+        return seg.chamber_consts
+
+
+_KERNELS: dict[tuple[Any, ...], _Kernel] = {}
+
+
+def mechanics_kernel(substeps: int, compiled: bool = True) -> MechanicsKernel:
+    """The (cached) compiled mechanics model."""
+    key = ("mech", substeps, compiled)
+    if key not in _KERNELS:
+        _KERNELS[key] = MechanicsKernel(substeps, compiled)
+    return _KERNELS[key]  # type: ignore[return-value]
+
+
+def chamber_kernel(valve: ValveModel, substeps: int, compiled: bool = True,
+                   sensor_lag: bool = True) -> ChamberKernel:
+    """The (cached) compiled chamber model for ``valve``'s structure (``sensor_lag``: with the τ_m state)."""
+    key = ("chamber", valve.degree, valve.valves[0].variable, valve.lag_s > 0, substeps, compiled, sensor_lag)
+    if key not in _KERNELS:
+        _KERNELS[key] = ChamberKernel(valve.degree, valve.valves[0].variable, valve.lag_s > 0, substeps, compiled,
+                                      sensor_lag)
+    return _KERNELS[key]  # type: ignore[return-value]
+
+
+@dataclass
+class StagedSegment:
+    """A stretch of a free-piston run prepared for both stages."""
+
+    name: str
+    run: str
+    n: int
+    dt: float
+    x0: float
+    start: int
+    mech_inputs: np.ndarray
+    """(N, 2S + 2): the measured force A(P̂1 − P̂2) at the half-sub-step times [N], then x [m]."""
+    chamber_inputs: np.ndarray
+    """(N, 4S + 2S + 1 + 2): delayed sub-step commands [V], the force [N], measured p1, p2 [Pa]."""
+    chamber_consts: np.ndarray
+    meas: np.ndarray
+    """(N, 3) measured p1 [Pa], p2 [Pa], x [m]."""
+    e0: np.ndarray
+    sensor_offset: np.ndarray
+    """τ_m·Ṗ_m at the first sample [Pa]: how far the sensor lags the true pressure there."""
+    time: np.ndarray
+    force0: np.ndarray
+    """(N, 2S + 1): the force reconstructed from the logged pressures alone [N]."""
+
+
+def measured_force(t: np.ndarray, p1: np.ndarray, p2: np.ndarray, area: float, sensor_lag_s: float,
+                   substeps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The piston force A(P̂1 − P̂2) [N] at the 2S + 1 half-sub-step times of every sample, and τ_m·Ṗ_m.
+
+    P̂ = S + τ_m·S′ undoes the first-order sensor lag τ_m [s], S the cubic spline of the logged
+    pressure (its derivative is continuous, so the force the RK4 stages see is too). The force
+    still carries the biases' offset −A(β1 − β2), which the mechanics fit takes as F_0.
+
+    Returns
+    -------
+    force : ndarray (N, 2S + 1)
+    lag_offset : ndarray (N, 2)
+        τ_m·Ṗ_m at the samples [Pa].
+    """
+    from scipy.interpolate import CubicSpline
+
+    n = len(t)
+    dt = float(np.median(np.diff(t)))
+    frac = np.arange(2 * substeps + 1) / (2 * substeps)
+    tt = (t[:, None] + frac[None, :] * dt).ravel()
+    out = []
+    offs = []
+    for p in (p1, p2):
+        s = CubicSpline(t, p)
+        out.append(s(tt) + sensor_lag_s * s(tt, 1))
+        offs.append(sensor_lag_s * s(t, 1))
+    force = area * (out[0] - out[1])
+    return force.reshape(n, 2 * substeps + 1), np.c_[offs[0], offs[1]]
+
+
+def prepare_staged_segments(run: Any, name: str, valve: ValveModel, substeps: int, segment_s: float | None,
+                            sensor_lag_s: float) -> list[StagedSegment]:
+    """:class:`StagedSegment` stretches of ``segment_s`` (the whole run for None) of a free-piston run."""
+    from pneuid.identify.stage import _lag_states, delayed_substep_commands
+
+    df = run.data
+    m = run.meta
+    t = df["time_s"].to_numpy(dtype=float)
+    dt = float(np.median(np.diff(t)))
+    u = df[["u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"]].to_numpy(dtype=float)
+    meas = np.c_[df["p1_Pa"].to_numpy(float), df["p2_Pa"].to_numpy(float), df["x_m"].to_numpy(float)]
+    force, lag_off = measured_force(t, meas[:, 0], meas[:, 1], m.area_m2, sensor_lag_s, substeps)
+    cmds = delayed_substep_commands(u, valve.transport_delay_s, dt, substeps)
+    mech_in = np.c_[force, meas[:, 2]]
+    ch_in = np.c_[cmds, force, np.zeros((len(t), 2 * (2 * substeps + 1))), meas[:, :2]]
+    consts = np.concatenate([_valve_consts(valve), [m.p_supply_Pa, m.p_ambient_Pa, m.area_m2, m.stroke_m / 2.0,
+                                                    m.dead_volume_m3, R_AIR * m.temperature_K,
+                                                    max(valve.lag_s, 1e-9), max(sensor_lag_s, 1e-6),
+                                                    dt / substeps]])
+    e = _lag_states(cmds, valve.lag_s, dt / substeps, substeps)
+    n = len(t)
+    L = n if segment_s is None else max(int(round(segment_s / dt)), CHUNK)
+    edges = list(range(0, n, L)) + [n]
+    if len(edges) > 2 and edges[-1] - edges[-2] < L // 2:
+        del edges[-2]  # a short tail joins the segment before it
+    segs = []
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        segs.append(StagedSegment(name if len(edges) == 2 else f"{name}#{i}", name, b - a, dt, float(meas[a, 2]), a,
+                                  np.ascontiguousarray(mech_in[a:b]), np.ascontiguousarray(ch_in[a:b]), consts,
+                                  meas[a:b], e[a], lag_off[a] if sensor_lag_s > 0 else np.zeros(2), t[a:b],
+                                  force[a:b].copy()))
+    return segs
+
+
+def _correct_force(by_run: dict[str, list[StagedSegment]], ck: ChamberKernel, params: Any, sensor_lag_s: float,
+                   substeps: int) -> None:
+    """Replace each segment's force between samples by the spline's plus the model's own spline error.
+
+    The spline of 1 kHz pressures misses what happens between samples (the commands step at the
+    samples, so the pressures' curvature jumps there); at the structural mode that shifts the force
+    by microseconds, which the mode's damping feels. The chamber model, run with the fitted
+    parameters, knows that intersample shape: its true force minus the same reconstruction from its
+    own sensor samples is the reconstruction's error, up to the model's mismatch, and is added.
+    """
+    for run_segs in by_run.values():
+        model_f, model_s = [], []
+        for seg in run_segs:
+            th = np.array([params[n].value for n in (*ck.global_names,)]
+                          + [params[f"p0.{seg.name}.{k}"].value for k in ck.initial_names])
+            f, sv = ck.trace(seg, th)
+            model_f.append(f)
+            model_s.append(sv)
+        F, Sv = np.vstack(model_f), np.vstack(model_s)
+        t = np.concatenate([seg.time for seg in run_segs])
+        recon, _ = measured_force(t, Sv[:, 0], Sv[:, 1], 1.0, sensor_lag_s, substeps)
+        a = 0
+        for seg in run_segs:
+            area = float(seg.chamber_consts[4 * ck.n_valve + 2])
+            corr = F[a:a + seg.n] - area * recon[a:a + seg.n]
+            seg.mech_inputs[:, :2 * substeps + 1] = seg.force0 + corr
+            seg.chamber_inputs[:, 4 * substeps:6 * substeps + 1] = seg.force0 + corr
+            seg.mech_inputs = np.ascontiguousarray(seg.mech_inputs)
+            a += seg.n
+
+
+def pressure_noise(p: np.ndarray) -> float:
+    """Robust estimate of white noise on a logged pressure [Pa]: the MAD of its third difference.
+
+    For white noise of σ the third difference has variance 20σ²; the signal's share (dt³·P⃛) is
+    what a median mostly ignores.
+    """
+    d3 = np.diff(np.asarray(p, dtype=float), 3)
+    return float(1.4826 * np.median(np.abs(d3 - np.median(d3))) / math.sqrt(20.0))
+
+
+def whitening_filter(mass: float, viscous: float, sigma_force: float, sigma_x: float,
+                     dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The discrete filter W applied to the mechanics' position residuals (and their Jacobian).
+
+    The residual of a stage driven by a noisy measured force is the stage's response to that
+    noise, 1/(M s² + b s)·w_F, plus the encoder's white noise: it is dominated by slow wander
+    below ω_c⁴ = σ_F²/(M²σ_x²) and white above. W(s) = s(s + b/M)/(s² + √2ω_c s + ω_c²) makes it
+    roughly white (its gain is 1 above ω_c): the slow wander no longer outweighs the structural
+    mode. It kills a constant, so the piston's initial position is set afterwards (the stage is
+    translation-invariant); a velocity's ramp and the force offset's survive as a constant.
+    Bilinear transform at ``dt``.
+    """
+    from scipy.signal import bilinear
+
+    wc = (max(sigma_force, 1e-12) ** 2 / (mass ** 2 * max(sigma_x, 1e-12) ** 2)) ** 0.25
+    # Keep the corner inside the band the mechanics can be told apart in.
+    wc = float(np.clip(wc, 2.0 * math.pi * 1.0, 0.4 * math.pi / dt))
+    num = np.array([1.0, max(viscous, 0.0) / mass, 0.0])
+    den = np.array([1.0, math.sqrt(2.0) * wc, wc * wc])
+    b, a = bilinear(num, den, 1.0 / dt)
+    return np.asarray(b), np.asarray(a)
+
+
+def _filter(ba: tuple[np.ndarray, np.ndarray], x: np.ndarray) -> np.ndarray:
+    """W along the samples, started in its steady state for the first sample (a constant gives zero)."""
+    from scipy.signal import lfilter, lfilter_zi
+
+    x = np.asarray(x, dtype=float)
+    zi = lfilter_zi(*ba)
+    zi = zi[:, None] * x[:1].reshape(1, -1) if x.ndim > 1 else zi * x[0]
+    return lfilter(ba[0], ba[1], x, axis=0, zi=zi.reshape((len(zi),) + x.shape[1:]))[0]
+
+
+class WhitenedProblem:
+    """A :class:`pneuid.identify.stage.StageProblem` whose residuals and Jacobian pass, segment by
+    segment, through the fixed filter (b, a) (:func:`whitening_filter`)."""
+
+    def __new__(cls, segs: Any, kern: Any, params: Any, sigma: Any, progress: Any, ba: tuple[np.ndarray, np.ndarray]):
+        from pneuid.identify.stage import StageProblem
+
+        class _W(StageProblem):
+            def residuals(self, xi: np.ndarray) -> list[np.ndarray]:
+                return [_filter(ba, r) for r in StageProblem.residuals(self, xi)]
+
+            def raw_residuals(self, xi: np.ndarray) -> list[np.ndarray]:
+                return StageProblem.residuals(self, xi)
+
+            def jacobian(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                r, J = StageProblem.jacobian(self, xi)
+                rows, a = [], 0
+                for s in self.segs:
+                    m = s.n * self.n_out
+                    rows.append((_filter(ba, r[a:a + m]), _filter(ba, J[a:a + m])))
+                    a += m
+                return np.concatenate([x[0] for x in rows]), np.vstack([x[1] for x in rows])
+
+        return _W(segs, kern, params, sigma, progress)
+
+
+def _shift_positions(prob: Any, params: Any, segs: Sequence[StagedSegment]) -> None:
+    """Set each segment's initial piston position so that the simulated table has the measured mean."""
+    th = np.array([p.value for p in params])
+    raw = prob.raw_residuals(prob.xi(th))
+    for s, r in zip(segs, raw):
+        key = f"p0.{s.name}.x"
+        params[key].value = float(params[key].value - np.mean(r) * prob.sigma[0])
+
+
+def _set_drift(prob: Any, params: Any, segs: Sequence[StagedSegment], substeps: int, cutoff_hz: float) -> None:
+    """Give the chamber stage the mechanics' drift from the encoder, per segment.
+
+    Driven by a noisy measured force, the simulated stage wanders slowly away from the measured
+    table (the noise integrated twice); the chambers' volumes must follow the measured motion, so
+    the residual x_t − x_m, low-passed (zero phase, ``cutoff_hz``), and its rate are subtracted
+    from the piston's position and velocity there. Above the cut-off the motion is the model's.
+    """
+    from scipy.interpolate import CubicSpline
+    from scipy.signal import butter, filtfilt
+
+    th = np.array([p.value for p in params])
+    raw = prob.raw_residuals(prob.xi(th))
+    frac = np.arange(2 * substeps + 1) / (2 * substeps)
+    k = 2 * substeps + 1
+    for seg, r in zip(segs, raw):
+        d = np.asarray(r, dtype=float).ravel() * prob.sigma[0]
+        wn = min(2.0 * cutoff_hz * seg.dt, 0.9)
+        b, a = butter(2, wn)
+        d = filtfilt(b, a, d)
+        t = np.arange(seg.n) * seg.dt
+        sp = CubicSpline(t, d)
+        tt = (t[:, None] + frac[None, :] * seg.dt).ravel()
+        base = 4 * substeps + k
+        seg.chamber_inputs[:, base:base + k] = sp(tt).reshape(seg.n, k)
+        seg.chamber_inputs[:, base + k:base + 2 * k] = sp(tt, 1).reshape(seg.n, k)
+
+
+def propagated_covariance(J_free: np.ndarray, J_held: np.ndarray, cov_held: np.ndarray) -> np.ndarray:
+    """Covariance of a fit's free parameters caused by the uncertainty of parameters it held.
+
+    At the optimum the free parameters move by δθ_f = −(J_fᵀJ_f)⁻¹J_fᵀJ_h·δθ_h when the held ones
+    move by δθ_h: the covariance is K·Cov_h·Kᵀ with that K (in the units of the columns of J).
+
+    Parameters
+    ----------
+    J_free : ndarray (R, p)
+        Jacobian of the weighted residuals in the free parameters.
+    J_held : ndarray (R, q)
+        Jacobian in the held parameters.
+    cov_held : ndarray (q, q)
+        Their covariance (from the fit that gave them).
+    """
+    K = -np.linalg.lstsq(J_free, J_held, rcond=None)[0]
+    return K @ cov_held @ K.T
+
+
+def _clone(p: Any, **changes: Any) -> Any:
+    from pneuid.identify.params import Parameter
+
+    return Parameter(**{**vars(p), **changes})
+
+
+def _solve(prob: Any, params: Any, max_iter: int) -> tuple[np.ndarray, str, int]:
+    """IPOPT, then Gauss–Newton polish; the parameters take the result. Returns θ, status, iterations."""
+    from pneuid.identify.oe import solve_window
+    from pneuid.identify.stage import _polish
+
+    xi0 = prob.xi(np.array([p.value for p in params]))
+    lb = np.array([(params[prob.names[i]].min - r) / s for i, r, s in zip(prob.free, prob.ref, prob.scale)])
+    ub = np.array([(params[prob.names[i]].max - r) / s for i, r, s in zip(prob.free, prob.ref, prob.scale)])
+    xs, st = solve_window(prob, xi0, lb, ub, max_iter, 1e-12)
+    xs, polish = _polish(prob, xs, lb, ub)
+    theta = prob.theta(xs)
+    for p, v in zip(params, theta):
+        p.value = float(v)
+    return theta, st["status"], st["iterations"] + polish
+
+
+def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any], vnames: Sequence[str],
+               valve: ValveModel, start: Any, fix: dict[str, float], substeps: int, segment_s: float | None,
+               sensor_lag_s: float, max_iter: int, compiled: bool, progress: Any, intersample: bool = True) -> Any:
+    """The staged fit behind :func:`pneuid.identify.stage.fit_stage` (``method="staged"``); see the module."""
+    import time
+
+    from pneuid.errors import SolverError
+    from pneuid.identify.params import Parameters
+    from pneuid.identify.stage import (GLOBAL_NAMES, StageFit, StageProblem, _covariance, _nrmse,
+                                       _raise_undetermined, _start_parameters, _undetermined, prepare_segments,
+                                       stage_kernel)
+
+    t0 = time.process_time()
+    mk = mechanics_kernel(substeps, compiled)
+    dt_min = min(float(np.median(np.diff(r.data["time_s"].to_numpy(float)))) for r in runs)
+    ck = chamber_kernel(valve, substeps, compiled, sensor_lag=sensor_lag_s >= 0.5 * dt_min / substeps)
+    by_run = {n: prepare_staged_segments(r, n, valve, substeps, segment_s, sensor_lag_s) for r, n in zip(runs, names)}
+    segs = [s for v in by_run.values() for s in v]
+    joint = {n: prepare_segments(r, n, valve, substeps, segment_s) for r, n in zip(runs, names)}
+    base = _start_parameters(start, [s for v in joint.values() for s in v], fix)
+    area = float(runs[0].meta.area_m2)
+    b1, b2 = base["bias1_Pa"].value, base["bias2_Pa"].value
+
+    iterations = 0
+    # Stage 1 and 2; then the force between samples corrected by the model's own intersample
+    # error, and both stages again from where they ended.
+    for rnd in range(1 + int(intersample)):
+        if rnd:
+            _correct_force(by_run, ck, p2, sensor_lag_s, substeps)
+        # Stage 1: the mechanics from the measured force.
+        if rnd == 0:
+            p1 = Parameters()
+            for n in MECH_NAMES:
+                if n == "force_offset_N":
+                    # The biases' force is known only when both are held.
+                    held = "bias1_Pa" in fix and "bias2_Pa" in fix
+                    p1.add(n, -area * (b1 - b2), -area * 4e4, area * 4e4, vary=not held, unit="N", scale=0.1,
+                           doc="force offset F_0 = −A(β1 − β2) of the pressure-sensor biases")
+                else:
+                    p1._p[n] = _clone(base[n])
+            for s in segs:
+                for k in MECH_INITIAL:
+                    # The whitened residuals do not see a constant: the position is set after the fit.
+                    p1._p[f"p0.{s.name}.{k}"] = _clone(base[f"p0.{s.name}.{k}"], **({"vary": False} if k == "x" else {}))
+            # What weights the mechanics' residuals: the noise of the measured force and of the encoder.
+            sigma_force = area * math.hypot(*(pressure_noise(r.data[c].to_numpy(float)) for r in runs[:1]
+                                              for c in ("p1_Pa", "p2_Pa")))
+            sn = start.sensors
+            sigma_enc = math.hypot(sn.encoder_resolution_m / math.sqrt(12.0), sn.encoder_noise_m)
+        ba = whitening_filter(p1["mass_kg"].value, p1["viscous_N_s_m"].value, sigma_force, sigma_enc, dt_min)
+        prob1 = WhitenedProblem(segs, mk, p1, [1e-6], progress, ba)
+        _, st1, it = _solve(prob1, p1, max_iter)
+        iterations += it
+        _shift_positions(prob1, p1, segs)
+        r1 = np.concatenate([r.ravel() for r in prob1.residuals(prob1.xi(np.array([p.value for p in p1])))]) * 1e-6
+        sigma_x = max(float(np.sqrt(np.mean(r1 * r1))), 1e-12)
+        prob1 = WhitenedProblem(segs, mk, p1, [sigma_x], None, ba)
+        th1 = np.array([p.value for p in p1])
+        if not math.isfinite(prob1.cost(prob1.xi(th1))) or prob1.cost(prob1.xi(th1)) >= 1e29:
+            raise SolverError("fit-stage: the simulated stage diverged; start from a plant closer to the data "
+                              "(--plant)")
+
+        # Stage 2: the chambers with the mechanics (and the motion they give) held.
+        wc = (sigma_force / (p1["mass_kg"].value * sigma_enc)) ** 0.5
+        _set_drift(prob1, p1, segs, substeps, max(wc / (4.0 * math.pi), 1.0))
+        old = p2 if rnd else None
+        p2 = Parameters()
+        for n in CHAMBER_NAMES:
+            p2._p[n] = _clone(old[n] if old is not None else base[n])
+        for n in MECH_NAMES:
+            p2._p[n] = _clone(p1[n], vary=False)
+        for s in segs:
+            for k in CHAMBER_INITIAL:
+                key = f"p0.{s.name}.{k}"
+                p2._p[key] = _clone(old[key] if old is not None else base[key])
+            for k in MECH_INITIAL:
+                p2._p[f"p0.{s.name}.{k}"] = _clone(p1[f"p0.{s.name}.{k}"], vary=False)
+        sigma_p = np.array([1e3, 1e3])
+        st2 = "?"
+        for _ in range(2):
+            prob2 = StageProblem(segs, ck, p2, sigma_p, progress)
+            th2, st2, it = _solve(prob2, p2, max_iter)
+            iterations += it
+            raw = np.vstack([r * sigma_p for r in prob2.residuals(prob2.xi(th2))])
+            # Each pressure weighted by its own residual noise (a floor keeps noise-free data finite).
+            sigma_p = np.maximum(np.sqrt(np.mean(raw * raw, axis=0)), 1e-6)
+        prob2 = StageProblem(segs, ck, p2, sigma_p, None)
+        th2 = np.array([p.value for p in p2])
+        if not math.isfinite(prob2.cost(prob2.xi(th2))) or prob2.cost(prob2.xi(th2)) >= 1e29:
+            raise SolverError("fit-stage: the simulated chambers diverged; start from a plant closer to the data "
+                              "(--plant)")
+
+    rr1, J1 = prob1.jacobian(prob1.xi(th1))
+    free1 = [prob1.names[i] for i in prob1.free]
+    keep1 = np.array([p1[n].at_bound(1e-5) is None for n in free1])
+    bad = _undetermined(prob1, J1)
+    cov1 = np.full((len(free1), len(free1)), np.nan)
+    if keep1.any() and not bad:
+        c = _covariance(prob1, rr1, J1[:, keep1]) * np.outer(prob1.scale[keep1], prob1.scale[keep1])
+        cov1[np.ix_(keep1, keep1)] = c
+    rr2, J2 = prob2.jacobian(prob2.xi(th2))
+    free2 = [prob2.names[i] for i in prob2.free]
+    keep2 = np.array([p2[n].at_bound(1e-5) is None for n in free2])
+    bad2 = _undetermined(prob2, J2)
+    bad += [n for n in bad2 if n not in bad]
+    cov2 = np.full((len(free2), len(free2)), np.nan)
+    cross = np.zeros((len(free2), len(free1)))
+    if keep2.any() and not bad:
+        own = _covariance(prob2, rr2, J2[:, keep2]) * np.outer(prob2.scale[keep2], prob2.scale[keep2])
+        # The first stage's uncertainty, through the chambers' sensitivity to what they hold.
+        pall = p2.copy()
+        for n in free1:
+            pall[n].vary = True
+        proba = StageProblem(segs, ck, pall, sigma_p, None)
+        _, Ja = proba.jacobian(proba.xi(np.array([p.value for p in pall])))
+        Ja = Ja / proba.scale  # per unit of θ
+        fa = [proba.names[i] for i in proba.free]
+        cf = [fa.index(n) for k, n in enumerate(free2) if keep2[k]]
+        ch = [fa.index(n) for k, n in enumerate(free1) if keep1[k]]
+        c1 = cov1[np.ix_(keep1, keep1)]
+        K = -np.linalg.lstsq(Ja[:, cf], Ja[:, ch], rcond=None)[0]
+        cov2[np.ix_(keep2, keep2)] = own + K @ c1 @ K.T
+        cross[np.ix_(keep2, keep1)] = K @ c1
+    # The identifiability verdict after both stages: one message naming everything missing.
+    if not bad:
+        for prob, J, cov, keep, free, pp in ((prob1, J1, cov1, keep1, free1, p1), (prob2, J2, cov2, keep2, free2, p2)):
+            if keep.any():
+                from pneuid.identify.stage import _Sub
+
+                sub = _Sub(prob, [i for i, k in zip(prob.free, keep) if k])
+                vals = np.array([pp[n].value for n in free])[keep]
+                bad += [n for n in _undetermined(sub, J[:, keep], cov[np.ix_(keep, keep)], vals)  # type: ignore[arg-type]
+                        if n not in bad]
+    _raise_undetermined(bad)
+
+    # One parameter set: the globals in the joint fit's order, the force offset, the initial states.
+    params = Parameters()
+    for n in GLOBAL_NAMES:
+        params._p[n] = _clone(p1[n] if n in p1 else p2[n])
+    params._p["force_offset_N"] = _clone(p1["force_offset_N"])
+    for s in segs:
+        for k in ("p1", "p2", "x", "v", "dx_mode", "dv_mode"):
+            key = f"p0.{s.name}.{k}"
+            params._p[key] = _clone(p2[key] if k in CHAMBER_INITIAL else p1[key])
+    for free, cov, keep in ((free1, cov1, keep1), (free2, cov2, keep2)):
+        for k, n in enumerate(free):
+            params[n].stderr = float(math.sqrt(cov[k, k])) if keep[k] and math.isfinite(cov[k, k]) else math.nan
+    warnings: list[str] = []
+    for n in (*GLOBAL_NAMES, "force_offset_N"):
+        p = params[n]
+        if p.vary and p.at_bound(1e-5) is not None:
+            warnings.append(f"{n} ended on its {p.at_bound(1e-5)} bound ({p.value:.4g} {p.unit}): no standard error")
+    # The globals' correlation over both stages (the chambers' part carries the mechanics' through K).
+    allnames = free1 + free2
+    C = np.full((len(allnames), len(allnames)), np.nan)
+    C[:len(free1), :len(free1)] = cov1
+    C[len(free1):, len(free1):] = cov2
+    C[len(free1):, :len(free1)] = cross
+    C[:len(free1), len(free1):] = cross.T
+    gi = [k for k, n in enumerate(allnames) if n in (*GLOBAL_NAMES, "force_offset_N") and math.isfinite(C[k, k])]
+    sd = np.sqrt(np.diag(C)[gi])
+    corr = C[np.ix_(gi, gi)] / np.outer(sd, sd)
+    gnames = [allnames[k] for k in gi]
+    for a in range(len(gi)):
+        for b in range(a + 1, len(gi)):
+            if abs(corr[a, b]) > 0.99:
+                warnings.append(f"{gnames[a]} and {gnames[b]} are strongly correlated ({corr[a, b]:+.3f}): "
+                                "the data barely tell them apart")
+    import pandas as pd
+
+    vsegs = {n: prepare_segments(r, n, valve, substeps, None) for r, n in zip(validate, vnames)}
+    fit = StageFit(params, start, valve, {}, {}, {}, warnings, pd.DataFrame(corr, index=gnames, columns=gnames),
+                   {**joint, **vsegs}, stage_kernel(valve, substeps, compiled))
+    for table, group in ((fit.nrmse, joint), (fit.validation, vsegs)):
+        for name in group:
+            df = fit.simulate(name)
+            meas = df[["p1_Pa", "p2_Pa", "x_m"]].to_numpy()
+            table[name] = _nrmse(df[["p1_sim_Pa", "p2_sim_Pa", "x_sim_m"]].to_numpy() - meas, meas)
+    fit.stats = {"method": "staged", "runs": list(by_run), "validation_runs": list(vsegs),
+                 "samples": int(sum(s.n for s in segs)), "segments": len(segs), "segment_s": segment_s,
+                 "iterations": iterations, "status": f"mechanics: {st1}; chambers: {st2}", "substeps": substeps,
+                 "sensor_lag_s": sensor_lag_s, "sigma": [float(sigma_p[0]), float(sigma_p[1]), sigma_x],
+                 "time_s": time.process_time() - t0}
+    return fit
+
+
+__all__ = ["CHAMBER_INITIAL", "CHAMBER_NAMES", "MECH_INITIAL", "MECH_NAMES", "ChamberKernel", "MechanicsKernel",
+           "StagedSegment", "chamber_kernel", "fit_staged", "measured_force", "mechanics_kernel", "prepare_staged_segments",
+           "propagated_covariance"]
