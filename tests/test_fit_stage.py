@@ -1,9 +1,12 @@
 """fit-stage: recovery of a known stage, its uncertainty, the identifiability error and the command line.
 
-The truth is controlled: runs made in closed loop by fit-stage's own model
-(:func:`pneuid.identify.synth.simulate_stage_model_run`) with a valve model fitted to the
-simulation plant's valves (:func:`pneuid.identify.synth.plant_valve_model`), which the fit then
-holds; so the model structure matches the generator and a noise-free fit must give the truth back.
+The truth is controlled two ways. The staged fit (the default) is checked on runs of the true
+simulation plant (ISO 6358 valves, polytropic chambers, the 0.3 ms sensor lag, biases, noise:
+:func:`pneuid.sim.simulator.simulate` with the free-run recipe of :mod:`pneuid.sim.excite`), with a
+Bernstein valve model fitted to the plant's valves (:func:`pneuid.identify.synth.plant_valve_model`)
+held. The joint fit is checked on runs made by its own model
+(:func:`pneuid.identify.synth.simulate_stage_model_run`), so that a noise-free fit must give the
+truth back.
 """
 
 from __future__ import annotations
@@ -19,10 +22,12 @@ from click.testing import CliRunner
 from pneuid.cli import main
 from pneuid.config import PlantConfig, load_plant
 from pneuid.errors import IdentifiabilityError, InputError
+from pneuid.identify.mechanics import measured_force, propagated_covariance
 from pneuid.identify.stage import GLOBAL_NAMES, fit_stage
 from pneuid.identify.synth import plant_valve_model, simulate_stage_model_run
 from pneuid.sim.excite import ExcitedCascade, stage_excitation
 from pneuid.sim.interface import CommandSequence
+from pneuid.sim.simulator import simulate
 
 DATA = Path(__file__).resolve().parents[1] / "datasets"
 TRUTH = {"mass_kg": 10.0, "viscous_N_s_m": 20.0, "coulomb_N": 2.0, "polytropic_n": 1.2, "mode_Hz": 80.0,
@@ -53,10 +58,11 @@ def clean_run(valve, ext):  # noqa: ANN001, ANN201
 @pytest.fixture(scope="module")
 def clean_fit(clean_run, valve):  # noqa: ANN001, ANN201
     # The run from rest as one stretch (the default cuts it into 0.25 s segments: a slow test).
-    return fit_stage([clean_run], valve, start=START, segment_s=None)
+    return fit_stage([clean_run], valve, start=START, segment_s=None, method="joint")
 
 
-def test_noise_free_recovers_every_parameter_to_1e3(clean_fit) -> None:  # noqa: ANN001
+@pytest.mark.slow
+def test_joint_noise_free_recovers_every_parameter_to_1e3(clean_fit) -> None:  # noqa: ANN001
     for name in GLOBAL_NAMES:
         got, want = clean_fit.value(name), TRUTH[name]
         assert abs(got - want) <= 1e-3 * abs(want), (name, got, want)
@@ -64,25 +70,25 @@ def test_noise_free_recovers_every_parameter_to_1e3(clean_fit) -> None:  # noqa:
     assert max(max(v.values()) for v in clean_fit.nrmse.values()) < 1e-6
 
 
-def test_result_object_and_plant_file_round_trip(clean_fit, tmp_path: Path) -> None:  # noqa: ANN001
-    frame = clean_fit.to_frame()
+def test_result_object_and_plant_file_round_trip(staged_clean, tmp_path: Path) -> None:  # noqa: ANN001
+    fit = staged_clean
+    frame = fit.to_frame()
     assert list(frame.index[:len(GLOBAL_NAMES)]) == list(GLOBAL_NAMES)
     assert np.isfinite(frame.loc["mass_kg", "stderr"])
-    d = clean_fit.to_dict()
+    d = fit.to_dict()
     assert d["parameters"]["mode_Hz"]["value"] == pytest.approx(80.0, rel=1e-3)
-    assert "mass_kg" in clean_fit.report()
-    path = clean_fit.save(tmp_path / "plant.toml")
+    assert d["stats"]["method"] == "staged"
+    assert "mass_kg" in fit.report()
+    path = fit.save(tmp_path / "plant.toml")
     plant = load_plant(path)
     assert plant.geometry.mass_kg == pytest.approx(TRUTH["mass_kg"], rel=1e-3)
     assert plant.structure.viscous_N_s_m == pytest.approx(TRUTH["viscous_N_s_m"], rel=1e-3)
     assert plant.structure.mode_Hz == pytest.approx(TRUTH["mode_Hz"], rel=1e-3)
-    assert plant.structure.mode_zeta == pytest.approx(TRUTH["mode_zeta"], rel=1e-3)
-    assert plant.structure.piston_fraction == pytest.approx(TRUTH["piston_fraction"], rel=1e-3)
-    assert plant.conditions.polytropic_n == pytest.approx(TRUTH["polytropic_n"], rel=1e-3)
-    assert plant.sensors.pressure_bias_Pa[0] == pytest.approx(150.0, rel=1e-3)
+    assert plant.conditions.polytropic_n == pytest.approx(fit.value("polytropic_n"), rel=1e-12)
+    assert plant.sensors.pressure_bias_Pa == pytest.approx((fit.value("bias1_Pa"), fit.value("bias2_Pa")))
     # What was not fitted is the start plant's.
     assert plant.valves == START.valves and plant.timing == START.timing
-    pngs = clean_fit.plot(tmp_path / "plots")
+    pngs = fit.plot(tmp_path / "plots")
     assert [p.name for p in pngs] == ["stage_run1.png"] and pngs[0].stat().st_size > 10_000
 
 
@@ -91,7 +97,7 @@ def _z_scores(valve, ext, seeds) -> np.ndarray:  # noqa: ANN001
     for seed in seeds:
         run = simulate_stage_model_run(valve, TRUTH, ext, PlantConfig(), noise_Pa=200.0, noise_m=1e-7, seed=seed,
                                        controller=ExcitedCascade())
-        fit = fit_stage([run], valve, start=START, segment_s=None)
+        fit = fit_stage([run], valve, start=START, segment_s=None, method="joint")
         for n in GLOBAL_NAMES:
             p = fit.params[n]
             assert p.stderr is not None and math.isfinite(p.stderr) and p.stderr > 0, n
@@ -100,14 +106,15 @@ def _z_scores(valve, ext, seeds) -> np.ndarray:  # noqa: ANN001
 
 
 @pytest.mark.slow
-def test_noise_free_segmented_fit_recovers_every_parameter(clean_run, valve) -> None:  # noqa: ANN001
-    fit = fit_stage([clean_run], valve, start=START)
+def test_joint_noise_free_segmented_fit_recovers_every_parameter(clean_run, valve) -> None:  # noqa: ANN001
+    fit = fit_stage([clean_run], valve, start=START, method="joint")
     assert fit.stats["segments"] == 10
     for name in GLOBAL_NAMES:
         assert abs(fit.value(name) - TRUTH[name]) <= 1e-3 * abs(TRUTH[name]), name
 
 
-def test_with_noise_the_errors_match_the_reported_uncertainty(valve, ext) -> None:  # noqa: ANN001
+@pytest.mark.slow
+def test_joint_with_noise_the_errors_match_the_reported_uncertainty(valve, ext) -> None:  # noqa: ANN001
     # One seed, nine parameters: if the standard errors are right the rms z-score is √(χ²₉/9),
     # inside [0.35, 1.7] with 99.5 % probability (the reported error is the larger of the white
     # and batch-means estimates, so it leans low rather than high).
@@ -118,20 +125,20 @@ def test_with_noise_the_errors_match_the_reported_uncertainty(valve, ext) -> Non
 
 
 @pytest.mark.slow
-def test_with_noise_rms_z_score_over_seeds_is_near_one(valve, ext) -> None:  # noqa: ANN001
+def test_joint_with_noise_rms_z_score_over_seeds_is_near_one(valve, ext) -> None:  # noqa: ANN001
     # 4 seeds × 9 parameters: √(χ²₃₆/36) lies in [0.7, 1.3] with 99 % probability.
     z = _z_scores(valve, ext, [1, 2, 3, 4])
     rms = float(np.sqrt(np.mean(z**2)))
     assert 0.6 <= rms <= 1.4, (rms, z)
 
 
-def test_a_run_without_motion_cannot_give_the_mass(valve) -> None:  # noqa: ANN001
+def test_joint_run_without_motion_cannot_give_the_mass(valve) -> None:  # noqa: ANN001
     # Every valve closed for 1 s: the pressures hold and the stage stays where it is.
     closed = pd.DataFrame(np.zeros((1000, 4)), columns=list(CommandSequence.ext_names))
     run = simulate_stage_model_run(valve, TRUTH, closed, PlantConfig(), controller=CommandSequence(), x0_m=0.01)
     assert np.ptp(run.data["x_m"].to_numpy()) < 1e-9
     with pytest.raises(IdentifiabilityError) as info:
-        fit_stage([run], valve, start=START, segment_s=None)
+        fit_stage([run], valve, start=START, segment_s=None, method="joint")
     msg = str(info.value)
     assert "\n" not in msg
     assert msg.startswith("the data cannot determine mass_kg, viscous_N_s_m, coulomb_N, polytropic_n, mode_Hz")
@@ -181,3 +188,119 @@ def test_cli_end_to_end_on_bundled_data(tmp_path: Path) -> None:
     assert plant.conditions.polytropic_n == pytest.approx(truth.conditions.polytropic_n, rel=0.01)
     assert (tmp_path / "plots" / "stage_stage_01.png").exists()
     assert (tmp_path / "plots" / "stage_stage_02.png").exists()
+
+
+# --------------------------------------------------------------------------------------------------
+# The staged fit (the default) on runs of the true simulation plant
+AREA = PlantConfig().area
+MECH_TRUTH = {"mass_kg": 10.0, "viscous_N_s_m": 20.0, "mode_Hz": 80.0, "mode_zeta": 0.02, "piston_fraction": 0.1,
+              "force_offset_N": -AREA * (150.0 - (-100.0))}
+"""The true plant's mechanics (datasets/true_plant.toml, PlantConfig's defaults) and the force offset
+−A(β1 − β2) its sensor biases make."""
+
+
+def _true_run(ext: pd.DataFrame, *, noise: bool, seed: int = 0, resolution_m: float | None = None):  # noqa: ANN202
+    plant = PlantConfig() if resolution_m is None else \
+        PlantConfig().with_changes(sensors={"encoder_resolution_m": resolution_m})
+    res = simulate(ExcitedCascade(), ext, plant, seed=seed, noise=noise, x0_m=float(ext["x_ref_m"].iloc[0]))
+    return res.to_run()
+
+
+@pytest.fixture(scope="module")
+def staged_clean(valve, ext):  # noqa: ANN001, ANN201
+    # Noise-free: no pressure noise and an encoder fine enough (0.1 nm) that its quantisation does not
+    # limit the mode's damping (the bundled 0.1 µm one leaves ζ_m a standard error of 0.4 %).
+    run = _true_run(ext, noise=False, resolution_m=1e-10)
+    return fit_stage([run], valve, start=START, segment_s=None)
+
+
+def test_staged_noise_free_true_plant_recovers_the_mechanics_to_1e3(staged_clean, tmp_path: Path) -> None:  # noqa: ANN001
+    fit = staged_clean
+    assert fit.stats["method"] == "staged" and fit.stats["sensor_lag_s"] == pytest.approx(3e-4)
+    for name, want in MECH_TRUTH.items():
+        got = fit.value(name)
+        assert abs(got - want) <= 1e-3 * abs(want), (name, got, want)
+    # The plant has no Coulomb friction: the fit ends on its zero bound (flagged, no standard error).
+    assert fit.value("coulomb_N") < 1e-3
+    assert fit.params["coulomb_N"].at_bound(1e-5) == "min"
+    # n and the biases come from the chambers, where the Bernstein valve model meets the ISO 6358
+    # valves: that mismatch costs n a few tenths of a per cent and moves both biases by ≈2 kPa
+    # (docs/design.md §5.5). Their difference is the mechanics' force offset, exact.
+    assert abs(fit.value("polytropic_n") - 1.2) <= 1e-2 * 1.2
+    assert abs(fit.value("polytropic_n") - 1.2) > 1e-3 * 1.2  # the target the valve model misses
+    diff = fit.value("bias1_Pa") - fit.value("bias2_Pa")
+    assert diff == pytest.approx(250.0, abs=250.0)
+    assert -fit.value("force_offset_N") / AREA == pytest.approx(250.0, rel=1e-3)
+    # The report and the plant file carry the staged result.
+    text = fit.report()
+    assert "model (staged)" in text and "force offset F_0" in text
+    plant = load_plant(fit.save(tmp_path / "plant.toml"))
+    assert plant.structure.mode_zeta == pytest.approx(0.02, rel=1e-3)
+    assert plant.structure.piston_fraction == pytest.approx(0.1, rel=1e-3)
+
+
+def _staged_z(valve, ext, seeds) -> np.ndarray:  # noqa: ANN001
+    z = []
+    for seed in seeds:
+        fit = fit_stage([_true_run(ext, noise=True, seed=seed)], valve, start=START, segment_s=None)
+        for n, want in MECH_TRUTH.items():
+            p = fit.params[n]
+            assert p.stderr is not None and math.isfinite(p.stderr) and p.stderr > 0, n
+            z.append((p.value - want) / p.stderr)
+    return np.asarray(z)
+
+
+def test_staged_with_noise_the_mechanics_errors_match_the_reported_uncertainty(valve, ext) -> None:  # noqa: ANN001
+    # One seed, six parameters (M, b, f_m, ζ_m, φ, F_0): with right standard errors the rms z-score
+    # is √(χ²₆/6), inside [0.3, 1.8] with 99.5 % probability. n and the biases are left out: their
+    # error is the valve model's bias, not noise (test above).
+    z = _staged_z(valve, ext, [11])
+    rms = float(np.sqrt(np.mean(z**2)))
+    assert 0.3 <= rms <= 1.8, (rms, z)
+    assert np.max(np.abs(z)) < 4.0, z
+
+
+@pytest.mark.slow
+def test_staged_with_noise_rms_z_score_over_seeds_is_near_one(valve, ext) -> None:  # noqa: ANN001
+    # 4 seeds × 6 parameters: √(χ²₂₄/24) lies in [0.64, 1.38] with 99 % probability.
+    z = _staged_z(valve, ext, [1, 2, 3, 4])
+    rms = float(np.sqrt(np.mean(z**2)))
+    assert 0.6 <= rms <= 1.4, (rms, z)
+
+
+def test_measured_force_undoes_the_sensor_lag() -> None:
+    # A pressure difference sin(ωt) seen through the first-order lag τ: the reconstruction
+    # S + τS′ gives the force back at the half-sub-step times.
+    tau, w, dt = 3e-4, 2 * np.pi * 80.0, 1e-3
+    t = np.arange(400) * dt
+    phase = np.arctan(w * tau)
+    lagged = np.sin(w * t - phase) / np.hypot(1.0, w * tau)
+    force, _ = measured_force(t, 2e5 + 1e3 * lagged, np.full_like(t, 2e5), 1.0, tau, 4)
+    tt = t[:, None] + np.arange(9)[None, :] / 8 * dt
+    inner = slice(20, -20)  # away from the spline's end conditions
+    err = force[inner] - 1e3 * np.sin(w * tt[inner])
+    assert np.max(np.abs(err)) < 0.01 * 1e3
+    ignored, _ = measured_force(t, 2e5 + 1e3 * lagged, np.full_like(t, 2e5), 1.0, 0.0, 4)
+    assert np.max(np.abs(ignored[inner] - 1e3 * np.sin(w * tt[inner]))) > 10 * np.max(np.abs(err))
+
+
+def test_propagated_covariance_is_the_first_order_shift_of_the_free_parameters() -> None:
+    # Residuals r = y − J_f θ_f − J_h θ_h: a held θ_h off by δ moves the least-squares θ_f by K δ.
+    rng = np.random.default_rng(0)
+    Jf, Jh = rng.normal(size=(50, 2)), rng.normal(size=(50, 1))
+    y = rng.normal(size=50)
+    ls = lambda th_h: np.linalg.lstsq(Jf, y - Jh[:, 0] * th_h, rcond=None)[0]  # noqa: E731
+    K = (ls(1.0) - ls(0.0))[:, None]
+    cov = propagated_covariance(Jf, Jh, np.array([[4.0]]))
+    np.testing.assert_allclose(cov, 4.0 * K @ K.T, rtol=1e-10)
+
+
+def test_staged_run_without_motion_names_what_it_cannot_determine(valve) -> None:  # noqa: ANN001
+    closed = pd.DataFrame(np.zeros((1000, 4)), columns=list(CommandSequence.ext_names))
+    run = simulate_stage_model_run(valve, TRUTH, closed, PlantConfig(), controller=CommandSequence(), x0_m=0.01)
+    with pytest.raises(IdentifiabilityError) as info:
+        fit_stage([run], valve, start=START, segment_s=None)
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith("the data cannot determine mass_kg, viscous_N_s_m")
+    assert "polytropic_n" in msg and "a run without motion cannot give it" in msg

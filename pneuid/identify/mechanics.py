@@ -150,6 +150,24 @@ class _Kernel:
             return r, None
         return r, out[:, no:].reshape(n, nl, no).transpose(0, 2, 1)
 
+    def states_at(self, seg: Any, theta: np.ndarray, indices: Sequence[int]) -> np.ndarray:
+        """The model state at the given sample indices of ``seg`` (sorted; each before that sample's step)."""
+        if getattr(self, "_step_fn", None) is None:
+            self._step_fn = self._step()
+        z, _ = self.initial_state(seg, theta)
+        inputs, consts = self.inputs(seg), self.consts(seg)
+        th = np.asarray(theta, dtype=float)
+        out, k = [], 0
+        for i in indices:
+            while k + CHUNK <= i:
+                z = np.asarray(self._plain(z, inputs[k:k + CHUNK].T, th, consts)[0]).ravel()
+                k += CHUNK
+            while k < i:
+                z = np.asarray(self._step_fn(z, inputs[k], th, consts)).ravel()
+                k += 1
+            out.append(z.copy())
+        return np.asarray(out)
+
     def inputs(self, seg: Any) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -585,32 +603,32 @@ def _shift_positions(prob: Any, params: Any, segs: Sequence[StagedSegment]) -> N
         params[key].value = float(params[key].value - np.mean(r) * prob.sigma[0])
 
 
-def _set_drift(prob: Any, params: Any, segs: Sequence[StagedSegment], substeps: int, cutoff_hz: float) -> None:
-    """Give the chamber stage the mechanics' drift from the encoder, per segment.
+def _set_drift(raw: dict[str, np.ndarray], by_run: dict[str, list[StagedSegment]], substeps: int,
+               cutoff_hz: float) -> None:
+    """Give the chamber stage the mechanics' drift from the encoder, segment by segment.
 
     Driven by a noisy measured force, the simulated stage wanders slowly away from the measured
     table (the noise integrated twice); the chambers' volumes must follow the measured motion, so
-    the residual x_t − x_m, low-passed (zero phase, ``cutoff_hz``), and its rate are subtracted
-    from the piston's position and velocity there. Above the cut-off the motion is the model's.
+    the residual x_t − x_m of each run (``raw``), low-passed (zero phase, ``cutoff_hz``), and its
+    rate are subtracted from the piston's position and velocity there. Above the cut-off the
+    motion is the model's.
     """
     from scipy.interpolate import CubicSpline
     from scipy.signal import butter, filtfilt
 
-    th = np.array([p.value for p in params])
-    raw = prob.raw_residuals(prob.xi(th))
     frac = np.arange(2 * substeps + 1) / (2 * substeps)
     k = 2 * substeps + 1
-    for seg, r in zip(segs, raw):
-        d = np.asarray(r, dtype=float).ravel() * prob.sigma[0]
-        wn = min(2.0 * cutoff_hz * seg.dt, 0.9)
-        b, a = butter(2, wn)
-        d = filtfilt(b, a, d)
-        t = np.arange(seg.n) * seg.dt
+    for name, run_segs in by_run.items():
+        dt = run_segs[0].dt
+        b, a = butter(2, min(2.0 * cutoff_hz * dt, 0.9))
+        d = filtfilt(b, a, np.asarray(raw[name], dtype=float).ravel())
+        t = np.arange(len(d)) * dt
         sp = CubicSpline(t, d)
-        tt = (t[:, None] + frac[None, :] * seg.dt).ravel()
-        base = 4 * substeps + k
-        seg.chamber_inputs[:, base:base + k] = sp(tt).reshape(seg.n, k)
-        seg.chamber_inputs[:, base + k:base + 2 * k] = sp(tt, 1).reshape(seg.n, k)
+        for seg in run_segs:
+            tt = (t[seg.start:seg.start + seg.n, None] + frac[None, :] * dt).ravel()
+            base = 4 * substeps + k
+            seg.chamber_inputs[:, base:base + k] = sp(tt).reshape(seg.n, k)
+            seg.chamber_inputs[:, base + k:base + 2 * k] = sp(tt, 1).reshape(seg.n, k)
 
 
 def propagated_covariance(J_free: np.ndarray, J_held: np.ndarray, cov_held: np.ndarray) -> np.ndarray:
@@ -672,6 +690,12 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     ck = chamber_kernel(valve, substeps, compiled, sensor_lag=sensor_lag_s >= 0.5 * dt_min / substeps)
     by_run = {n: prepare_staged_segments(r, n, valve, substeps, segment_s, sensor_lag_s) for r, n in zip(runs, names)}
     segs = [s for v in by_run.values() for s in v]
+    # The mechanics are fitted to whole runs from rest (their whitened residuals do not drift);
+    # the chambers to the segments, each started from the mechanics' state there.
+    whole = {n: prepare_staged_segments(r, n, valve, substeps, None, sensor_lag_s) for r, n in zip(runs, names)}
+    wsegs = [v[0] for v in whole.values()]
+    wbase = _start_parameters(start, [prepare_segments(r, n, valve, substeps, None)[0] for r, n in zip(runs, names)],
+                              fix)
     joint = {n: prepare_segments(r, n, valve, substeps, segment_s) for r, n in zip(runs, names)}
     base = _start_parameters(start, [s for v in joint.values() for s in v], fix)
     area = float(runs[0].meta.area_m2)
@@ -683,6 +707,9 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     for rnd in range(1 + int(intersample)):
         if rnd:
             _correct_force(by_run, ck, p2, sensor_lag_s, substeps)
+            for name, run_segs in by_run.items():
+                for seg in run_segs:
+                    whole[name][0].mech_inputs[seg.start:seg.start + seg.n] = seg.mech_inputs
         # Stage 1: the mechanics from the measured force.
         if rnd == 0:
             p1 = Parameters()
@@ -694,23 +721,24 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
                            doc="force offset F_0 = −A(β1 − β2) of the pressure-sensor biases")
                 else:
                     p1._p[n] = _clone(base[n])
-            for s in segs:
+            for s in wsegs:
                 for k in MECH_INITIAL:
                     # The whitened residuals do not see a constant: the position is set after the fit.
-                    p1._p[f"p0.{s.name}.{k}"] = _clone(base[f"p0.{s.name}.{k}"], **({"vary": False} if k == "x" else {}))
+                    p1._p[f"p0.{s.name}.{k}"] = _clone(wbase[f"p0.{s.name}.{k}"],
+                                                       **({"vary": False} if k == "x" else {}))
             # What weights the mechanics' residuals: the noise of the measured force and of the encoder.
             sigma_force = area * math.hypot(*(pressure_noise(r.data[c].to_numpy(float)) for r in runs[:1]
                                               for c in ("p1_Pa", "p2_Pa")))
             sn = start.sensors
             sigma_enc = math.hypot(sn.encoder_resolution_m / math.sqrt(12.0), sn.encoder_noise_m)
         ba = whitening_filter(p1["mass_kg"].value, p1["viscous_N_s_m"].value, sigma_force, sigma_enc, dt_min)
-        prob1 = WhitenedProblem(segs, mk, p1, [1e-6], progress, ba)
+        prob1 = WhitenedProblem(wsegs, mk, p1, [1e-6], progress, ba)
         _, st1, it = _solve(prob1, p1, max_iter)
         iterations += it
-        _shift_positions(prob1, p1, segs)
+        _shift_positions(prob1, p1, wsegs)
         r1 = np.concatenate([r.ravel() for r in prob1.residuals(prob1.xi(np.array([p.value for p in p1])))]) * 1e-6
         sigma_x = max(float(np.sqrt(np.mean(r1 * r1))), 1e-12)
-        prob1 = WhitenedProblem(segs, mk, p1, [sigma_x], None, ba)
+        prob1 = WhitenedProblem(wsegs, mk, p1, [sigma_x], None, ba)
         th1 = np.array([p.value for p in p1])
         if not math.isfinite(prob1.cost(prob1.xi(th1))) or prob1.cost(prob1.xi(th1)) >= 1e29:
             raise SolverError("fit-stage: the simulated stage diverged; start from a plant closer to the data "
@@ -718,7 +746,16 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
 
         # Stage 2: the chambers with the mechanics (and the motion they give) held.
         wc = (sigma_force / (p1["mass_kg"].value * sigma_enc)) ** 0.5
-        _set_drift(prob1, p1, segs, substeps, max(wc / (4.0 * math.pi), 1.0))
+        raw1 = prob1.raw_residuals(prob1.xi(th1))
+        _set_drift({s.run: r.ravel() * sigma_x for s, r in zip(wsegs, raw1)}, by_run, substeps,
+                   max(wc / (4.0 * math.pi), 1.0))
+        # Each segment's stage starts where the whole run's simulated stage is at that sample.
+        seg_state: dict[str, np.ndarray] = {}
+        for w in wsegs:
+            thw = np.array([p1[n].value for n in MECH_NAMES] + [p1[f"p0.{w.name}.{k}"].value for k in MECH_INITIAL])
+            run_segs = by_run[w.run]
+            for seg, z in zip(run_segs, mk.states_at(w, thw, [sg.start for sg in run_segs])):
+                seg_state[seg.name] = np.array([z[0], z[1], z[2] - z[0], z[3] - z[1]])
         old = p2 if rnd else None
         p2 = Parameters()
         for n in CHAMBER_NAMES:
@@ -729,8 +766,9 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
             for k in CHAMBER_INITIAL:
                 key = f"p0.{s.name}.{k}"
                 p2._p[key] = _clone(old[key] if old is not None else base[key])
-            for k in MECH_INITIAL:
-                p2._p[f"p0.{s.name}.{k}"] = _clone(p1[f"p0.{s.name}.{k}"], vary=False)
+            for i, k in enumerate(MECH_INITIAL):
+                p2._p[f"p0.{s.name}.{k}"] = _clone(base[f"p0.{s.name}.{k}"], value=float(seg_state[s.name][i]),
+                                                   vary=False, stderr=None)
         sigma_p = np.array([1e3, 1e3])
         st2 = "?"
         for _ in range(2):
@@ -797,7 +835,7 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     for s in segs:
         for k in ("p1", "p2", "x", "v", "dx_mode", "dv_mode"):
             key = f"p0.{s.name}.{k}"
-            params._p[key] = _clone(p2[key] if k in CHAMBER_INITIAL else p1[key])
+            params._p[key] = _clone(p2[key])
     for free, cov, keep in ((free1, cov1, keep1), (free2, cov2, keep2)):
         for k, n in enumerate(free):
             params[n].stderr = float(math.sqrt(cov[k, k])) if keep[k] and math.isfinite(cov[k, k]) else math.nan
