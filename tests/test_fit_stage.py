@@ -11,6 +11,7 @@ truth back.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -175,16 +176,24 @@ def test_cli_end_to_end_on_bundled_data(tmp_path: Path) -> None:
     out = tmp_path / "plant.toml"
     r = CliRunner().invoke(main, ["fit-stage", str(DATA / "stage_01.csv"), "--valve", str(valve),
                                   "--validate", str(DATA / "stage_02.csv"), "--out", str(out),
-                                  "--plot", str(tmp_path / "plots"), "--json", str(tmp_path / "stage.json"),
-                                  "--fix", "mode_Hz=80", "--fix", "mode_zeta=0.02", "--fix", "piston_fraction=0.1"])
+                                  "--plot", str(tmp_path / "plots"), "--json", str(tmp_path / "stage.json")])
     assert r.exit_code == 0, r.output
     assert "[held out]" in r.output
     plant = load_plant(out)
     truth = load_plant(DATA / "true_plant.toml")
-    # The fitted Bernstein valve is not the plant's ISO 6358 valve: the mismatch costs about 1 %
-    # in the mass and friction and a few tenths of a per cent in n (stated in docs/design.md §5.5).
-    assert plant.geometry.mass_kg == pytest.approx(truth.geometry.mass_kg, rel=0.02)
-    assert plant.structure.viscous_N_s_m == pytest.approx(truth.structure.viscous_N_s_m, rel=0.05)
+    fitted = json.loads((tmp_path / "stage.json").read_text())["parameters"]
+    # The staged fit (the default) keeps the valve model out of the mechanics: the mass, the
+    # friction and the structural mode lie within three reported standard errors of the truth.
+    want = {"mass_kg": truth.geometry.mass_kg, "viscous_N_s_m": truth.structure.viscous_N_s_m,
+            "mode_Hz": truth.structure.mode_Hz, "mode_zeta": truth.structure.mode_zeta,
+            "piston_fraction": truth.structure.piston_fraction}
+    for name, value in want.items():
+        p = fitted[name]
+        assert p["at_bound"] is None and p["stderr"] > 0, name
+        assert abs(p["value"] - value) <= 3.0 * p["stderr"], (name, p, value)
+    assert plant.structure.mode_Hz == pytest.approx(fitted["mode_Hz"]["value"])
+    # n comes from the chambers, where the Bernstein valve model meets the ISO 6358 valves: it is
+    # off by a few tenths of a per cent, more than its standard error (docs/design.md §5.5).
     assert plant.conditions.polytropic_n == pytest.approx(truth.conditions.polytropic_n, rel=0.01)
     assert (tmp_path / "plots" / "stage_stage_01.png").exists()
     assert (tmp_path / "plots" / "stage_stage_02.png").exists()
