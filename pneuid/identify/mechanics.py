@@ -13,14 +13,17 @@ the mechanics:
    valve model NL (delay τ, lag T) and the sensor lag τ_m give the logged pressures P_i,m − β_i:
    n, β1, β2 and each segment's initial pressures are fitted by output error on p1, p2.
 
+The mechanics' residuals are whitened against the force noise the measured pressures bring
+(:func:`whitening_filter`), and once both stages have been fitted the force between samples is
+corrected by the chamber model's own spline error and both are fitted again (:func:`_correct_force`).
 The second stage's standard errors include the first stage's uncertainty, propagated through the
-second stage's sensitivity to the held parameters (a first-order sandwich).
+second stage's sensitivity to the held parameters (:func:`propagated_covariance`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,6 +32,8 @@ import numpy as np
 
 from pneuid.config import R_AIR
 from pneuid.identify import basis
+from pneuid.identify.params import Parameters
+from pneuid.identify.stage import StageProblem
 from pneuid.identify.valve_model import ValveModel
 from pneuid.models.ops import CASADI
 from pneuid.runtime.compile import compile_function
@@ -568,31 +573,30 @@ def _filter(ba: tuple[np.ndarray, np.ndarray], x: np.ndarray) -> np.ndarray:
     return lfilter(ba[0], ba[1], x, axis=0, zi=zi.reshape((len(zi),) + x.shape[1:]))[0]
 
 
-class WhitenedProblem:
+class WhitenedProblem(StageProblem):
     """A :class:`pneuid.identify.stage.StageProblem` whose residuals and Jacobian pass, segment by
-    segment, through the fixed filter (b, a) (:func:`whitening_filter`)."""
+    segment, through the fixed filter ``ba`` = (b, a) of :func:`whitening_filter`."""
 
-    def __new__(cls, segs: Any, kern: Any, params: Any, sigma: Any, progress: Any, ba: tuple[np.ndarray, np.ndarray]):
-        from pneuid.identify.stage import StageProblem
+    def __init__(self, segs: Sequence[StagedSegment], kern: _Kernel, params: Parameters, sigma: Sequence[float],
+                 progress: Callable[[int, float], None] | None, ba: tuple[np.ndarray, np.ndarray]) -> None:
+        super().__init__(segs, kern, params, sigma, progress)  # type: ignore[arg-type]
+        self.ba = ba
 
-        class _W(StageProblem):
-            def residuals(self, xi: np.ndarray) -> list[np.ndarray]:
-                return [_filter(ba, r) for r in StageProblem.residuals(self, xi)]
+    def raw_residuals(self, xi: np.ndarray) -> list[np.ndarray]:
+        """The weighted residuals before the filter, per segment."""
+        return StageProblem.residuals(self, xi)
 
-            def raw_residuals(self, xi: np.ndarray) -> list[np.ndarray]:
-                return StageProblem.residuals(self, xi)
+    def residuals(self, xi: np.ndarray) -> list[np.ndarray]:
+        return [_filter(self.ba, r) for r in StageProblem.residuals(self, xi)]
 
-            def jacobian(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-                r, J = StageProblem.jacobian(self, xi)
-                rows, a = [], 0
-                for s in self.segs:
-                    m = s.n * self.n_out
-                    rows.append((_filter(ba, r[a:a + m]), _filter(ba, J[a:a + m])))
-                    a += m
-                return np.concatenate([x[0] for x in rows]), np.vstack([x[1] for x in rows])
-
-        return _W(segs, kern, params, sigma, progress)
-
+    def jacobian(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, J = StageProblem.jacobian(self, xi)
+        rows, a = [], 0
+        for s in self.segs:
+            m = s.n * self.n_out
+            rows.append((_filter(self.ba, r[a:a + m]), _filter(self.ba, J[a:a + m])))
+            a += m
+        return np.concatenate([x[0] for x in rows]), np.vstack([x[1] for x in rows])
 
 def _shift_positions(prob: Any, params: Any, segs: Sequence[StagedSegment]) -> None:
     """Set each segment's initial piston position so that the simulated table has the measured mean."""
@@ -650,10 +654,11 @@ def propagated_covariance(J_free: np.ndarray, J_held: np.ndarray, cov_held: np.n
     return K @ cov_held @ K.T
 
 
-def _clone(p: Any, **changes: Any) -> Any:
-    from pneuid.identify.params import Parameter
-
-    return Parameter(**{**vars(p), **changes})
+def _put(params: Parameters, p: Any, **changes: Any) -> None:
+    """Add a copy of parameter ``p`` (with ``changes``: value, vary, stderr) to ``params``."""
+    f = {**vars(p), **changes}
+    q = params.add(f["name"], f["value"], f["min"], f["max"], f["vary"], f["unit"], f["scale"], f["doc"])
+    q.stderr = f["stderr"]
 
 
 def _solve(prob: Any, params: Any, max_iter: int) -> tuple[np.ndarray, str, int]:
@@ -675,11 +680,44 @@ def _solve(prob: Any, params: Any, max_iter: int) -> tuple[np.ndarray, str, int]
 def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any], vnames: Sequence[str],
                valve: ValveModel, start: Any, fix: dict[str, float], substeps: int, segment_s: float | None,
                sensor_lag_s: float, max_iter: int, compiled: bool, progress: Any, intersample: bool = True) -> Any:
-    """The staged fit behind :func:`pneuid.identify.stage.fit_stage` (``method="staged"``); see the module."""
+    """The staged fit behind :func:`pneuid.identify.stage.fit_stage` (``method="staged"``), docs/design.md §5.5.
+
+    Parameters
+    ----------
+    runs, names : sequences
+        The checked free-piston runs (``pneuid.data.Run``, starting at rest) and their names.
+    validate, vnames : sequences
+        Held-out runs and their names (NRMSE of the whole fitted plant only).
+    valve : ValveModel
+        The valve model NL with its delay τ [s] and lag T [s], held (stage 2 only).
+    start : PlantConfig
+        Start values and bounds (as the joint fit), and the encoder's resolution and noise [m]
+        that weight the mechanics.
+    fix : dict
+        Held parameters {name: value} (SI); F_0 is held when both biases are.
+    substeps : int
+        RK4 steps per sample.
+    segment_s : float or None
+        Length of the chamber stage's segments [s]; None: whole runs.
+    sensor_lag_s : float
+        Pressure-sensor lag τ_m [s] undone in the force and modelled in the chambers.
+    max_iter : int
+        IPOPT iterations per solve.
+    compiled : bool
+        Compile the models when a C compiler is present.
+    progress : callable(iteration, cost) or None
+    intersample : bool
+        Correct the force between samples by the chamber model and fit both stages again.
+
+    Returns
+    -------
+    pneuid.identify.stage.StageFit
+        With ``stats["method"] == "staged"`` and the force offset ``force_offset_N`` [N] among
+        the parameters.
+    """
     import time
 
     from pneuid.errors import SolverError
-    from pneuid.identify.params import Parameters
     from pneuid.identify.stage import (GLOBAL_NAMES, StageFit, StageProblem, _covariance, _nrmse,
                                        _raise_undetermined, _start_parameters, _undetermined, prepare_segments,
                                        stage_kernel)
@@ -720,11 +758,11 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
                     p1.add(n, -area * (b1 - b2), -area * 4e4, area * 4e4, vary=not held, unit="N", scale=0.1,
                            doc="force offset F_0 = −A(β1 − β2) of the pressure-sensor biases")
                 else:
-                    p1._p[n] = _clone(base[n])
+                    _put(p1, base[n])
             for s in wsegs:
                 for k in MECH_INITIAL:
                     # The whitened residuals do not see a constant: the position is set after the fit.
-                    p1._p[f"p0.{s.name}.{k}"] = _clone(wbase[f"p0.{s.name}.{k}"],
+                    _put(p1, wbase[f"p0.{s.name}.{k}"],
                                                        **({"vary": False} if k == "x" else {}))
             # What weights the mechanics' residuals: the noise of the measured force and of the encoder.
             sigma_force = area * math.hypot(*(pressure_noise(r.data[c].to_numpy(float)) for r in runs[:1]
@@ -759,15 +797,15 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
         old = p2 if rnd else None
         p2 = Parameters()
         for n in CHAMBER_NAMES:
-            p2._p[n] = _clone(old[n] if old is not None else base[n])
+            _put(p2, old[n] if old is not None else base[n])
         for n in MECH_NAMES:
-            p2._p[n] = _clone(p1[n], vary=False)
+            _put(p2, p1[n], vary=False)
         for s in segs:
             for k in CHAMBER_INITIAL:
                 key = f"p0.{s.name}.{k}"
-                p2._p[key] = _clone(old[key] if old is not None else base[key])
+                _put(p2, old[key] if old is not None else base[key])
             for i, k in enumerate(MECH_INITIAL):
-                p2._p[f"p0.{s.name}.{k}"] = _clone(base[f"p0.{s.name}.{k}"], value=float(seg_state[s.name][i]),
+                _put(p2, base[f"p0.{s.name}.{k}"], value=float(seg_state[s.name][i]),
                                                    vary=False, stderr=None)
         sigma_p = np.array([1e3, 1e3])
         st2 = "?"
@@ -830,12 +868,12 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     # One parameter set: the globals in the joint fit's order, the force offset, the initial states.
     params = Parameters()
     for n in GLOBAL_NAMES:
-        params._p[n] = _clone(p1[n] if n in p1 else p2[n])
-    params._p["force_offset_N"] = _clone(p1["force_offset_N"])
+        _put(params, p1[n] if n in p1 else p2[n])
+    _put(params, p1["force_offset_N"])
     for s in segs:
         for k in ("p1", "p2", "x", "v", "dx_mode", "dv_mode"):
             key = f"p0.{s.name}.{k}"
-            params._p[key] = _clone(p2[key])
+            _put(params, p2[key])
     for free, cov, keep in ((free1, cov1, keep1), (free2, cov2, keep2)):
         for k, n in enumerate(free):
             params[n].stderr = float(math.sqrt(cov[k, k])) if keep[k] and math.isfinite(cov[k, k]) else math.nan
