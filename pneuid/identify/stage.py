@@ -1,7 +1,12 @@
 """Whole-plant identification from free-piston runs (``pneuid fit-stage``), docs/design.md §5.5.
 
-The fit model is the stage of docs/design.md §4.2–4.3 driven by the fitted valve model NL (held
-fixed, read by :func:`pneuid.identify.valve_model.load_valve`):
+:func:`fit_stage` runs the staged fit of :mod:`pneuid.identify.mechanics` by default (the
+mechanics from the measured pressures, then the chambers) or, with ``method="joint"``, the joint
+fit of this module; both share :class:`StageProblem`, the covariance, the identifiability check
+and the result :class:`StageFit`.
+
+The joint fit model is the stage of docs/design.md §4.2–4.3 driven by the fitted valve model NL
+(held fixed, read by :func:`pneuid.identify.valve_model.load_valve`):
 
 - valves: the logged commands delayed by the valve model's transport delay τ (resolved to one
   sub-step), its first-order lag T, and its isothermal-equivalent flows q(u, P);
@@ -32,6 +37,9 @@ import pandas as pd
 
 from pneuid.config import R_AIR, PlantConfig
 from pneuid.errors import IdentifiabilityError, InputError, SolverError
+from pneuid.identify.mechanics import (CHAMBER_INITIAL, CHAMBER_NAMES, MECH_INITIAL, MECH_NAMES, StagedSegment,
+                                      _correct_force, _filter, _put, _set_drift, _shift_positions, chamber_kernel,
+                                      measured_force, mechanics_kernel, pressure_noise, whitening_filter)
 from pneuid.identify.params import Parameters, ScaledProblem
 from pneuid.identify.valve_model import ValveModel
 from pneuid.models.ops import CASADI
@@ -812,7 +820,7 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
     ------
     InputError
         A blocked-piston run, too short a run, a supply pressure the valve map was not made at, an
-        unknown ``fix`` name.
+        unknown ``fix`` name, an unknown ``method``, a sensor lag outside [0, 0.1) s.
     IdentifiabilityError
         The data cannot determine a parameter (the message names it and the missing excitation).
     """
@@ -845,8 +853,6 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
     if method not in ("staged", "joint"):
         raise InputError("--method", None, f"{method!r}: one of staged, joint")
     if method == "staged":
-        from pneuid.identify.mechanics import fit_staged
-
         lag = start.sensors.pressure_lag_s if sensor_lag_s is None else float(sensor_lag_s)
         if not (math.isfinite(lag) and 0.0 <= lag < 0.1):
             raise InputError("--sensor-lag-s", None, f"{lag!r} s: a pressure-sensor lag in [0, 0.1) s")
@@ -926,6 +932,314 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
     return fit
 
 
+# --------------------------------------------------------------------------------------------------
+# The staged fit (its models and helpers in pneuid.identify.mechanics)
+def prepare_staged_segments(run: Any, name: str, valve: ValveModel, substeps: int, segment_s: float | None,
+                            sensor_lag_s: float) -> list[StagedSegment]:
+    """:class:`StagedSegment` stretches of ``segment_s`` (the whole run for None) of a free-piston run."""
+    df = run.data
+    m = run.meta
+    t = df["time_s"].to_numpy(dtype=float)
+    dt = float(np.median(np.diff(t)))
+    u = df[["u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"]].to_numpy(dtype=float)
+    meas = np.c_[df["p1_Pa"].to_numpy(float), df["p2_Pa"].to_numpy(float), df["x_m"].to_numpy(float)]
+    force, lag_off = measured_force(t, meas[:, 0], meas[:, 1], m.area_m2, sensor_lag_s, substeps)
+    cmds = delayed_substep_commands(u, valve.transport_delay_s, dt, substeps)
+    mech_in = np.c_[force, meas[:, 2]]
+    ch_in = np.c_[cmds, force, np.zeros((len(t), 2 * (2 * substeps + 1))), meas[:, :2]]
+    consts = np.concatenate([_valve_consts(valve), [m.p_supply_Pa, m.p_ambient_Pa, m.area_m2, m.stroke_m / 2.0,
+                                                    m.dead_volume_m3, R_AIR * m.temperature_K,
+                                                    max(valve.lag_s, 1e-9), max(sensor_lag_s, 1e-6),
+                                                    dt / substeps]])
+    e = _lag_states(cmds, valve.lag_s, dt / substeps, substeps)
+    n = len(t)
+    L = n if segment_s is None else max(int(round(segment_s / dt)), CHUNK)
+    edges = list(range(0, n, L)) + [n]
+    if len(edges) > 2 and edges[-1] - edges[-2] < L // 2:
+        del edges[-2]  # a short tail joins the segment before it
+    segs = []
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        segs.append(StagedSegment(name if len(edges) == 2 else f"{name}#{i}", name, b - a, dt, float(meas[a, 2]), a,
+                                  np.ascontiguousarray(mech_in[a:b]), np.ascontiguousarray(ch_in[a:b]), consts,
+                                  meas[a:b], e[a], lag_off[a] if sensor_lag_s > 0 else np.zeros(2), t[a:b],
+                                  force[a:b].copy()))
+    return segs
+
+
+class WhitenedProblem(StageProblem):
+    """A :class:`pneuid.identify.stage.StageProblem` whose residuals and Jacobian pass, segment by
+    segment, through the fixed filter ``ba`` = (b, a) of :func:`whitening_filter`."""
+
+    def __init__(self, segs: Sequence[StagedSegment], kern: Any, params: Parameters, sigma: Sequence[float],
+                 progress: Callable[[int, float], None] | None, ba: tuple[np.ndarray, np.ndarray]) -> None:
+        super().__init__(segs, kern, params, sigma, progress)  # type: ignore[arg-type]
+        self.ba = ba
+
+    def raw_residuals(self, xi: np.ndarray) -> list[np.ndarray]:
+        """The weighted residuals before the filter, per segment."""
+        return StageProblem.residuals(self, xi)
+
+    def residuals(self, xi: np.ndarray) -> list[np.ndarray]:
+        return [_filter(self.ba, r) for r in StageProblem.residuals(self, xi)]
+
+    def jacobian(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, J = StageProblem.jacobian(self, xi)
+        rows, a = [], 0
+        for s in self.segs:
+            m = s.n * self.n_out
+            rows.append((_filter(self.ba, r[a:a + m]), _filter(self.ba, J[a:a + m])))
+            a += m
+        return np.concatenate([x[0] for x in rows]), np.vstack([x[1] for x in rows])
+
+def _solve(prob: Any, params: Any, max_iter: int) -> tuple[np.ndarray, str, int]:
+    """IPOPT, then Gauss–Newton polish; the parameters take the result. Returns θ, status, iterations."""
+    from pneuid.identify.oe import solve_window
+
+    xi0 = prob.xi(np.array([p.value for p in params]))
+    lb = np.array([(params[prob.names[i]].min - r) / s for i, r, s in zip(prob.free, prob.ref, prob.scale)])
+    ub = np.array([(params[prob.names[i]].max - r) / s for i, r, s in zip(prob.free, prob.ref, prob.scale)])
+    xs, st = solve_window(prob, xi0, lb, ub, max_iter, 1e-12)
+    xs, polish = _polish(prob, xs, lb, ub)
+    theta = prob.theta(xs)
+    for p, v in zip(params, theta):
+        p.value = float(v)
+    return theta, st["status"], st["iterations"] + polish
+
+
+def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any], vnames: Sequence[str],
+               valve: ValveModel, start: Any, fix: dict[str, float], substeps: int, segment_s: float | None,
+               sensor_lag_s: float, max_iter: int, compiled: bool, progress: Any, intersample: bool = True) -> Any:
+    """The staged fit behind :func:`fit_stage` (``method="staged"``, :mod:`pneuid.identify.mechanics`), docs/design.md §5.5.
+
+    Parameters
+    ----------
+    runs, names : sequences
+        The checked free-piston runs (``pneuid.data.Run``, starting at rest) and their names.
+    validate, vnames : sequences
+        Held-out runs and their names (NRMSE of the whole fitted plant only).
+    valve : ValveModel
+        The valve model NL with its delay τ [s] and lag T [s], held (stage 2 only).
+    start : PlantConfig
+        Start values and bounds (as the joint fit), and the encoder's resolution and noise [m]
+        that weight the mechanics.
+    fix : dict
+        Held parameters {name: value} (SI); F_0 is held when both biases are.
+    substeps : int
+        RK4 steps per sample.
+    segment_s : float or None
+        Length of the chamber stage's segments [s]; None: whole runs.
+    sensor_lag_s : float
+        Pressure-sensor lag τ_m [s] undone in the force and modelled in the chambers.
+    max_iter : int
+        IPOPT iterations per solve.
+    compiled : bool
+        Compile the models when a C compiler is present.
+    progress : callable(iteration, cost) or None
+    intersample : bool
+        Correct the force between samples by the chamber model and fit both stages again.
+
+    Returns
+    -------
+    pneuid.identify.stage.StageFit
+        With ``stats["method"] == "staged"`` and the force offset ``force_offset_N`` [N] among
+        the parameters.
+    """
+    import time
+
+    from pneuid.errors import SolverError
+
+    t0 = time.process_time()
+    mk = mechanics_kernel(substeps, compiled)
+    dt_min = min(float(np.median(np.diff(r.data["time_s"].to_numpy(float)))) for r in runs)
+    ck = chamber_kernel(valve, substeps, compiled, sensor_lag=sensor_lag_s >= 0.5 * dt_min / substeps)
+    by_run = {n: prepare_staged_segments(r, n, valve, substeps, segment_s, sensor_lag_s) for r, n in zip(runs, names)}
+    segs = [s for v in by_run.values() for s in v]
+    # The mechanics are fitted to whole runs from rest (their whitened residuals do not drift);
+    # the chambers to the segments, each started from the mechanics' state there.
+    whole = {n: prepare_staged_segments(r, n, valve, substeps, None, sensor_lag_s) for r, n in zip(runs, names)}
+    wsegs = [v[0] for v in whole.values()]
+    wbase = _start_parameters(start, [prepare_segments(r, n, valve, substeps, None)[0] for r, n in zip(runs, names)],
+                              fix)
+    joint = {n: prepare_segments(r, n, valve, substeps, segment_s) for r, n in zip(runs, names)}
+    base = _start_parameters(start, [s for v in joint.values() for s in v], fix)
+    area = float(runs[0].meta.area_m2)
+    b1, b2 = base["bias1_Pa"].value, base["bias2_Pa"].value
+
+    iterations = 0
+    # Stage 1 and 2; then the force between samples corrected by the model's own intersample
+    # error, and both stages again from where they ended.
+    for rnd in range(1 + int(intersample)):
+        if rnd:
+            _correct_force(by_run, ck, p2, sensor_lag_s, substeps)
+            for name, run_segs in by_run.items():
+                for seg in run_segs:
+                    whole[name][0].mech_inputs[seg.start:seg.start + seg.n] = seg.mech_inputs
+        # Stage 1: the mechanics from the measured force.
+        if rnd == 0:
+            p1 = Parameters()
+            for n in MECH_NAMES:
+                if n == "force_offset_N":
+                    # The biases' force is known only when both are held.
+                    held = "bias1_Pa" in fix and "bias2_Pa" in fix
+                    p1.add(n, -area * (b1 - b2), -area * 4e4, area * 4e4, vary=not held, unit="N", scale=0.1,
+                           doc="force offset F_0 = −A(β1 − β2) of the pressure-sensor biases")
+                else:
+                    _put(p1, base[n])
+            for s in wsegs:
+                for k in MECH_INITIAL:
+                    # The whitened residuals do not see a constant: the position is set after the fit.
+                    _put(p1, wbase[f"p0.{s.name}.{k}"],
+                                                       **({"vary": False} if k == "x" else {}))
+            # What weights the mechanics' residuals: the noise of the measured force and of the encoder.
+            sigma_force = area * math.hypot(*(pressure_noise(r.data[c].to_numpy(float)) for r in runs[:1]
+                                              for c in ("p1_Pa", "p2_Pa")))
+            sn = start.sensors
+            sigma_enc = math.hypot(sn.encoder_resolution_m / math.sqrt(12.0), sn.encoder_noise_m)
+        ba = whitening_filter(p1["mass_kg"].value, p1["viscous_N_s_m"].value, sigma_force, sigma_enc, dt_min)
+        prob1 = WhitenedProblem(wsegs, mk, p1, [1e-6], progress, ba)
+        _, st1, it = _solve(prob1, p1, max_iter)
+        iterations += it
+        _shift_positions(prob1, p1, wsegs)
+        r1 = np.concatenate([r.ravel() for r in prob1.residuals(prob1.xi(np.array([p.value for p in p1])))]) * 1e-6
+        sigma_x = max(float(np.sqrt(np.mean(r1 * r1))), 1e-12)
+        prob1 = WhitenedProblem(wsegs, mk, p1, [sigma_x], None, ba)
+        th1 = np.array([p.value for p in p1])
+        if not math.isfinite(prob1.cost(prob1.xi(th1))) or prob1.cost(prob1.xi(th1)) >= 1e29:
+            raise SolverError("fit-stage: the simulated stage diverged; start from a plant closer to the data "
+                              "(--plant)")
+
+        # Stage 2: the chambers with the mechanics (and the motion they give) held.
+        wc = (sigma_force / (p1["mass_kg"].value * sigma_enc)) ** 0.5
+        raw1 = prob1.raw_residuals(prob1.xi(th1))
+        _set_drift({s.run: r.ravel() * sigma_x for s, r in zip(wsegs, raw1)}, by_run, substeps,
+                   max(wc / (4.0 * math.pi), 1.0))
+        # Each segment's stage starts where the whole run's simulated stage is at that sample.
+        seg_state: dict[str, np.ndarray] = {}
+        for w in wsegs:
+            thw = np.array([p1[n].value for n in MECH_NAMES] + [p1[f"p0.{w.name}.{k}"].value for k in MECH_INITIAL])
+            run_segs = by_run[w.run]
+            for seg, z in zip(run_segs, mk.states_at(w, thw, [sg.start for sg in run_segs])):
+                seg_state[seg.name] = np.array([z[0], z[1], z[2] - z[0], z[3] - z[1]])
+        old = p2 if rnd else None
+        p2 = Parameters()
+        for n in CHAMBER_NAMES:
+            _put(p2, old[n] if old is not None else base[n])
+        for n in MECH_NAMES:
+            _put(p2, p1[n], vary=False)
+        for s in segs:
+            for k in CHAMBER_INITIAL:
+                key = f"p0.{s.name}.{k}"
+                _put(p2, old[key] if old is not None else base[key])
+            for i, k in enumerate(MECH_INITIAL):
+                _put(p2, base[f"p0.{s.name}.{k}"], value=float(seg_state[s.name][i]),
+                                                   vary=False, stderr=None)
+        sigma_p = np.array([1e3, 1e3])
+        st2 = "?"
+        for _ in range(2):
+            prob2 = StageProblem(segs, ck, p2, sigma_p, progress)
+            th2, st2, it = _solve(prob2, p2, max_iter)
+            iterations += it
+            raw = np.vstack([r * sigma_p for r in prob2.residuals(prob2.xi(th2))])
+            # Each pressure weighted by its own residual noise (a floor keeps noise-free data finite).
+            sigma_p = np.maximum(np.sqrt(np.mean(raw * raw, axis=0)), 1e-6)
+        prob2 = StageProblem(segs, ck, p2, sigma_p, None)
+        th2 = np.array([p.value for p in p2])
+        if not math.isfinite(prob2.cost(prob2.xi(th2))) or prob2.cost(prob2.xi(th2)) >= 1e29:
+            raise SolverError("fit-stage: the simulated chambers diverged; start from a plant closer to the data "
+                              "(--plant)")
+
+    rr1, J1 = prob1.jacobian(prob1.xi(th1))
+    free1 = [prob1.names[i] for i in prob1.free]
+    keep1 = np.array([p1[n].at_bound(1e-5) is None for n in free1])
+    bad = _undetermined(prob1, J1)
+    cov1 = np.full((len(free1), len(free1)), np.nan)
+    if keep1.any() and not bad:
+        c = _covariance(prob1, rr1, J1[:, keep1]) * np.outer(prob1.scale[keep1], prob1.scale[keep1])
+        cov1[np.ix_(keep1, keep1)] = c
+    rr2, J2 = prob2.jacobian(prob2.xi(th2))
+    free2 = [prob2.names[i] for i in prob2.free]
+    keep2 = np.array([p2[n].at_bound(1e-5) is None for n in free2])
+    bad2 = _undetermined(prob2, J2)
+    bad += [n for n in bad2 if n not in bad]
+    cov2 = np.full((len(free2), len(free2)), np.nan)
+    cross = np.zeros((len(free2), len(free1)))
+    if keep2.any() and not bad:
+        own = _covariance(prob2, rr2, J2[:, keep2]) * np.outer(prob2.scale[keep2], prob2.scale[keep2])
+        # The first stage's uncertainty, through the chambers' sensitivity to what they hold.
+        pall = p2.copy()
+        for n in free1:
+            pall[n].vary = True
+        proba = StageProblem(segs, ck, pall, sigma_p, None)
+        _, Ja = proba.jacobian(proba.xi(np.array([p.value for p in pall])))
+        Ja = Ja / proba.scale  # per unit of θ
+        fa = [proba.names[i] for i in proba.free]
+        cf = [fa.index(n) for k, n in enumerate(free2) if keep2[k]]
+        ch = [fa.index(n) for k, n in enumerate(free1) if keep1[k]]
+        c1 = cov1[np.ix_(keep1, keep1)]
+        K = -np.linalg.lstsq(Ja[:, cf], Ja[:, ch], rcond=None)[0]
+        cov2[np.ix_(keep2, keep2)] = own + K @ c1 @ K.T
+        cross[np.ix_(keep2, keep1)] = K @ c1
+    # The identifiability verdict after both stages: one message naming everything missing.
+    if not bad:
+        for prob, J, cov, keep, free, pp in ((prob1, J1, cov1, keep1, free1, p1), (prob2, J2, cov2, keep2, free2, p2)):
+            if keep.any():
+                sub = _Sub(prob, [i for i, k in zip(prob.free, keep) if k])
+                vals = np.array([pp[n].value for n in free])[keep]
+                bad += [n for n in _undetermined(sub, J[:, keep], cov[np.ix_(keep, keep)], vals)  # type: ignore[arg-type]
+                        if n not in bad]
+    _raise_undetermined(bad)
+
+    # One parameter set: the globals in the joint fit's order, the force offset, the initial states.
+    params = Parameters()
+    for n in GLOBAL_NAMES:
+        _put(params, p1[n] if n in p1 else p2[n])
+    _put(params, p1["force_offset_N"])
+    for s in segs:
+        for k in ("p1", "p2", "x", "v", "dx_mode", "dv_mode"):
+            key = f"p0.{s.name}.{k}"
+            _put(params, p2[key])
+    for free, cov, keep in ((free1, cov1, keep1), (free2, cov2, keep2)):
+        for k, n in enumerate(free):
+            params[n].stderr = float(math.sqrt(cov[k, k])) if keep[k] and math.isfinite(cov[k, k]) else math.nan
+    warnings: list[str] = []
+    for n in (*GLOBAL_NAMES, "force_offset_N"):
+        p = params[n]
+        if p.vary and p.at_bound(1e-5) is not None:
+            warnings.append(f"{n} ended on its {p.at_bound(1e-5)} bound ({p.value:.4g} {p.unit}): no standard error")
+    # The globals' correlation over both stages (the chambers' part carries the mechanics' through K).
+    allnames = free1 + free2
+    C = np.full((len(allnames), len(allnames)), np.nan)
+    C[:len(free1), :len(free1)] = cov1
+    C[len(free1):, len(free1):] = cov2
+    C[len(free1):, :len(free1)] = cross
+    C[:len(free1), len(free1):] = cross.T
+    gi = [k for k, n in enumerate(allnames) if n in (*GLOBAL_NAMES, "force_offset_N") and math.isfinite(C[k, k])]
+    sd = np.sqrt(np.diag(C)[gi])
+    corr = C[np.ix_(gi, gi)] / np.outer(sd, sd)
+    gnames = [allnames[k] for k in gi]
+    for a in range(len(gi)):
+        for b in range(a + 1, len(gi)):
+            if abs(corr[a, b]) > 0.99:
+                warnings.append(f"{gnames[a]} and {gnames[b]} are strongly correlated ({corr[a, b]:+.3f}): "
+                                "the data barely tell them apart")
+    import pandas as pd
+
+    vsegs = {n: prepare_segments(r, n, valve, substeps, None) for r, n in zip(validate, vnames)}
+    fit = StageFit(params, start, valve, {}, {}, {}, warnings, pd.DataFrame(corr, index=gnames, columns=gnames),
+                   {**joint, **vsegs}, stage_kernel(valve, substeps, compiled))
+    for table, group in ((fit.nrmse, joint), (fit.validation, vsegs)):
+        for name in group:
+            df = fit.simulate(name)
+            meas = df[["p1_Pa", "p2_Pa", "x_m"]].to_numpy()
+            table[name] = _nrmse(df[["p1_sim_Pa", "p2_sim_Pa", "x_sim_m"]].to_numpy() - meas, meas)
+    fit.stats = {"method": "staged", "runs": list(by_run), "validation_runs": list(vsegs),
+                 "samples": int(sum(s.n for s in segs)), "segments": len(segs), "segment_s": segment_s,
+                 "iterations": iterations, "status": f"mechanics: {st1}; chambers: {st2}", "substeps": substeps,
+                 "sensor_lag_s": sensor_lag_s, "sigma": [float(sigma_p[0]), float(sigma_p[1]), sigma_x],
+                 "time_s": time.process_time() - t0}
+    return fit
+
+
 class _Sub:
     """A view of a problem restricted to some free parameters (for the identifiability message)."""
 
@@ -933,4 +1247,5 @@ class _Sub:
         self.names, self.free, self.params = prob.names, free, prob.params
 
 
-__all__ = ["GLOBAL_NAMES", "StageFit", "StageKernel", "fit_stage", "stage_kernel"]
+__all__ = ["GLOBAL_NAMES", "StageFit", "StageKernel", "WhitenedProblem", "fit_stage", "fit_staged",
+           "prepare_staged_segments", "stage_kernel"]
