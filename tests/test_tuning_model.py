@@ -10,19 +10,16 @@ import pytest
 
 from pneuid import analysis as an
 from pneuid.config import PlantConfig
-from pneuid.control.blocks import Lead, Notch
+from pneuid.control.blocks import CX, Lead, Notch, lead_cx, notch_cx
 from pneuid.control.cascade import LoopGains, PredictorSpec
 from pneuid.tuning.model import (
-    CX,
     DesignModel,
     MechanicalModel,
     PressureModel,
     ValveTiming,
     as_valve_timing,
     gains_cx,
-    lead_cx,
     mech_cx,
-    notch_cx,
     position_plant_cx,
     predictor_cx,
     pressure_loop_cx,

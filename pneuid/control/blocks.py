@@ -49,6 +49,10 @@ __all__ = [
     "HPF",
     "Series",
     "discretize",
+    "CX",
+    "pi_cx",
+    "lead_cx",
+    "notch_cx",
 ]
 
 _CASADI_TYPES = (casadi.SX, casadi.MX, casadi.DM)
@@ -689,3 +693,97 @@ class Series(Block):
 
     def discrete(self, ts: float, method: str | None = None) -> DiscreteSS:
         return series(*(b.discrete(ts, method) for b in self.blocks))
+
+
+# ====================================================================== jω forms for the optimiser
+# The tuner's NLPs need the blocks' responses at jω with symbolic parameters, in forms that stay smooth
+# over the parameters' ranges; they are written here beside the blocks they stand for, and the tests
+# check that each equals its block's transfer function.
+class CX:
+    """A complex number as a (re, im) pair of CasADi expressions (or floats).
+
+    Supports +, −, ×, ÷ with another CX or a real, :meth:`conj`, :meth:`abs2`.
+    """
+
+    __slots__ = ("re", "im")
+
+    def __init__(self, re: Any, im: Any = 0.0) -> None:
+        self.re = re
+        self.im = im
+
+    @staticmethod
+    def _c(o: Any) -> CX:
+        return o if isinstance(o, CX) else CX(o, 0.0)
+
+    def __add__(self, o: Any) -> CX:
+        o = self._c(o)
+        return CX(self.re + o.re, self.im + o.im)
+
+    __radd__ = __add__
+
+    def __sub__(self, o: Any) -> CX:
+        o = self._c(o)
+        return CX(self.re - o.re, self.im - o.im)
+
+    def __rsub__(self, o: Any) -> CX:
+        return self._c(o) - self
+
+    def __neg__(self) -> CX:
+        return CX(-self.re, -self.im)
+
+    def __mul__(self, o: Any) -> CX:
+        if not isinstance(o, CX):
+            return CX(self.re * o, self.im * o)
+        return CX(self.re * o.re - self.im * o.im, self.re * o.im + self.im * o.re)
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, o: Any) -> CX:
+        if not isinstance(o, CX):
+            return CX(self.re / o, self.im / o)
+        d = o.re * o.re + o.im * o.im
+        return CX((self.re * o.re + self.im * o.im) / d, (self.im * o.re - self.re * o.im) / d)
+
+    def __rtruediv__(self, o: Any) -> CX:
+        return self._c(o) / self
+
+    def conj(self) -> CX:
+        """Complex conjugate."""
+        return CX(self.re, -self.im)
+
+    def abs2(self) -> Any:
+        """|z|²."""
+        return self.re * self.re + self.im * self.im
+
+    @staticmethod
+    def expj(phi: Any) -> CX:
+        """e^{jφ} = cos φ + j sin φ (exact)."""
+        return CX(casadi.cos(phi), casadi.sin(phi))
+
+    def to_complex(self) -> complex:
+        """Numeric value (for floats / DM)."""
+        return complex(float(self.re), float(self.im))
+
+
+def pi_cx(kp: Any, ki: Any, w: Any) -> CX:
+    """PI: k_p + k_i/(jω) = k_p − j k_i/ω."""
+    return CX(kp, -ki / w)
+
+
+def lead_cx(f_hz: Any, phase_rad: Any, w: Any) -> CX:
+    """Unit-centre-gain lead (1/√α)(1 + jω/ω_z)/(1 + jω/ω_p), ω_z = ω_c/√α, ω_p = ω_c√α (as :class:`~pneuid.control.blocks.Lead`).
+
+    Written with √α = √((1 + sin φ)/(1 − sin φ)) = (1 + sin φ)/cos φ so that it stays smooth in φ.
+    """
+    wc = 2.0 * math.pi * f_hz
+    sq = (1.0 + casadi.sin(phase_rad)) / casadi.cos(phase_rad)  # √α
+    x = w / wc
+    return CX(1.0, x * sq) / CX(sq, x)  # (1 + jx√α)/(√α(1 + jx/√α)) = (1 + jx√α)/(√α + jx)
+
+
+def notch_cx(f_hz: Any, depth_db: Any, zeta: Any, w: Any) -> CX:
+    """Notch (s² + 2ζ_z ω_0 s + ω_0²)/(s² + 2ζ ω_0 s + ω_0²), ζ_z = ζ·10^(−depth/20) (as :class:`~pneuid.control.blocks.Notch`)."""
+    w0 = 2.0 * math.pi * f_hz
+    zz = zeta * casadi.exp(-depth_db * (math.log(10.0) / 20.0))
+    re = w0 * w0 - w * w
+    return CX(re, 2.0 * zz * w0 * w) / CX(re, 2.0 * zeta * w0 * w)

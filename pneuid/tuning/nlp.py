@@ -19,7 +19,8 @@ import numpy as np
 import scipy.stats
 
 from pneuid.errors import SolverError
-from pneuid.tuning.model import CX, DesignModel
+from pneuid.control.blocks import CX
+from pneuid.tuning.model import DesignModel
 
 if TYPE_CHECKING:
     from pneuid.tuning.verify import _Targets

@@ -13,7 +13,8 @@ import numpy as np
 
 from pneuid import analysis as an
 from pneuid.control.cascade import LoopGains, PredictorSpec
-from pneuid.tuning.model import CX, DesignModel, position_loop_cx
+from pneuid.control.blocks import CX
+from pneuid.tuning.model import DesignModel, position_loop_cx
 from pneuid.tuning.nlp import (
     BW_GRID,
     LEAD_POLE_MAX,

@@ -13,7 +13,8 @@ import numpy as np
 
 from pneuid import analysis as an
 from pneuid.control.cascade import LoopGains, PredictorSpec
-from pneuid.tuning.model import CX, DesignModel, force_response_cx
+from pneuid.control.blocks import CX
+from pneuid.tuning.model import DesignModel, force_response_cx
 from pneuid.tuning.nlp import (
     BW_GRID,
     FREE_PREDICTOR_OPTIONS,

@@ -45,10 +45,10 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from pneuid.control.blocks import DiscreteSS
+from pneuid.control.blocks import CX, DiscreteSS, lead_cx, notch_cx
 from pneuid.control.cascade import LoopGains, PredictorSpec
 from pneuid.control.predictors import delay_samples
-from pneuid.tuning.model import CX, DesignModel, MechanicalModel, PressureModel, lead_cx, notch_cx
+from pneuid.tuning.model import DesignModel, MechanicalModel, PressureModel
 
 __all__ = [
     "zoh_delayed",
@@ -185,7 +185,7 @@ class SampledPlant:
         return self(np.exp(1j * np.asarray(omega, dtype=float) * self.ts))
 
     def cx(self, w: Any) -> CX:
-        """G(e^{jωT_s}) as a :class:`~pneuid.tuning.model.CX` (ω may be a CasADi expression)."""
+        """G(e^{jωT_s}) as a :class:`~pneuid.control.blocks.CX` (ω may be a CasADi expression)."""
         ts = self.ts
         z = z_cx(w, ts)
         num = CX(0.0, 0.0)
