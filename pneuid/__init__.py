@@ -19,6 +19,7 @@ _LAZY = {
     "PlantConfig": "pneuid.config",
     "fit_valve": "pneuid.identify.fit",
     "load_valve": "pneuid.identify.valve_model",
+    "fit_stage": "pneuid.identify.stage",
     "build_plant": "pneuid.models.plant",
     "tune": "pneuid.tuning.tuner",
     "load_controller": "pneuid.control.cascade",
@@ -31,6 +32,7 @@ _LAZY = {
     "robustness": "pneuid.robustness",
     # result types
     "ValveFit": "pneuid.identify.fit",
+    "StageFit": "pneuid.identify.stage",
     "TuneResult": "pneuid.tuning.result",
     "StageResult": "pneuid.tuning.result",
     "ScanResult": "pneuid.sim.scan",
