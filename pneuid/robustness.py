@@ -25,6 +25,7 @@ name              changes                                                     no
 ``supply_Pa``     absolute supply pressure P_s [Pa] (simulator only)          the plant's P_s
 ``temperature_K`` air temperature T [K] (simulator only)                      the plant's T
 ``mode_Hz``       structural-mode frequency f_m [Hz]                          the plant's f_m
+``mode_zeta``     structural-mode damping ratio ζ_m [1]                       the plant's ζ_m
 ``valve_gain``    factor k_v on every valve's C_max (simulator) and on the    1
                   design model's pressure plant, Ṗ = k_v Ṗ_cmd
 ``fit_delay_s``   offset Δτ [s] on the delay, ±k σ_τ of a fitted valve model  0
@@ -116,6 +117,7 @@ PARAMETERS: dict[str, str] = {
     "supply_Pa": "supply pressure P_s [Pa abs]",
     "temperature_K": "air temperature T [K]",
     "mode_Hz": "structural-mode frequency f_m [Hz]",
+    "mode_zeta": "structural-mode damping ratio ζ_m [1]",
     "valve_gain": "valve gain k_v (× C_max; Ṗ = k_v Ṗ_cmd) [1]",
 }
 """Parameters a tolerance file may name, with what they mean."""
@@ -217,7 +219,7 @@ def _nominals(plant: PlantConfig) -> dict[str, float]:
     return {"valve_delay_s": plant.timing.valve_delay_s, "mass_kg": plant.geometry.mass_kg,
             "viscous_N_s_m": plant.structure.viscous_N_s_m,
             "supply_Pa": plant.p_supply, "temperature_K": plant.conditions.temperature_K,
-            "mode_Hz": plant.structure.mode_Hz, "valve_gain": 1.0}
+            "mode_Hz": plant.structure.mode_Hz, "mode_zeta": plant.structure.mode_zeta, "valve_gain": 1.0}
 
 
 def load_tolerances(path: str | Path | None, plant: PlantConfig,
@@ -329,7 +331,7 @@ def _domain_problem(name: str, v: float, plant: PlantConfig) -> str | None:
         return "is a negative delay"
     if name == "supply_Pa" and not v > plant.p_set:
         return f"is not above the set pressure {plant.p_set:g} Pa"
-    if name in ("mass_kg", "temperature_K", "mode_Hz", "valve_gain") and not v > 0:
+    if name in ("mass_kg", "temperature_K", "mode_Hz", "mode_zeta", "valve_gain") and not v > 0:
         return "must be positive"
     if name == "viscous_N_s_m" and v < 0:
         return "is a negative friction"
@@ -388,6 +390,7 @@ def perturbed_plant(plant: PlantConfig, values: Mapping[str, float]) -> PlantCon
         conditions={"paper_supply_Pa": supply - gauge,
                     "temperature_K": values.get("temperature_K", c.temperature_K)},
         structure={"mode_Hz": values.get("mode_Hz", plant.structure.mode_Hz),
+                   "mode_zeta": values.get("mode_zeta", plant.structure.mode_zeta),
                    "viscous_N_s_m": values.get("viscous_N_s_m", plant.structure.viscous_N_s_m)})
     return dataclasses.replace(out, valves=valves)
 
@@ -876,8 +879,8 @@ def fit_stderr(valve_model: Any) -> dict[str, float]:
 def load_stage_stderr(path: str | Path) -> dict[str, float]:
     """The standard errors of a stage fit (``pneuid fit-stage --json``) that a tolerance set can use.
 
-    Parameters the plant set does not vary (Coulomb friction, sensor biases, the mode's damping and
-    mass fraction) and held parameters (no standard error) are left out.
+    Parameters the plant set does not vary (Coulomb friction, the polytropic index, the sensor biases,
+    the mode's mass fraction) and held parameters (no standard error) are left out.
 
     Parameters
     ----------

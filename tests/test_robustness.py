@@ -14,6 +14,7 @@ from pneuid.cli import main
 from pneuid.config import PlantConfig
 from pneuid.errors import InputError
 from pneuid.robustness import load_tolerances, perturbed_plant, plant_set, robustness
+from pneuid.tuning.model import DesignModel
 
 
 def _tol(tmp_path: Path, text: str, name: str = "tol.toml") -> Path:
@@ -125,9 +126,11 @@ def test_a_stage_fit_file_gives_the_standard_errors_the_plant_set_can_use(tmp_pa
         "mass_kg": {"value": 9.95, "stderr": 0.05, "unit": "kg", "vary": True},
         "viscous_N_s_m": {"value": 19.3, "stderr": 0.16, "unit": "N·s/m", "vary": True},
         "mode_Hz": {"value": 80.0, "stderr": None, "unit": "Hz", "vary": False},  # held: no σ
+        "mode_zeta": {"value": 0.021, "stderr": 0.0007, "unit": "", "vary": True},
+        "piston_fraction": {"value": 0.1, "stderr": 0.003, "unit": "", "vary": True},  # not in the plant set
         "bias1_Pa": {"value": 150.0, "stderr": 60.0, "unit": "Pa", "vary": True},  # not in the plant set
     })
-    assert load_stage_stderr(fit) == {"mass_kg": 0.05, "viscous_N_s_m": 0.16}
+    assert load_stage_stderr(fit) == {"mass_kg": 0.05, "viscous_N_s_m": 0.16, "mode_zeta": 0.0007}
     with pytest.raises(InputError, match="not a fit-stage result"):
         load_stage_stderr(_tol(tmp_path, "{}", "other.json"))
     bad = _stage_fit_json(tmp_path, {"mass_kg": {"value": 10.0, "stderr": -1.0}}, "bad.json")
@@ -243,6 +246,13 @@ def test_a_stage_fits_standard_errors_join_or_widen_the_ranges(tmp_path: Path) -
     assert [(r.name, r.low, r.high) for r in friction][-1] == ("viscous_N_s_m", pytest.approx(14.0),
                                                                pytest.approx(26.0))
     assert perturbed_plant(PlantConfig(), {"viscous_N_s_m": 14.0}).structure.viscous_N_s_m == 14.0
+    damping = load_tolerances(None, PlantConfig(), stage_stderr={"mode_zeta": 0.001})
+    assert [(r.name, r.low, r.high) for r in damping][-1] == ("mode_zeta", pytest.approx(0.018), pytest.approx(0.022))
+    soft = perturbed_plant(PlantConfig(), {"mode_zeta": 0.035})
+    assert soft.structure.mode_zeta == 0.035
+    assert DesignModel.from_plant(soft, None).mech.mode_zeta == 0.035  # the sampled-loop check sees it too
+    with pytest.raises(InputError, match="must be positive"):
+        load_tolerances(_tol(tmp_path, "[mode_zeta]\nabs = 0.03\n"), PlantConfig())
     with pytest.raises(InputError, match="unknown parameter"):
         load_tolerances(None, PlantConfig(), stage_stderr={"mass": 0.1})
     with pytest.raises(InputError, match="negative friction"):
