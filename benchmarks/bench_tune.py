@@ -39,6 +39,19 @@ def _run(tree: Path, args: list[str], cwd: Path) -> tuple[float, int, str, float
     return time.perf_counter() - t, p.returncode, p.stdout + p.stderr, _cpu_children() - c
 
 
+def _stage_times(out: str) -> dict[str, float]:
+    """The stages' own wall times from tune's report ("  pressure: ok; …; 9.7 s"), where it gives them."""
+    times: dict[str, float] = {}
+    for ln in out.splitlines():
+        head, _, rest = ln.strip().partition(":")
+        if head in ("pressure", "position") and rest.rstrip().endswith(" s"):
+            try:
+                times[f"{head}_s"] = float(rest.rsplit(";", 1)[-1].strip()[:-2])
+            except ValueError:
+                pass
+    return times
+
+
 def _side(tree: Path, work: Path, presets: tuple[str, ...], demo: bool) -> dict[str, dict]:
     work.mkdir(parents=True, exist_ok=True)
     data = ROOT / "datasets"
@@ -51,7 +64,7 @@ def _side(tree: Path, work: Path, presets: tuple[str, ...], demo: bool) -> dict[
         wall, code, out, cpu = _run(tree, ["tune", "--valve", str(work / "valve.json"), "--preset", p,
                                            "--out", str(work / f"{p}.toml")], work)
         status = next((ln.split(":")[1].split("[")[0].strip() for ln in out.splitlines() if ln.startswith("tune ")), "?")
-        rows[p] = {"wall_s": wall, "cpu_s": cpu, "exit": code, "status": status}
+        rows[p] = {"wall_s": wall, "cpu_s": cpu, "exit": code, "status": status, **_stage_times(out)}
     if demo:
         wall, code, out, cpu = _run(tree, ["demo", "--out", str(work / "demo")], ROOT)
         rows["demo"] = {"wall_s": wall, "cpu_s": cpu, "exit": code, "status": "ok" if code == 0 else "failed"}
@@ -76,7 +89,8 @@ def run(quick: bool = False, baseline: str | None = BASELINE, demo: bool = True)
     rows = []
     for key, r in new.items():
         row = {"what": "demo" if key == "demo" else f"tune --preset {key}", "wall_s": r["wall_s"],
-               "cpu_s": r["cpu_s"], "status": r["status"], "exit": r["exit"]}
+               "cpu_s": r["cpu_s"], "pressure_s": r.get("pressure_s"), "position_s": r.get("position_s"),
+               "status": r["status"], "exit": r["exit"]}
         if key in old:
             row.update({"baseline_wall_s": old[key]["wall_s"], "baseline_cpu_s": old[key]["cpu_s"],
                         "baseline_status": old[key]["status"], "speed_up": old[key]["wall_s"] / r["wall_s"],
