@@ -11,6 +11,7 @@ truth back.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -43,6 +44,14 @@ START = PlantConfig().with_changes(geometry={"mass_kg": 12.0},
 @pytest.fixture(scope="module")
 def valve():  # noqa: ANN201
     return plant_valve_model(PlantConfig())
+
+
+@pytest.fixture(scope="module")
+def bench_valve(valve):  # noqa: ANN001, ANN201
+    # What fit-valve reports for these valves: its chambers have no sensor lag, so its delay carries
+    # the sensor's 0.3 ms (bench_01: 8.27 ms for the plant's 8 ms), which the staged chambers take off.
+    return dataclasses.replace(valve, transport_delay_s=valve.transport_delay_s
+                               + PlantConfig().sensors.pressure_lag_s)
 
 
 @pytest.fixture(scope="module")
@@ -216,11 +225,11 @@ def _true_run(ext: pd.DataFrame, *, noise: bool, seed: int = 0, resolution_m: fl
 
 
 @pytest.fixture(scope="module")
-def staged_clean(valve, ext):  # noqa: ANN001, ANN201
+def staged_clean(bench_valve, ext):  # noqa: ANN001, ANN201
     # Noise-free: no pressure noise and an encoder fine enough (0.1 nm) that its quantisation does not
     # limit the mode's damping (the bundled 0.1 µm one leaves ζ_m a standard error of 0.4 %).
     run = _true_run(ext, noise=False, resolution_m=1e-10)
-    return fit_stage([run], valve, start=START, segment_s=None)
+    return fit_stage([run], bench_valve, start=START, segment_s=None)
 
 
 def test_staged_noise_free_true_plant_recovers_the_mechanics_to_1e3(staged_clean, tmp_path: Path) -> None:  # noqa: ANN001
@@ -232,14 +241,27 @@ def test_staged_noise_free_true_plant_recovers_the_mechanics_to_1e3(staged_clean
     # The plant has no Coulomb friction: the fit ends on its zero bound (flagged, no standard error).
     assert fit.value("coulomb_N") < 1e-3
     assert fit.params["coulomb_N"].at_bound(1e-5) == "min"
-    # n and the biases come from the chambers, where the Bernstein valve model meets the ISO 6358
-    # valves: that mismatch costs n a few tenths of a per cent and moves both biases by ≈2 kPa
-    # (docs/design.md §5.5). Their difference is the mechanics' force offset, exact.
-    assert abs(fit.value("polytropic_n") - 1.2) <= 1e-2 * 1.2
-    assert abs(fit.value("polytropic_n") - 1.2) > 1e-3 * 1.2  # the target the valve model misses
-    diff = fit.value("bias1_Pa") - fit.value("bias2_Pa")
-    assert diff == pytest.approx(250.0, abs=250.0)
+    # n and the biases' mean come from the chambers, where the Bernstein valve model meets the ISO
+    # 6358 valves. Each valve's own lag, fitted beside them, recovers the plant's (2.0, 2.1, 1.9,
+    # 2.0 ms, the valve model's one lag 2.0 ms) and halves both errors; the map's shape error (0.1 %
+    # rms of the flow) still costs n 1.7e-3: UNMET, the target is 1e-3 (docs/design.md §5.5).
+    n_err = abs(fit.value("polytropic_n") - 1.2) / 1.2
+    assert n_err <= 2.5e-3, n_err
+    assert n_err > 1e-3, n_err  # the target the valve map misses: update §5.5 when this fails
+    plant_lags = [v.lag_s for v in PlantConfig().valves]
+    for name, want in zip(("lag_u1_in_s", "lag_u1_out_s", "lag_u2_in_s", "lag_u2_out_s"), plant_lags):
+        got = fit.value(name)
+        assert abs(got - want) <= 0.04 * want, (name, got, want)
+    # The two valves whose lag differs from the common one (2.1 and 1.9 ms) come out nearer their own.
+    for name, want in (("lag_u1_out_s", plant_lags[1]), ("lag_u2_in_s", plant_lags[2])):
+        assert abs(fit.value(name) - want) < abs(fit.valve.lag_s - want), name
+    # β1 − β2 is the mechanics' F_0, exact; the map's error moves both biases together, by < 1.2 kPa.
+    assert fit.value("bias1_Pa") - fit.value("bias2_Pa") == pytest.approx(250.0, rel=1e-3)
     assert -fit.value("force_offset_N") / AREA == pytest.approx(250.0, rel=1e-3)
+    assert abs(fit.value("bias_mean_Pa") - 25.0) <= 1.2e3
+    # Their standard errors: the mean's and F_0's, propagated (F_0's share is negligible here).
+    for name in ("bias1_Pa", "bias2_Pa"):
+        assert fit.params[name].stderr == pytest.approx(fit.params["bias_mean_Pa"].stderr, rel=1e-3), name
     # The report and the plant file carry the staged result.
     text = fit.report()
     assert "model (staged)" in text and "force offset F_0" in text
@@ -259,20 +281,20 @@ def _staged_z(valve, ext, seeds) -> np.ndarray:  # noqa: ANN001
     return np.asarray(z)
 
 
-def test_staged_with_noise_the_mechanics_errors_match_the_reported_uncertainty(valve, ext) -> None:  # noqa: ANN001
+def test_staged_with_noise_the_mechanics_errors_match_the_reported_uncertainty(bench_valve, ext) -> None:  # noqa: ANN001
     # One seed, six parameters (M, b, f_m, ζ_m, φ, F_0): with right standard errors the rms z-score
     # is √(χ²₆/6), inside [0.3, 1.8] with 99.5 % probability. n and the biases are left out: their
     # error is the valve model's bias, not noise (test above).
-    z = _staged_z(valve, ext, [11])
+    z = _staged_z(bench_valve, ext, [11])
     rms = float(np.sqrt(np.mean(z**2)))
     assert 0.3 <= rms <= 1.8, (rms, z)
     assert np.max(np.abs(z)) < 4.0, z
 
 
 @pytest.mark.slow
-def test_staged_with_noise_rms_z_score_over_seeds_is_near_one(valve, ext) -> None:  # noqa: ANN001
+def test_staged_with_noise_rms_z_score_over_seeds_is_near_one(bench_valve, ext) -> None:  # noqa: ANN001
     # 4 seeds × 6 parameters: √(χ²₂₄/24) lies in [0.64, 1.38] with 99 % probability.
-    z = _staged_z(valve, ext, [1, 2, 3, 4])
+    z = _staged_z(bench_valve, ext, [1, 2, 3, 4])
     rms = float(np.sqrt(np.mean(z**2)))
     assert 0.6 <= rms <= 1.4, (rms, z)
 

@@ -29,6 +29,9 @@ from pneuid.cli.common import Progress, fix_option, out_file_option, plant_optio
                    "(the valve model's mismatch does not reach the mechanics); joint: one fit of the whole plant.")
 @click.option("--sensor-lag-s", type=click.FloatRange(0.0, 0.1, max_open=True), default=None,
               help="Pressure-sensor lag the staged fit models [s] (default: the plant's sensors.pressure_lag_s).")
+@click.option("--valve-lags/--no-valve-lags", default=True, show_default=True,
+              help="Staged fit: fit each valve's own lag beside n and the biases (nuisance parameters, started "
+                   "from the valve model's common lag); --no-valve-lags holds the common lag.")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for measured-vs-simulated plots (stage_<run>.png).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
@@ -36,7 +39,7 @@ from pneuid.cli.common import Progress, fix_option, out_file_option, plant_optio
 @reports_errors
 def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | None, validate: tuple[str, ...],
                       out_path: str, fix: dict[str, float], segment_s: float, method: str,
-                      sensor_lag_s: float | None, plot_dir: str | None,
+                      sensor_lag_s: float | None, valve_lags: bool, plot_dir: str | None,
                       json_path: str | None) -> None:
     """Identify mass, friction, polytropic index, structural mode and sensor biases from free-piston RUNS.
 
@@ -68,7 +71,7 @@ def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | 
     bar = Progress("fit-stage", 0)
     try:
         fit = fit_stage(fit_runs, valve, start=start, validate=val_runs, fix=fix, segment_s=segment_s or None,
-                        method=method, sensor_lag_s=sensor_lag_s,
+                        method=method, sensor_lag_s=sensor_lag_s, valve_lags=valve_lags,
                         progress=lambda it, cost: bar(it, it))
     finally:
         bar.close()

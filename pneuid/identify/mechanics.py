@@ -11,8 +11,10 @@ the mechanics:
    M, b, F_c, f_m, ζ_m, φ and the force offset F_0 = −A(β1 − β2) the sensor biases make.
 2. **Chambers.** With the mechanics held (the same stage, driven by the same measured force, so the
    piston motion is the fitted one), the chambers Ṗ_i = (R T q_i − n P_i V̇_i)/V_i with the fitted
-   valve model NL (delay τ, lag T) and the sensor lag τ_m give the logged pressures P_i,m − β_i:
-   n, β1, β2 and each segment's initial pressures are fitted by output error on p1, p2.
+   valve model NL (delay τ less the sensor lag τ_m, which fit-valve's delay carries; each valve's
+   own lag T_j, started from the model's common T) and the sensor lag τ_m give the logged
+   pressures P_i,m − β_i: n, the biases' mean β̄, the four T_j and each segment's initial pressures
+   are fitted by output error on p1, p2; β1 − β2 = −F_0/A is the mechanics'.
 
 The mechanics' residuals are whitened against the force noise the measured pressures bring
 (:func:`whitening_filter`), and once both stages have been fitted the force between samples is
@@ -42,8 +44,12 @@ MECH_NAMES = ("mass_kg", "viscous_N_s_m", "coulomb_N", "mode_Hz", "mode_zeta", "
 MECH_INITIAL = ("x", "v", "dx_mode", "dv_mode")
 """The mechanics' initial state per segment: piston position [m], velocity [m/s], the table's
 deflection from the piston [m] and its relative velocity [m/s]."""
-CHAMBER_NAMES = ("polytropic_n", "bias1_Pa", "bias2_Pa")
-"""The parameters of the chamber stage."""
+VALVE_LAG_NAMES = ("lag_u1_in_s", "lag_u1_out_s", "lag_u2_in_s", "lag_u2_out_s")
+"""Per valve, its own first-order lag T_j [s] (nuisance parameters of the chamber stage, started from
+the valve model's common T): real valves differ by a few per cent, and one T for four moves n."""
+CHAMBER_NAMES = ("polytropic_n", "bias_mean_Pa", *VALVE_LAG_NAMES)
+"""The parameters of the chamber stage: n, the biases' mean β̄ = (β1 + β2)/2 (their difference is the
+mechanics' F_0: β1 = β̄ − F_0/(2A), β2 = β̄ + F_0/(2A)) and the valves' lags T_j [s]."""
 CHAMBER_INITIAL = ("p1", "p2")
 """The chambers' initial (true) pressures per segment [Pa]."""
 CHUNK = 250
@@ -91,7 +97,7 @@ class _Kernel:
     def _step(self) -> ca.Function:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _outputs(self, z: Any, th: Any) -> Any:  # pragma: no cover - abstract
+    def _outputs(self, z: Any, th: Any, c: Any) -> Any:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def _chunk(self, step: ca.Function, sens: bool, compiled: bool) -> tuple[ca.Function, bool]:
@@ -101,7 +107,7 @@ class _Kernel:
         th = ca.SX.sym("theta", nl)
         c = ca.SX.sym("c", self.n_const)
         ymeas = inp[self.n_in - self.n_out:]
-        y = self._outputs(z, th)
+        y = self._outputs(z, th, c)
         zn = step(z, inp, th, c)
         if sens:
             S = ca.SX.sym("S", self.n_state, nl)
@@ -196,7 +202,7 @@ class MechanicsKernel(_Kernel):
         self.label = f"mech_s{substeps}"
         self._build(compiled)
 
-    def _outputs(self, z: Any, th: Any) -> Any:
+    def _outputs(self, z: Any, th: Any, c: Any) -> Any:
         return z[2]
 
     def _step(self) -> ca.Function:
@@ -246,7 +252,8 @@ class ChamberKernel(_Kernel):
     (x_p, v_p, x_t, v_t) driven by the measured force, as in :class:`MechanicsKernel`. Inputs per
     sample: the delayed commands of each sub-step (4·S), the force at the half-sub-step times
     (2S + 1), then the measured p1, p2. Constants: the valve maps, p_s, p_a, A, L/2, V0, R·T,
-    the valve lag T, the sensor lag τ_m and the sub-step h.
+    the valve lag T, the sensor lag τ_m and the sub-step h. Parameters: :data:`CHAMBER_NAMES`
+    (n, β̄, the valves' lags T_j), then :data:`MECH_NAMES` (held by the fit; F_0 sets β1 − β2).
     """
 
     global_names = CHAMBER_NAMES + MECH_NAMES
@@ -265,8 +272,10 @@ class ChamberKernel(_Kernel):
                       f"{'_lag' if lag else ''}{'_slag' if sensor_lag else ''}_s{substeps}")
         self._build(compiled)
 
-    def _outputs(self, z: Any, th: Any) -> Any:
-        return ca.vertcat(z[6] + th[1], z[7] + th[2])
+    def _outputs(self, z: Any, th: Any, c: Any) -> Any:
+        # β1 − β2 = −F_0/A is the mechanics' (held here): only the biases' mean β̄ is the chambers'.
+        half_diff = th[len(CHAMBER_NAMES) + 6] / (2.0 * c[4 * self.n_valve + 2])
+        return ca.vertcat(z[6] + th[1] - half_diff, z[7] + th[1] + half_diff)
 
     def _rhs(self, z: Any, u: Any, w: tuple[Any, Any, Any], th: Any, c: Any) -> Any:
         """dz/dt; ``w`` = (measured force [N], the mechanics' drift from the encoder [m] and its rate [m/s])."""
@@ -296,10 +305,11 @@ class ChamberKernel(_Kernel):
         V2 = ca.fmax(V0 + A * (half - xp), 0.2 * V0)
         dP1 = (m1 * RT - n * P1 * A * vp) / V1
         dP2 = (m2 * RT + n * P2 * A * vp) / V2
-        de = [(u[i] - e[i]) / T_lag for i in range(4)] if self.lag else [0.0 * vp] * 4
+        de = [(u[i] - e[i]) / th[2 + i] for i in range(4)] if self.lag else [0.0 * vp] * 4
         # A lag shorter than half a sub-step would make RK4 unstable: the sensor then follows P.
         ds = [(P1 - s1) / tau_m, (P2 - s2) / tau_m] if self.sensor_lag else [dP1, dP2]
-        return ca.vertcat(dP1, dP2, *de, *ds, _mech_rhs(mech, force_in, th[3:10]))
+        nc = len(CHAMBER_NAMES)
+        return ca.vertcat(dP1, dP2, *de, *ds, _mech_rhs(mech, force_in, th[nc:nc + len(MECH_NAMES)]))
 
     def _w(self, inp: Any, i: int) -> tuple[Any, Any, Any]:
         """Force, drift and drift rate at the i-th half-sub-step time of the sample."""
@@ -603,6 +613,7 @@ def _put(params: Parameters, p: Any, **changes: Any) -> None:
 
 
 
-__all__ = ["CHAMBER_INITIAL", "CHAMBER_NAMES", "MECH_INITIAL", "MECH_NAMES", "ChamberKernel", "MechanicsKernel",
+__all__ = ["CHAMBER_INITIAL", "CHAMBER_NAMES", "MECH_INITIAL", "MECH_NAMES", "VALVE_LAG_NAMES", "ChamberKernel",
+           "MechanicsKernel",
            "StagedSegment", "chamber_kernel", "measured_force", "mechanics_kernel",
            "propagated_covariance"]

@@ -37,7 +37,8 @@ import pandas as pd
 
 from pneuid.config import R_AIR, PlantConfig
 from pneuid.errors import IdentifiabilityError, InputError, SolverError
-from pneuid.identify.mechanics import (CHAMBER_INITIAL, CHAMBER_NAMES, MECH_INITIAL, MECH_NAMES, StagedSegment,
+from pneuid.identify.mechanics import (CHAMBER_INITIAL, CHAMBER_NAMES, MECH_INITIAL, MECH_NAMES, VALVE_LAG_NAMES,
+                                      StagedSegment,
                                       _correct_force, _filter, _put, _set_drift, _shift_positions, chamber_kernel,
                                       measured_force, mechanics_kernel, pressure_noise, whitening_filter)
 from pneuid.identify.params import Parameters, ScaledProblem
@@ -86,6 +87,9 @@ _WHY = {
     "bias1_Pa": "a sensor bias needs valve flow at several pressures (it is otherwise an initial pressure)",
     "bias2_Pa": "a sensor bias needs valve flow at several pressures (it is otherwise an initial pressure)",
     "force_offset_N": "the biases' force offset needs the stage accelerated (a run without motion cannot give it)",
+    "bias_mean_Pa": "a sensor bias needs valve flow at several pressures (it is otherwise an initial pressure)",
+    **{n: "a valve's own lag needs its command varied faster than the lag (a dither, or --no-valve-lags)"
+       for n in VALVE_LAG_NAMES},
 }
 
 
@@ -448,8 +452,9 @@ def _undetermined(prob: StageProblem, J: np.ndarray, cov: np.ndarray | None = No
         for k, n in enumerate(names):
             # Undetermined: a standard error above half the value (or above a floor for a value
             # that may be zero: 1 N of Coulomb friction, 2 kPa of bias).
-            floor = {"coulomb_N": 1.0, "bias1_Pa": 2e3, "bias2_Pa": 2e3}.get(n, 0.0)
-            if n in GLOBAL_NAMES and math.sqrt(max(cov[k, k], 0.0)) > 0.5 * max(abs(values[k]), floor):
+            floor = {"coulomb_N": 1.0, "bias1_Pa": 2e3, "bias2_Pa": 2e3, "bias_mean_Pa": 2e3}.get(n, 0.0)
+            reported = n in GLOBAL_NAMES or n in CHAMBER_NAMES
+            if reported and math.sqrt(max(cov[k, k], 0.0)) > 0.5 * max(abs(values[k]), floor):
                 bad.append(n)
     return bad
 
@@ -458,7 +463,7 @@ def _raise_undetermined(bad: Sequence[str]) -> None:
     """Raise the one-line :class:`IdentifiabilityError` for ``bad`` (nothing when it is empty)."""
     if not bad:
         return
-    glob = [n for n in (*GLOBAL_NAMES, "force_offset_N") if n in bad]
+    glob = [n for n in dict.fromkeys((*GLOBAL_NAMES, "force_offset_N", *CHAMBER_NAMES)) if n in bad]
     segs = sorted({n.split(".")[1] for n in bad if n.startswith("p0.")})
     what = ", ".join(glob) + (("; " if glob else "") + f"the initial state of {len(segs)} run segment(s)"
                               if segs else "")
@@ -654,11 +659,25 @@ class StageFit:
         if st.get("method") == "staged":
             return [f"model (staged): 1. two-mass stage with viscous and Coulomb friction driven by the measured "
                     f"piston force (sensor lag {st['sensor_lag_s'] * 1e3:.2f} ms undone, force offset of the biases), "
-                    "output error on x; 2. polytropic chambers with the " + valve + f", the sensor lag and biases, "
+                    "output error on x; 2. polytropic chambers with the " + valve + f" (the commands delayed by "
+                    f"it less the sensor lag, which the chambers model), the sensor lag and biases, "
                     f"the stage of 1 held, output error on p1, p2; RK4, {st['substeps']} sub-steps per sample",
-                    f"force offset F_0 = {self.value('force_offset_N'):.4g} N (−A(β1 − β2) from the mechanics)"]
+                    f"force offset F_0 = {self.value('force_offset_N'):.4g} N (−A(β1 − β2) from the mechanics)",
+                    *self._lag_lines()]
         return [f"model: {valve}, polytropic chambers, two-mass stage with viscous and Coulomb "
                 f"friction, sensor biases; RK4, {st['substeps']} sub-steps per sample"]
+
+    def _lag_lines(self) -> list[str]:
+        """The chambers' per-valve lags, when they were fitted."""
+        if not self.stats.get("valve_lags") or VALVE_LAG_NAMES[0] not in self.params:
+            return []
+        parts = []
+        for n in VALVE_LAG_NAMES:
+            p = self.params[n]
+            se = f" ± {p.stderr * 1e3:.3f}" if p.stderr is not None and math.isfinite(p.stderr) else ""
+            parts.append(f"{n[4:-2]} {p.value * 1e3:.3f}{se}")
+        return ["valve lags T_j of the chambers (nuisance, the valve model's common lag refined) [ms]: "
+                + ", ".join(parts)]
 
     def simulate(self, name: str) -> pd.DataFrame:
         """Measured and simulated p1, p2, x of a fitted run (segment by segment, as fitted) or a held-out run.
@@ -776,7 +795,7 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
               validate: Sequence[Any] = (), fix: Mapping[str, float] | None = None, substeps: int = 4,
               segment_s: float | None = 0.25, method: str = "staged", sensor_lag_s: float | None = None,
               max_iter: int = 200, compiled: bool = True,
-              progress: Callable[[int, float], None] | None = None) -> StageFit:
+              progress: Callable[[int, float], None] | None = None, valve_lags: bool = True) -> StageFit:
     """Identify the stage of free-piston runs with the valve model held fixed (docs/design.md §5.5).
 
     Parameters
@@ -811,6 +830,10 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
     compiled : bool
         Compile the model to native code when a C compiler is present.
     progress : callable(iteration, cost), optional
+    valve_lags : bool
+        Staged fit: fit each valve's own first-order lag T_j (four nuisance parameters, started
+        from the valve model's common lag T) beside n and the biases' mean; False holds the common
+        lag. The joint fit holds it.
 
     Returns
     -------
@@ -857,7 +880,7 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
         if not (math.isfinite(lag) and 0.0 <= lag < 0.1):
             raise InputError("--sensor-lag-s", None, f"{lag!r} s: a pressure-sensor lag in [0, 0.1) s")
         return fit_staged(runs, names[:len(runs)], validate, names[len(runs):], valve, start, fix, substeps,
-                          segment_s, lag, max_iter, compiled, progress)
+                          segment_s, lag, max_iter, compiled, progress, valve_lags=valve_lags)
     kern = stage_kernel(valve, substeps, compiled)
     by_run = {n: prepare_segments(r, n, valve, substeps, segment_s) for r, n in zip(runs, names)}
     segs = [s for v in by_run.values() for s in v]
@@ -944,7 +967,9 @@ def prepare_staged_segments(run: Any, name: str, valve: ValveModel, substeps: in
     u = df[["u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"]].to_numpy(dtype=float)
     meas = np.c_[df["p1_Pa"].to_numpy(float), df["p2_Pa"].to_numpy(float), df["x_m"].to_numpy(float)]
     force, lag_off = measured_force(t, meas[:, 0], meas[:, 1], m.area_m2, sensor_lag_s, substeps)
-    cmds = delayed_substep_commands(u, valve.transport_delay_s, dt, substeps)
+    # The valve model's delay τ is fit-valve's, whose chambers have no sensor lag: it carries τ_m,
+    # which the chambers here model themselves.
+    cmds = delayed_substep_commands(u, max(valve.transport_delay_s - sensor_lag_s, 0.0), dt, substeps)
     mech_in = np.c_[force, meas[:, 2]]
     ch_in = np.c_[cmds, force, np.zeros((len(t), 2 * (2 * substeps + 1))), meas[:, :2]]
     consts = np.concatenate([_valve_consts(valve), [m.p_supply_Pa, m.p_ambient_Pa, m.area_m2, m.stroke_m / 2.0,
@@ -1008,7 +1033,8 @@ def _solve(prob: Any, params: Any, max_iter: int) -> tuple[np.ndarray, str, int]
 
 def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any], vnames: Sequence[str],
                valve: ValveModel, start: Any, fix: dict[str, float], substeps: int, segment_s: float | None,
-               sensor_lag_s: float, max_iter: int, compiled: bool, progress: Any, intersample: bool = True) -> Any:
+               sensor_lag_s: float, max_iter: int, compiled: bool, progress: Any, intersample: bool = True,
+               valve_lags: bool = True) -> Any:
     """The staged fit behind :func:`fit_stage` (``method="staged"``, :mod:`pneuid.identify.mechanics`), docs/design.md §5.5.
 
     Parameters
@@ -1037,6 +1063,9 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     progress : callable(iteration, cost) or None
     intersample : bool
         Correct the force between samples by the chamber model and fit both stages again.
+    valve_lags : bool
+        Fit a lag T_j per valve beside n and the biases' mean (nuisance parameters, started from
+        the valve model's common lag); False holds the common lag.
 
     Returns
     -------
@@ -1122,8 +1151,22 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
                 seg_state[seg.name] = np.array([z[0], z[1], z[2] - z[0], z[3] - z[1]])
         old = p2 if rnd else None
         p2 = Parameters()
+        # A held bias holds the mean too (β1 − β2 = −F_0/A: the other follows from the mechanics).
+        f0 = p1["force_offset_N"].value
+        mean = {"bias1_Pa": b1 + f0 / (2 * area), "bias2_Pa": b2 - f0 / (2 * area)}
+        held_mean = next((mean[k] for k in ("bias1_Pa", "bias2_Pa") if k in fix), None)
         for n in CHAMBER_NAMES:
-            _put(p2, old[n] if old is not None else base[n])
+            if old is not None:
+                _put(p2, old[n], **({"value": held_mean} if n == "bias_mean_Pa" and held_mean is not None else {}))
+            elif n == "bias_mean_Pa":
+                p2.add(n, (b1 + b2) / 2 if held_mean is None else held_mean, -2e4, 2e4, vary=held_mean is None,
+                       unit="Pa", scale=500.0, doc="mean β̄ = (β1 + β2)/2 of the pressure-sensor biases")
+            elif n in VALVE_LAG_NAMES:
+                T = max(valve.lag_s, 1e-9)
+                p2.add(n, T, 0.2 * T, 5.0 * T, vary=valve_lags and valve.lag_s > 0, unit="s", scale=0.02 * T,
+                       doc=f"first-order lag T of valve {n[4:-2]} (the valve model's common lag refined)")
+            else:
+                _put(p2, base[n])
         for n in MECH_NAMES:
             _put(p2, p1[n], vary=False)
         for s in segs:
@@ -1189,11 +1232,42 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
                         if n not in bad]
     _raise_undetermined(bad)
 
-    # One parameter set: the globals in the joint fit's order, the force offset, the initial states.
+    # The globals' covariance over both stages (the chambers' part carries the mechanics' through K).
+    allnames = free1 + free2
+    C = np.full((len(allnames), len(allnames)), np.nan)
+    C[:len(free1), :len(free1)] = cov1
+    C[len(free1):, len(free1):] = cov2
+    C[len(free1):, :len(free1)] = cross
+    C[:len(free1), len(free1):] = cross.T
+    # β1 = β̄ − F_0/(2A), β2 = β̄ + F_0/(2A): linear in the two stages' parameters, so their covariance
+    # (and their correlation with the rest) follows by the same map.
+    f0, mean = p1["force_offset_N"].value, p2["bias_mean_Pa"].value
+    bias = {"bias1_Pa": mean - f0 / (2 * area), "bias2_Pa": mean + f0 / (2 * area)}
+    T = np.zeros((2, len(allnames)))
+    for row, sign in ((0, -1.0), (1, 1.0)):
+        if "bias_mean_Pa" in free2:
+            T[row, len(free1) + free2.index("bias_mean_Pa")] = 1.0
+        if "force_offset_N" in free1:
+            T[row, free1.index("force_offset_N")] = sign / (2 * area)
+    cols = np.flatnonzero(np.any(T != 0.0, axis=0))
+    derived = [n for n in ("bias1_Pa", "bias2_Pa") if n not in fix]
+    T = T[[("bias1_Pa", "bias2_Pa").index(n) for n in derived]]
+    CT = C[:, cols] @ T[:, cols].T
+    C = np.block([[C, CT], [CT.T, T[:, cols] @ C[np.ix_(cols, cols)] @ T[:, cols].T]])
+    allnames = allnames + derived
+
+    # One parameter set: the globals in the joint fit's order, the force offset, the chambers'
+    # nuisance parameters, the initial states.
     params = Parameters()
     for n in GLOBAL_NAMES:
-        _put(params, p1[n] if n in p1 else p2[n])
+        if n in bias:
+            _put(params, base[n], value=float(bias[n]))
+        else:
+            _put(params, p1[n] if n in p1 else p2[n])
     _put(params, p1["force_offset_N"])
+    for n in CHAMBER_NAMES:
+        if n not in params:
+            _put(params, p2[n])
     for s in segs:
         for k in ("p1", "p2", "x", "v", "dx_mode", "dv_mode"):
             key = f"p0.{s.name}.{k}"
@@ -1201,30 +1275,35 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     for free, cov, keep in ((free1, cov1, keep1), (free2, cov2, keep2)):
         for k, n in enumerate(free):
             params[n].stderr = float(math.sqrt(cov[k, k])) if keep[k] and math.isfinite(cov[k, k]) else math.nan
+    for n in derived:
+        v = C[allnames.index(n), allnames.index(n)]
+        params[n].stderr = float(math.sqrt(v)) if math.isfinite(v) else math.nan
     warnings: list[str] = []
-    for n in (*GLOBAL_NAMES, "force_offset_N"):
+    for n in (*GLOBAL_NAMES, "force_offset_N", *CHAMBER_NAMES):
         p = params[n]
-        if p.vary and p.at_bound(1e-5) is not None:
+        if p.vary and p.at_bound(1e-5) is not None and n not in bias:
             warnings.append(f"{n} ended on its {p.at_bound(1e-5)} bound ({p.value:.4g} {p.unit}): no standard error")
-    # The globals' correlation over both stages (the chambers' part carries the mechanics' through K).
-    allnames = free1 + free2
-    C = np.full((len(allnames), len(allnames)), np.nan)
-    C[:len(free1), :len(free1)] = cov1
-    C[len(free1):, len(free1):] = cov2
-    C[len(free1):, :len(free1)] = cross
-    C[:len(free1), len(free1):] = cross.T
-    gi = [k for k, n in enumerate(allnames) if n in (*GLOBAL_NAMES, "force_offset_N") and math.isfinite(C[k, k])]
+    reported = (*GLOBAL_NAMES, "force_offset_N", *CHAMBER_NAMES)
+    gi = [k for k, n in enumerate(allnames) if n in reported and math.isfinite(C[k, k])]
     sd = np.sqrt(np.diag(C)[gi])
     corr = C[np.ix_(gi, gi)] / np.outer(sd, sd)
     gnames = [allnames[k] for k in gi]
     for a in range(len(gi)):
         for b in range(a + 1, len(gi)):
-            if abs(corr[a, b]) > 0.99:
+            # β1 and β2 share β̄ by construction: their correlation with it is no warning.
+            if abs(corr[a, b]) > 0.99 and not {gnames[a], gnames[b]} <= {"bias1_Pa", "bias2_Pa", "bias_mean_Pa"}:
                 warnings.append(f"{gnames[a]} and {gnames[b]} are strongly correlated ({corr[a, b]:+.3f}): "
                                 "the data barely tell them apart")
+    # The whole fitted plant is simulated by the joint fit's model, which has one lag for the four
+    # valves: the mean of the fitted ones.
+    import dataclasses
+
+    sim_valve = dataclasses.replace(valve, lag_s=float(np.mean([p2[n].value for n in VALVE_LAG_NAMES]))
+                                    if valve.lag_s > 0 else valve.lag_s)
+    joint = {n: prepare_segments(r, n, sim_valve, substeps, segment_s) for r, n in zip(runs, names)}
     import pandas as pd
 
-    vsegs = {n: prepare_segments(r, n, valve, substeps, None) for r, n in zip(validate, vnames)}
+    vsegs = {n: prepare_segments(r, n, sim_valve, substeps, None) for r, n in zip(validate, vnames)}
     fit = StageFit(params, start, valve, {}, {}, {}, warnings, pd.DataFrame(corr, index=gnames, columns=gnames),
                    {**joint, **vsegs}, stage_kernel(valve, substeps, compiled))
     for table, group in ((fit.nrmse, joint), (fit.validation, vsegs)):
@@ -1236,7 +1315,7 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
                  "samples": int(sum(s.n for s in segs)), "segments": len(segs), "segment_s": segment_s,
                  "iterations": iterations, "status": f"mechanics: {st1}; chambers: {st2}", "substeps": substeps,
                  "sensor_lag_s": sensor_lag_s, "sigma": [float(sigma_p[0]), float(sigma_p[1]), sigma_x],
-                 "time_s": time.process_time() - t0}
+                 "valve_lags": bool(valve_lags), "time_s": time.process_time() - t0}
     return fit
 
 
