@@ -202,8 +202,13 @@ def test_cli_end_to_end_on_bundled_data(tmp_path: Path) -> None:
         assert abs(p["value"] - value) <= 3.0 * p["stderr"], (name, p, value)
     assert plant.structure.mode_Hz == pytest.approx(fitted["mode_Hz"]["value"])
     # n comes from the chambers, where the Bernstein valve model meets the ISO 6358 valves: it is
-    # off by a few tenths of a per cent, more than its standard error (docs/design.md §5.5).
-    assert plant.conditions.polytropic_n == pytest.approx(truth.conditions.polytropic_n, rel=0.01)
+    # off by about a tenth of a per cent, more than its standard error (docs/design.md §5.5).
+    assert plant.conditions.polytropic_n == pytest.approx(truth.conditions.polytropic_n, rel=3e-3)
+    # The biases: their difference from the mechanics, their mean from the chambers beside each
+    # valve's own lag; both within three standard errors of the truth.
+    for name, value in zip(("bias1_Pa", "bias2_Pa"), truth.sensors.pressure_bias_Pa):
+        p = fitted[name]
+        assert abs(p["value"] - value) <= 3.0 * p["stderr"], (name, p, value)
     assert (tmp_path / "plots" / "stage_stage_01.png").exists()
     assert (tmp_path / "plots" / "stage_stage_02.png").exists()
 
