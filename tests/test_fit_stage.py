@@ -340,3 +340,20 @@ def test_staged_run_without_motion_names_what_it_cannot_determine(valve) -> None
     assert "\n" not in msg
     assert msg.startswith("the data cannot determine mass_kg, viscous_N_s_m")
     assert "polytropic_n" in msg and "a run without motion cannot give it" in msg
+
+
+@pytest.mark.slow
+def test_staged_one_bias_held_and_the_common_lag(bench_valve, ext) -> None:  # noqa: ANN001
+    # β1 held: β2 follows from the mechanics' F_0 (β1 − β2 = −F_0/A), so the chambers fit no bias;
+    # --no-valve-lags holds the valve model's one lag for the four valves.
+    run = _true_run(ext, noise=False, resolution_m=1e-10)
+    fit = fit_stage([run], bench_valve, start=START, segment_s=None, fix={"bias1_Pa": 150.0}, valve_lags=False)
+    assert fit.value("bias1_Pa") == 150.0 and not fit.params["bias1_Pa"].vary
+    assert not fit.params["bias_mean_Pa"].vary
+    assert fit.value("bias2_Pa") == pytest.approx(150.0 + fit.value("force_offset_N") / AREA, abs=1e-9)
+    assert fit.value("bias2_Pa") == pytest.approx(-100.0, abs=0.25)
+    assert fit.params["bias2_Pa"].stderr == pytest.approx(fit.params["force_offset_N"].stderr / AREA, rel=1e-6)
+    for name in ("lag_u1_in_s", "lag_u1_out_s", "lag_u2_in_s", "lag_u2_out_s"):
+        assert fit.value(name) == bench_valve.lag_s and not fit.params[name].vary, name
+    assert fit.stats["valve_lags"] is False
+    assert "valve lags T_j" not in fit.report()

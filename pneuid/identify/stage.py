@@ -1155,6 +1155,10 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
         f0 = p1["force_offset_N"].value
         mean = {"bias1_Pa": b1 + f0 / (2 * area), "bias2_Pa": b2 - f0 / (2 * area)}
         held_mean = next((mean[k] for k in ("bias1_Pa", "bias2_Pa") if k in fix), None)
+        # dβ̄/dF_0 when exactly one bias is held (β̄ then follows F_0), else 0.
+        held_slope = 0.0
+        if ("bias1_Pa" in fix) != ("bias2_Pa" in fix):
+            held_slope = (1.0 if "bias1_Pa" in fix else -1.0) / (2 * area)
         for n in CHAMBER_NAMES:
             if old is not None:
                 _put(p2, old[n], **({"value": held_mean} if n == "bias_mean_Pa" and held_mean is not None else {}))
@@ -1212,10 +1216,15 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
         pall = p2.copy()
         for n in free1:
             pall[n].vary = True
+        if held_slope and "force_offset_N" in free1:
+            pall["bias_mean_Pa"].vary = True
         proba = StageProblem(segs, ck, pall, sigma_p, None)
         _, Ja = proba.jacobian(proba.xi(np.array([p.value for p in pall])))
         Ja = Ja / proba.scale  # per unit of θ
         fa = [proba.names[i] for i in proba.free]
+        if held_slope and "force_offset_N" in free1:
+            # With one bias held, β̄ moves with F_0: the chambers see F_0 through it too.
+            Ja[:, fa.index("force_offset_N")] += held_slope * Ja[:, fa.index("bias_mean_Pa")]
         cf = [fa.index(n) for k, n in enumerate(free2) if keep2[k]]
         ch = [fa.index(n) for k, n in enumerate(free1) if keep1[k]]
         c1 = cov1[np.ix_(keep1, keep1)]
@@ -1248,7 +1257,7 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
         if "bias_mean_Pa" in free2:
             T[row, len(free1) + free2.index("bias_mean_Pa")] = 1.0
         if "force_offset_N" in free1:
-            T[row, free1.index("force_offset_N")] = sign / (2 * area)
+            T[row, free1.index("force_offset_N")] = sign / (2 * area) + held_slope
     cols = np.flatnonzero(np.any(T != 0.0, axis=0))
     derived = [n for n in ("bias1_Pa", "bias2_Pa") if n not in fix]
     T = T[[("bias1_Pa", "bias2_Pa").index(n) for n in derived]]
