@@ -1070,8 +1070,9 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     Returns
     -------
     pneuid.identify.stage.StageFit
-        With ``stats["method"] == "staged"`` and the force offset ``force_offset_N`` [N] among
-        the parameters.
+        With ``stats["method"] == "staged"`` and, among the parameters, the force offset
+        ``force_offset_N`` F_0 [N], the biases' mean ``bias_mean_Pa`` β̄ [Pa] (β1, β2 derived from
+        β̄ and F_0, with their propagated standard errors) and the valves' lags ``lag_*_s`` T_j [s].
     """
     import time
 
