@@ -70,6 +70,44 @@ def _mech_rhs(z: Any, force_in: Any, th: Any) -> Any:
     return ca.vertcat(vp, (force + coupling) / mp, vt, -coupling / mt)
 
 
+def chamber_rates(c: Any, nv: int, d: int, m: int, variable: Any, eff: Sequence[Any], P1: Any, P2: Any,
+                  xp: Any, vp: Any, n: Any) -> tuple[Any, Any]:
+    """Ṗ1, Ṗ2 [Pa/s] of the chambers: the fitted valve map's isothermal-equivalent flows and the polytropic (5).
+
+    ``c`` holds each valve's ``nv`` map constants, then P_s, P_a, A, half the stroke, V_0 and R·T;
+    ``eff`` the four valves' effective commands [V]; ``xp``, ``vp`` the piston's position [m] and
+    velocity [m/s]; ``n`` the polytropic index.  The joint fit's whole-plant model and the staged
+    fit's chamber model both use it.
+    """
+    r0 = 4 * nv
+    ps, pa, A, half, V0, RT = (c[r0 + i] for i in range(6))
+    flows = []
+    for j in range(4):
+        base = j * nv
+        uc, us, xlo, xhi, pref = (c[base + i] for i in range(5))
+        a = [[c[base + 5 + i * (m + 1) + k] for k in range(m + 1)] for i in range(d + 1)]
+        p = P1 if j < 2 else P2
+        fac, w = basis.pressure_feature(p, j % 2 == 0, variable, xlo, xhi, ps, pa, pref, CASADI)
+        v = basis.unit_interval(eff[j], uc, us, CASADI)
+        flows.append(fac * basis.bernstein_eval(basis.command_coefficients(a, w, d, m), v))
+    m1, m2 = flows[0] - flows[1], flows[2] - flows[3]
+    V1 = ca.fmax(V0 + A * (half + xp), 0.2 * V0)
+    V2 = ca.fmax(V0 + A * (half - xp), 0.2 * V0)
+    return (m1 * RT - n * P1 * A * vp) / V1, (m2 * RT + n * P2 * A * vp) / V2
+
+
+def segment_edges(n: int, dt: float, segment_s: float | None, min_samples: int) -> list[int]:
+    """Sample indices that cut ``n`` samples into stretches of ``segment_s`` (one stretch for None).
+
+    A stretch has at least ``min_samples``; a tail shorter than half a stretch joins the one before it.
+    """
+    L = n if segment_s is None else max(int(round(segment_s / dt)), min_samples)
+    edges = list(range(0, n, L)) + [n]
+    if len(edges) > 2 and edges[-1] - edges[-2] < L // 2:
+        del edges[-2]
+    return edges
+
+
 class _Kernel:
     """A one-sample model step run over a segment by a compiled ``mapaccum`` with forward sensitivities.
 
@@ -288,23 +326,9 @@ class ChamberKernel(_Kernel):
         # The volumes follow the measured motion: the simulated piston less its drift from the encoder.
         xp, vp = mech[0] - drift_x, mech[1] - drift_v
         n = th[0]
-        r0 = 4 * nv
-        ps, pa, A, half, V0, RT, T_lag, tau_m = (c[r0 + i] for i in range(8))
+        tau_m = c[4 * nv + 7]
         eff = e if self.lag else [u[i] for i in range(4)]
-        flows = []
-        for j in range(4):
-            base = j * nv
-            uc, us, xlo, xhi, pref = (c[base + i] for i in range(5))
-            a = [[c[base + 5 + i * (m + 1) + k] for k in range(m + 1)] for i in range(d + 1)]
-            p = P1 if j < 2 else P2
-            fac, w = basis.pressure_feature(p, j % 2 == 0, self.variable, xlo, xhi, ps, pa, pref, CASADI)
-            v = basis.unit_interval(eff[j], uc, us, CASADI)
-            flows.append(fac * basis.bernstein_eval(basis.command_coefficients(a, w, d, m), v))
-        m1, m2 = flows[0] - flows[1], flows[2] - flows[3]
-        V1 = ca.fmax(V0 + A * (half + xp), 0.2 * V0)
-        V2 = ca.fmax(V0 + A * (half - xp), 0.2 * V0)
-        dP1 = (m1 * RT - n * P1 * A * vp) / V1
-        dP2 = (m2 * RT + n * P2 * A * vp) / V2
+        dP1, dP2 = chamber_rates(c, nv, d, m, self.variable, eff, P1, P2, xp, vp, n)
         de = [(u[i] - e[i]) / th[2 + i] for i in range(4)] if self.lag else [0.0 * vp] * 4
         # A lag shorter than half a sub-step would make RK4 unstable: the sensor then follows P.
         ds = [(P1 - s1) / tau_m, (P2 - s2) / tau_m] if self.sensor_lag else [dP1, dP2]

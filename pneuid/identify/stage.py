@@ -40,7 +40,8 @@ from pneuid.errors import IdentifiabilityError, InputError, SolverError
 from pneuid.identify.mechanics import (CHAMBER_INITIAL, CHAMBER_NAMES, MECH_INITIAL, MECH_NAMES, VALVE_LAG_NAMES,
                                       StagedSegment,
                                       _correct_force, _filter, _put, _set_drift, _shift_positions, chamber_kernel,
-                                      measured_force, mechanics_kernel, pressure_noise, whitening_filter)
+                                      chamber_rates, measured_force, mechanics_kernel, pressure_noise, segment_edges,
+                                      whitening_filter)
 from pneuid.identify.params import Parameters, ScaledProblem
 from pneuid.identify.valve_model import ValveModel
 from pneuid.models.ops import CASADI
@@ -140,23 +141,9 @@ class StageKernel:
         P1, P2, xp, vp, xt, vt = (z[i] for i in range(6))
         e = [z[6 + i] for i in range(4)]
         M, b, fc, n, fm, zeta, phi = (th[i] for i in range(7))
-        r0 = 4 * nv
-        ps, pa, A, half, V0, RT, T_lag = (c[r0 + i] for i in range(7))
-        flows = []
+        A, T_lag = c[4 * nv + 2], c[4 * nv + 6]
         eff = e if self.lag else [u[i] for i in range(4)]
-        for j in range(4):
-            base = j * nv
-            uc, us, xlo, xhi, pref = (c[base + i] for i in range(5))
-            a = [[c[base + 5 + i * (m + 1) + k] for k in range(m + 1)] for i in range(d + 1)]
-            p = P1 if j < 2 else P2
-            fac, w = basis.pressure_feature(p, j % 2 == 0, self.variable, xlo, xhi, ps, pa, pref, CASADI)
-            v = basis.unit_interval(eff[j], uc, us, CASADI)
-            flows.append(fac * basis.bernstein_eval(basis.command_coefficients(a, w, d, m), v))
-        m1, m2 = flows[0] - flows[1], flows[2] - flows[3]
-        V1 = ca.fmax(V0 + A * (half + xp), 0.2 * V0)
-        V2 = ca.fmax(V0 + A * (half - xp), 0.2 * V0)
-        dP1 = (m1 * RT - n * P1 * A * vp) / V1
-        dP2 = (m2 * RT + n * P2 * A * vp) / V2
+        dP1, dP2 = chamber_rates(c, nv, d, m, self.variable, eff, P1, P2, xp, vp, n)
         force = A * (P1 - P2) - b * vp - fc * ca.tanh(vp * (1.0 / COULOMB_V_M_S))
         mp, mt = M * phi, M * (1.0 - phi)
         mu = M * phi * (1.0 - phi)
@@ -333,10 +320,7 @@ def prepare_segments(run: Any, name: str, valve: ValveModel, substeps: int,
     consts = run_constants(valve, run.meta, dt, substeps)
     e = _lag_states(inputs, valve.lag_s, dt / substeps, substeps)
     n = len(t)
-    L = n if segment_s is None else max(int(round(segment_s / dt)), CHUNK)
-    edges = list(range(0, n, L)) + [n]
-    if len(edges) > 2 and edges[-1] - edges[-2] < L // 2:
-        del edges[-2]  # a short tail joins the segment before it
+    edges = segment_edges(n, dt, segment_s, CHUNK)
     segs = []
     for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
         segs.append(StageSegment(name if len(edges) == 2 else f"{name}#{i}", name, b - a, dt, float(meas[a, 2]),
@@ -978,10 +962,7 @@ def prepare_staged_segments(run: Any, name: str, valve: ValveModel, substeps: in
                                                     dt / substeps]])
     e = _lag_states(cmds, valve.lag_s, dt / substeps, substeps)
     n = len(t)
-    L = n if segment_s is None else max(int(round(segment_s / dt)), CHUNK)
-    edges = list(range(0, n, L)) + [n]
-    if len(edges) > 2 and edges[-1] - edges[-2] < L // 2:
-        del edges[-2]  # a short tail joins the segment before it
+    edges = segment_edges(n, dt, segment_s, CHUNK)
     segs = []
     for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
         segs.append(StagedSegment(name if len(edges) == 2 else f"{name}#{i}", name, b - a, dt, float(meas[a, 2]), a,
