@@ -44,8 +44,6 @@ from pneuid.identify.mechanics import (CHAMBER_INITIAL, CHAMBER_NAMES, MECH_INIT
                                       whitening_filter)
 from pneuid.identify.params import Parameters, ScaledProblem
 from pneuid.identify.valve_model import ValveModel
-from pneuid.models.ops import CASADI
-from pneuid.identify import basis
 from pneuid.runtime.compile import compile_function
 
 GLOBAL_NAMES = ("mass_kg", "viscous_N_s_m", "coulomb_N", "polytropic_n", "mode_Hz", "mode_zeta",
