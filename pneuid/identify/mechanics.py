@@ -276,6 +276,7 @@ class MechanicsKernel(_Kernel):
 
 
 def _valve_consts(valve: ValveModel) -> np.ndarray:
+    """Per valve: u_c, u_s, x_lo, x_hi, P_ref and the (d+1)(m+1) Bernstein coefficients [kg/s]."""
     out = []
     for vm in valve.valves:
         out += [vm.u_crack_V, vm.u_sat_V, float(vm.x_lo), float(vm.x_hi), vm.p_supply_Pa]

@@ -38,10 +38,9 @@ import pandas as pd
 from pneuid.config import R_AIR, PlantConfig
 from pneuid.errors import IdentifiabilityError, InputError, SolverError
 from pneuid.identify.mechanics import (CHAMBER_INITIAL, CHAMBER_NAMES, MECH_INITIAL, MECH_NAMES, VALVE_LAG_NAMES,
-                                      StagedSegment,
-                                      _correct_force, _filter, _put, _set_drift, _shift_positions, chamber_kernel,
-                                      chamber_rates, measured_force, mechanics_kernel, pressure_noise, segment_edges,
-                                      whitening_filter)
+                                      StagedSegment, _correct_force, _filter, _put, _set_drift, _shift_positions,
+                                      _valve_consts, chamber_kernel, chamber_rates, measured_force, mechanics_kernel,
+                                      pressure_noise, segment_edges, whitening_filter)
 from pneuid.identify.params import Parameters, ScaledProblem
 from pneuid.identify.valve_model import ValveModel
 from pneuid.runtime.compile import compile_function
@@ -94,15 +93,6 @@ _WHY = {
 
 # --------------------------------------------------------------------------------------------------
 # The model
-def _valve_consts(valve: ValveModel) -> np.ndarray:
-    """Per valve: u_c, u_s, x_lo, x_hi, P_ref and the (d+1)(m+1) Bernstein coefficients [kg/s]."""
-    out = []
-    for vm in valve.valves:
-        out += [vm.u_crack_V, vm.u_sat_V, float(vm.x_lo), float(vm.x_hi), vm.p_supply_Pa]
-        out += list(np.asarray(vm.coefficients, dtype=float).ravel())
-    return np.asarray(out, dtype=float)
-
-
 N_RUN_CONST = 8  # p_s, p_a, A, L/2, V0, R·T, T_lag, h_sub
 
 
