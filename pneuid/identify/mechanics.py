@@ -347,17 +347,20 @@ class ChamberKernel(_Kernel):
         th = ca.SX.sym("theta", self.n_local)
         c = ca.SX.sym("c", self.n_const)
         h = c[4 * self.n_valve + 8]
-        S = self.substeps
         x = z
-        for j in range(S):
-            u = inp[4 * j:4 * j + 4]
-            fa, fm, fb = (self._w(inp, 2 * j + i) for i in range(3))
-            k1 = self._rhs(x, u, fa, th, c)
-            k2 = self._rhs(x + h / 2 * k1, u, fm, th, c)
-            k3 = self._rhs(x + h / 2 * k2, u, fm, th, c)
-            k4 = self._rhs(x + h * k3, u, fb, th, c)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        for j in range(self.substeps):
+            x, _ = self._substep(x, inp, j, th, c, h)
         return ca.Function("chamber_step", [z, inp, th, c], [x])
+
+    def _substep(self, x: Any, inp: Any, j: int, th: Any, c: Any, h: Any) -> tuple[Any, Any]:
+        """One RK4 sub-step j of the sample: the state after it and its first stage k1."""
+        u = inp[4 * j:4 * j + 4]
+        fa, fm, fb = (self._w(inp, 2 * j + i) for i in range(3))
+        k1 = self._rhs(x, u, fa, th, c)
+        k2 = self._rhs(x + h / 2 * k1, u, fm, th, c)
+        k3 = self._rhs(x + h / 2 * k2, u, fm, th, c)
+        k4 = self._rhs(x + h * k3, u, fb, th, c)
+        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), k1
 
     def initial_state(self, seg: Any, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         nb = len(self.global_names)
@@ -392,14 +395,8 @@ class ChamberKernel(_Kernel):
             h = c[4 * nv + 8]
             x, rows = z, []
             for j in range(S):
-                u = inp[4 * j:4 * j + 4]
-                fa, fm, fb = (self._w(inp, 2 * j + i) for i in range(3))
-                k1 = self._rhs(x, u, fa, th, c)
-                k2 = self._rhs(x + h / 2 * k1, u, fm, th, c)
-                k3 = self._rhs(x + h / 2 * k2, u, fm, th, c)
-                k4 = self._rhs(x + h * k3, u, fb, th, c)
-                xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-                db = self._rhs(xn, u, fb, th, c)
+                xn, k1 = self._substep(x, inp, j, th, c, h)
+                db = self._rhs(xn, inp[4 * j:4 * j + 4], self._w(inp, 2 * j + 2), th, c)
                 mid = (x[:2] + xn[:2]) / 2 + h / 8 * (k1[:2] - db[:2])
                 if j == 0:
                     rows.append(x[0] - x[1])
