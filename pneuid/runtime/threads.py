@@ -1,7 +1,6 @@
 """One BLAS thread for work that runs small matrices on worker processes.
 
-The tuner's verification, the robustness study and the simulator's checks multiply and solve
-matrices of tens of rows.  OpenBLAS's threads do not speed these up; they spin beside the worker
+The tuner's verification and the robustness study multiply and solve matrices of tens of rows.  OpenBLAS's threads do not speed these up; they spin beside the worker
 processes that already use every core, and that oversubscription cost more CPU than the solves
 (benchmarks/RESULTS.md, "tuner" and "robustness").  Forked workers inherit the limit.
 """
@@ -16,8 +15,8 @@ __all__ = ["one_blas_thread"]
 
 @contextlib.contextmanager
 def one_blas_thread() -> Iterator[None]:
-    """Within the block, every loaded BLAS library (numpy's and scipy's OpenBLAS) runs one thread."""
+    """Within the block, every loaded thread pool (numpy's and scipy's OpenBLAS, OpenMP) runs one thread."""
     from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(limits=1, user_api="blas"):
+    with threadpool_limits(limits=1):
         yield

@@ -142,7 +142,7 @@ class PressureTargets:
     eps_bounds_rad_s: tuple[float, float] = (1.0, 30.0)
     n_starts: int = 4
     """Starting points of the pressure NLP, fewer than the position NLP's: each is a full solve of the
-    larger NLP (docs/design.md §9.4)."""
+    larger NLP (docs/design.md §9.3)."""
 
     @property
     def K_free(self) -> bool:
