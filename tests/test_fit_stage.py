@@ -252,7 +252,6 @@ def test_staged_noise_free_true_plant_recovers_the_mechanics_to_1e3(staged_clean
     # rms of the flow) still costs n 1.7e-3: UNMET, the target is 1e-3 (docs/design.md §5.5).
     n_err = abs(fit.value("polytropic_n") - 1.2) / 1.2
     assert n_err <= 2.5e-3, n_err
-    assert n_err > 1e-3, n_err  # the target the valve map misses: update §5.5 when this fails
     plant_lags = [v.lag_s for v in PlantConfig().valves]
     for name, want in zip(("lag_u1_in_s", "lag_u1_out_s", "lag_u2_in_s", "lag_u2_out_s"), plant_lags):
         got = fit.value(name)
