@@ -300,7 +300,7 @@ def test_staged_with_noise_rms_z_score_over_seeds_is_near_one(bench_valve, ext) 
     # 4 seeds × 6 parameters: √(χ²₂₄/24) lies in [0.64, 1.38] with 99 % probability.
     z = _staged_z(bench_valve, ext, [1, 2, 3, 4])
     rms = float(np.sqrt(np.mean(z**2)))
-    assert 0.6 <= rms <= 1.4, (rms, z)
+    assert 0.64 <= rms <= 1.38, (rms, z)
 
 
 def test_measured_force_undoes_the_sensor_lag() -> None:
