@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -1045,8 +1045,6 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     """
     import time
 
-    from pneuid.errors import SolverError
-
     t0 = time.process_time()
     mk = mechanics_kernel(substeps, compiled)
     dt_min = min(float(np.median(np.diff(r.data["time_s"].to_numpy(float)))) for r in runs)
@@ -1275,13 +1273,9 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
                                 "the data barely tell them apart")
     # The whole fitted plant is simulated by the joint fit's model, which has one lag for the four
     # valves: the mean of the fitted ones.
-    import dataclasses
-
-    sim_valve = dataclasses.replace(valve, lag_s=float(np.mean([p2[n].value for n in VALVE_LAG_NAMES]))
-                                    if valve.lag_s > 0 else valve.lag_s)
+    sim_valve = replace(valve, lag_s=float(np.mean([p2[n].value for n in VALVE_LAG_NAMES]))
+                        if valve.lag_s > 0 else valve.lag_s)
     joint = {n: prepare_segments(r, n, sim_valve, substeps, segment_s) for r, n in zip(runs, names)}
-    import pandas as pd
-
     vsegs = {n: prepare_segments(r, n, sim_valve, substeps, None) for r, n in zip(validate, vnames)}
     fit = StageFit(params, start, valve, {}, {}, {}, warnings, pd.DataFrame(corr, index=gnames, columns=gnames),
                    {**joint, **vsegs}, stage_kernel(valve, substeps, compiled))
