@@ -105,6 +105,16 @@ def pressure_starts(model: DesignModel, t: PressureTargets, n: int) -> list[Pres
     return out
 
 
+def symmetric(model: DesignModel, t: PressureTargets) -> bool:
+    """Both chambers have the same design model and the same targets (the same MSP gain K or a free one).
+
+    Then the two loops are one problem: the pressure NLP is solved for chamber 1 and its design is
+    used for both (docs/design.md §9.3).
+    """
+    same_K = t.predictor != "msp" or t.K_free or t.K[0] == t.K[1]  # type: ignore[index]
+    return model.pressure[0] == model.pressure[1] and bool(same_K)
+
+
 def _pressure_targets(t: PressureTargets) -> _Targets:
     return _Targets(t.phase_margin_deg, t.gain_margin_db, t.max_sensitivity_db, t.max_peak_db)
 
@@ -143,6 +153,9 @@ class _PressureNLP(_Problem):
                  corners: Sequence[tuple[str, DesignModel]] = ()) -> None:
         super().__init__("pressure", elastic)
         self.model, self.t, self.corners = model, t, tuple(corners)
+        # identical chambers (and no corner plants, which may tell them apart): one set of variables
+        self.sym = not self.corners and symmetric(model, t)
+        chambers = (0,) if self.sym else (0, 1)
         qs: list[Any] = []
         tg = _pressure_targets(t)
         ts = model.ts_s
@@ -159,7 +172,7 @@ class _PressureNLP(_Problem):
         pm = math.radians(t.phase_margin_deg) - math.radians(10.0) * s_pm
         self.loop_fns: list[Callable[[Any], dict[str, CX]]] = []
         on_grid: list[dict[str, CX]] = []
-        for i in (0, 1):
+        for i in chambers:
             lkp = v.add(f"lkp{i}", math.log(0.5), math.log(5e3))
             lwi = v.add(f"lwi{i}", math.log(0.05), math.log(1e3))
             kp = ca.exp(lkp)
@@ -189,11 +202,14 @@ class _PressureNLP(_Problem):
             self.nyquist(on_grid[-1]["L"], tg, str(i + 1), s_gm, s_ms)
             self.nyquist(fn(ca.horzcat(*self.params(f"p{i + 1}", N_EXCHANGE)))["L"], tg, str(i + 1), s_gm, s_ms,
                          aspect=1.0)
+        if self.sym:
+            qs, self.loop_fns, on_grid = qs * 2, self.loop_fns * 2, on_grid * 2
         lw90 = v.add("lw90", *lnw)
         w90 = ca.exp(lw90)
 
         def F(w: Any) -> tuple[CX, CX, CX]:
-            T1, T2 = self.loop_fns[0](w)["T"], self.loop_fns[1](w)["T"]
+            T1 = self.loop_fns[0](w)["T"]
+            T2 = T1 if self.sym else self.loop_fns[1](w)["T"]
             return force_response_cx(T1, T2), T1, T2
 
         F90 = F(w90)[0]
@@ -202,7 +218,7 @@ class _PressureNLP(_Problem):
         Fj, T1, T2 = F(w90 * ca.DM(BW_GRID).T)
         c.ge(Fj.re, "bandwidth_90_first")
         c.ge(Fj.abs2() - 0.5, "bandwidth_90_passband")
-        for k, Tk in ((1, T1), (2, T2)):
+        for k, Tk in ((1, T1), (2, T2))[: 1 if self.sym else 2]:
             c.ge(Tk.re, f"bandwidth_90_first_chamber{k}")
             c.ge(Tk.abs2() - 0.5, f"bandwidth_90_passband_chamber{k}")
         if t.max_peak_db is not None:
@@ -271,7 +287,7 @@ class _PressureNLP(_Problem):
         val = self.v.values(x)
         t = self.t
         gains, preds = [], []
-        for i in (0, 1):
+        for i in (0, 0) if self.sym else (0, 1):
             kp = math.exp(val[f"lkp{i}"])
             ki = kp * math.exp(val[f"lwi{i}"])
             lead_f, lead_ph = None, 0.0
