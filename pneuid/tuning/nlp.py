@@ -61,7 +61,6 @@ GM_ASPECT = 0.3
 the exchange step catches a crossing that slips between grid points)."""
 N_EXCHANGE = 3
 """Parametric frequencies per loop where the verification's worst points are added (exchange method)."""
-FIRST_ROUND_ITER = int(os.environ.get("PNEUID_FIRST_ITER", "120"))
 WARM_OPTIONS = {
     "ipopt.warm_start_init_point": "yes",
     "ipopt.mu_init": 1e-6,
@@ -243,7 +242,7 @@ class _Problem:
         f = objective + SLACK_WEIGHT * sum(s * s for s in self.slacks)
         self.nlp = {"x": self.v.x, "f": f, "g": ca.vertcat(*self.c.g), "p": ca.vertcat(*self.p_syms)}
         self.options = {**IPOPT_OPTIONS, **(options or {})}
-        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, {**self.options, "ipopt.max_iter": FIRST_ROUND_ITER})
+        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, self.options)
         self._warm: ca.Function | None = None
 
     def warm_solver(self) -> ca.Function:
@@ -424,9 +423,7 @@ def _run_start(problem: _Problem, x0: np.ndarray | None, evaluate: Callable[[Any
         for group, ws in off.items():
             if ws and group in problem.p_groups:
                 changed |= _update_params(track.p, problem.p_groups[group], ws, cursor=track.cursor, group=group)
-        # a first solve stopped at FIRST_ROUND_ITER goes on (warm) in the exchange phase if it is promising
-        truncated = track.rounds == 1 and status == "Maximum_Iterations_Exceeded"
-        track.x, track.open = x, changed or truncated
+        track.x, track.open = x, changed
     return track
 
 
