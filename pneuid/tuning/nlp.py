@@ -484,6 +484,72 @@ def _map_starts(task: Callable[[int], Any], n: int, progress: Callable[[int, int
     return out
 
 
+class _Background:
+    """``task()`` run in a forked process when more than one core is usable (see :func:`_in_background`)."""
+
+    def __init__(self, task: Callable[[], Any]) -> None:
+        self.task: Callable[[], Any] | None = task
+        self.proc: Any = None
+        if _jobs(2) > 1 and "fork" in multiprocessing.get_all_start_methods():
+            ctx = multiprocessing.get_context("fork")
+            self.conn, there = ctx.Pipe(duplex=False)
+            self.proc = ctx.Process(target=_background_main, args=(task, there), daemon=False)
+            self.proc.start()
+            there.close()
+            self.task = None
+
+    def result(self) -> Any:
+        """The task's result (computed here when no process was started); its exception is raised here."""
+        if self.proc is None:
+            return self.task()  # type: ignore[misc]
+        from pneuid.errors import interruptible
+
+        try:
+            with interruptible():
+                kind, value = self.conn.recv()
+        except EOFError:
+            raise SolverError(f"a tuning process ended without a result (exit code {self.proc.exitcode})") from None
+        finally:
+            self.cancel()
+        if kind == "error":
+            raise value
+        return value
+
+    def cancel(self) -> None:
+        """Stop the process (if it still runs) and release it."""
+        if self.proc is None:
+            return
+        if self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join()
+        self.conn.close()
+        self.proc = None
+        self.task = lambda: None
+
+
+def _in_background(task: Callable[[], Any]) -> _Background:
+    """Start ``task()`` beside the caller: in a forked process when more than one core is usable.
+
+    For independent work beside a stage (case 2's pressure loops while case 1, whose position gains it
+    keeps, is tuned): the cores each stage's serial parts leave idle do the other's work.  With one
+    core (or ``PNEUID_JOBS=1``) ``result()`` runs the task itself.  The task is deterministic, so its
+    result does not depend on where it ran.
+    """
+    return _Background(task)
+
+
+def _background_main(task: Callable[[], Any], conn: Any) -> None:
+    try:
+        try:
+            out: tuple[str, Any] = ("ok", task())
+        except BaseException as exc:  # noqa: BLE001 - handed to the waiting process, which raises it
+            out = ("error", exc)
+        conn.send(out)
+    finally:
+        conn.close()
+        os._exit(0)  # no atexit handlers or pool shutdowns inherited from the parent
+
+
 def _open_by_score(tracks: Sequence[_Track]) -> list[int]:
     """Open tracks worth more exchange rounds, best first-round score first, one per distinct local optimum."""
     order = sorted((k for k, t in enumerate(tracks) if t.open and t.best is not None and math.isfinite(t.best.score)

@@ -84,6 +84,7 @@ from typing import Any
 from pneuid.config import PlantConfig
 from pneuid.control.cascade import CascadeSpec, with_model_feedforward
 from pneuid.tuning.model import DesignModel
+from pneuid.tuning.nlp import _in_background
 from pneuid.tuning.position import _position_targets, _position_targets_dict, tune_position
 from pneuid.tuning.pressure import tune_pressure
 from pneuid.tuning.result import StageResult, TuneResult, _clean
@@ -230,6 +231,23 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
 
 def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callable[[int, int], None] | None,
           corners: tuple[tuple[str, DesignModel], ...] = ()) -> TuneResult:
+    keep = spec.position.keep_from
+    ref = None
+    if keep is not None:
+        ref_spec = replace(preset(keep), n_starts=spec.n_starts)
+        if ("tune", model, ref_spec, valve_model) not in _CACHE:
+            # the preset whose position gains are kept is tuned beside this one's pressure stage
+            ref = _in_background(lambda: _tune(model, ref_spec, valve_model, None))
+    try:
+        return _tune_stages(model, spec, valve_model, progress, corners, ref)
+    finally:
+        if ref is not None:
+            ref.cancel()
+
+
+def _tune_stages(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callable[[int, int], None] | None,
+                 corners: tuple[tuple[str, DesignModel], ...], ref_job: Any) -> TuneResult:
+    """The pressure stage, then the position stage or the kept preset's gains (tuned by ``ref_job`` when not cached)."""
     t0 = time.perf_counter()
     n_p, n_x = spec.pressure_starts, spec.position_starts
     keep = spec.position.keep_from
@@ -259,7 +277,10 @@ def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callab
             for _ in range(n_x):
                 tick(0, n_x)
     else:
-        ref = _tune_cached(model, replace(preset(keep), n_starts=spec.n_starts), valve_model)
+        ref_spec = replace(preset(keep), n_starts=spec.n_starts)
+        if ref_job is not None:
+            _cached(("tune", model, ref_spec, valve_model), ref_job.result)
+        ref = _tune_cached(model, ref_spec, valve_model)
         xg = ref.spec.position
         reached = verify_position(model, xg, gains, preds)
         t = spec.position
