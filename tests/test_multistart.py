@@ -1,0 +1,84 @@
+"""The tuner's multistart machinery: identical chambers as one problem, warm-started exchange re-solves, work beside a stage."""
+
+from __future__ import annotations
+
+import os
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from pneuid.config import PlantConfig
+from pneuid.tuning import pressure as P
+from pneuid.tuning.model import DesignModel
+from pneuid.tuning.nlp import _in_background
+from pneuid.tuning.spec import preset
+
+# What a fitted valve model gives the design model: one delay and one lag for both chambers.
+FITTED = SimpleNamespace(delay_s=0.0085, lag_s=0.002)
+
+
+@pytest.fixture(scope="module")
+def same() -> DesignModel:
+    return DesignModel.from_plant(PlantConfig(), FITTED)
+
+
+def test_identical_chambers_are_one_problem(same: DesignModel) -> None:
+    assert same.pressure[0] == same.pressure[1]
+    nlp = P._PressureNLP(same, preset("beyond").pressure)  # K and ε free: the same targets for both
+    assert nlp.sym and "lkp0" in nlp.v.names and "lkp1" not in nlp.v.names
+    x = nlp.v.vector({})
+    (g1, g2), (m1, m2) = nlp.decode(x)
+    assert g1 == g2 and m1 == m2
+
+
+def test_chambers_that_differ_keep_their_own_variables(same: DesignModel) -> None:
+    # case 3's MSP gains differ (K1 = 0.3, K2 = 0.4): two problems even on identical chambers
+    assert not P._PressureNLP(same, preset("case3").pressure).sym
+    # the plant's own valve law has a lag per valve: the chambers' models differ
+    plant_law = DesignModel.from_plant(PlantConfig(), None)
+    assert plant_law.pressure[0] != plant_law.pressure[1]
+    nlp = P._PressureNLP(plant_law, preset("case1").pressure)
+    assert not nlp.sym and {"lkp0", "lkp1"} <= set(nlp.v.names)
+
+
+def test_warm_resolve_stays_at_the_optimum(same: DesignModel) -> None:
+    """From an optimum and its multipliers, the warm solver stays there; a cold solve from the same point wanders."""
+    t = preset("case3").pressure
+    nlp = P._PressureNLP(same, t)
+    p = nlp.p_default(nlp.w_default)
+    x, status = nlp.solve(nlp.encode(P.pressure_starts(same, t, 1)[0]), p)
+    assert status == "Solve_Succeeded"
+    lam = (nlp.last_lam_x, nlp.last_lam)
+    xw, sw = nlp.solve(x, p, lam)
+    warm_iters = nlp.warm_solver().stats()["iter_count"]
+    xc, _sc = nlp.solve(x, p)
+    cold_iters = nlp.solver.stats()["iter_count"]
+    assert sw == "Solve_Succeeded" and warm_iters <= 3, warm_iters
+    assert np.max(np.abs(xw - x)) < 1e-5
+    # what the warm start buys: a cold start pushes the point off its active bounds and climbs back
+    assert cold_iters > 3 * warm_iters, (cold_iters, warm_iters)
+
+
+def test_background_task_gives_its_result_and_its_exception() -> None:
+    assert _in_background(lambda: {"k": np.arange(3)}).result()["k"].tolist() == [0, 1, 2]
+    job = _in_background(lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        job.result()
+
+
+def test_background_task_runs_in_another_process_and_is_cancelled() -> None:
+    if len(os.sched_getaffinity(0)) < 2 or os.environ.get("PNEUID_JOBS", "").strip() == "1":
+        pytest.skip("one usable core: the task runs in the caller")  # what test_background_inline checks
+    job = _in_background(lambda: time.sleep(60))
+    assert job.proc is not None and job.proc.is_alive()
+    t0 = time.perf_counter()
+    job.cancel()
+    assert job.proc is None and time.perf_counter() - t0 < 5.0
+
+
+def test_background_inline_with_one_job(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("PNEUID_JOBS", "1")
+    job = _in_background(os.getpid)
+    assert job.proc is None and job.result() == os.getpid()
