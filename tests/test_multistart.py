@@ -12,7 +12,7 @@ import pytest
 from pneuid.config import PlantConfig
 from pneuid.tuning import pressure as P
 from pneuid.tuning.model import DesignModel
-from pneuid.tuning.nlp import _in_background
+from pneuid.tuning.nlp import _in_background, _map_starts
 from pneuid.tuning.spec import preset
 
 # What a fitted valve model gives the design model: one delay and one lag for both chambers.
@@ -76,6 +76,41 @@ def test_background_task_runs_in_another_process_and_is_cancelled() -> None:
     t0 = time.perf_counter()
     job.cancel()
     assert job.proc is None and time.perf_counter() - t0 < 5.0
+
+
+def _sleep_in_workers(folder: str) -> None:
+    def task(i: int) -> None:
+        with open(os.path.join(folder, f"{i}.pid"), "w") as f:
+            f.write(str(os.getpid()))
+        time.sleep(60)
+
+    _map_starts(task, 2, None)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie (exited, not yet reaped by its parent) is not running
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().split(") ", 1)[1][0] != "Z"
+
+
+def test_cancel_stops_the_tasks_own_workers(tmp_path) -> None:  # noqa: ANN001
+    if len(os.sched_getaffinity(0)) < 2 or os.environ.get("PNEUID_JOBS", "").strip() == "1":
+        pytest.skip("one usable core: the task runs in the caller")
+    job = _in_background(lambda: _sleep_in_workers(str(tmp_path)))
+    deadline = time.perf_counter() + 20.0
+    while len(list(tmp_path.glob("*.pid"))) < 2 and time.perf_counter() < deadline:
+        time.sleep(0.05)
+    pids = [int(f.read_text()) for f in tmp_path.glob("*.pid")]
+    assert len(pids) == 2 and all(_alive(p) for p in pids)
+    job.cancel()
+    deadline = time.perf_counter() + 10.0
+    while any(_alive(p) for p in pids) and time.perf_counter() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(p) for p in pids)
 
 
 def test_background_inline_with_one_job(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -10,6 +10,7 @@ import concurrent.futures
 import math
 import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -538,7 +539,13 @@ def _in_background(task: Callable[[], Any]) -> _Background:
     return _Background(task)
 
 
+def _stop(_signum: int, _frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def _background_main(task: Callable[[], Any], conn: Any) -> None:
+    # cancel() sends SIGTERM: unwind like Ctrl-C, so that the task's own worker pools stop their workers
+    signal.signal(signal.SIGTERM, _stop)
     try:
         try:
             out: tuple[str, Any] = ("ok", task())
