@@ -141,7 +141,9 @@ def plant_valve_model(plant: PlantConfig, degree: tuple[int, int] = (3, 3), vari
 
     The maps use the plant's cracking and saturation voltages and its isothermal-equivalent flow
     (:func:`pneuid.models.plant.true_valve_flow`) between ambient and supply pressure; the delay
-    is the plant's valve delay and the lag the mean valve lag.
+    is the plant's valve delay and the lag the mean valve lag. The model's ``fit`` record carries
+    each map's error on the grid, RMS(q_map − q)/RMS(q) (``flow_error_rel``, relative), which
+    ``fit-stage`` takes as the valve model's flow uncertainty.
 
     Parameters
     ----------
@@ -161,7 +163,7 @@ def plant_valve_model(plant: PlantConfig, degree: tuple[int, int] = (3, 3), vari
     if x_range is None:
         x_range = (pa, ps) if variable == "pressure" else (0.0, float(np.sqrt(1.0 - pa / ps)))
     keep = np.array([not (variable == "sqrt_ratio" and k == 0) for i in range(d) for k in range(m + 1)])
-    maps = []
+    maps, errors = [], []
     for j, name in enumerate(VALVE_NAMES):
         v = plant.valves[j]
         supply = j % 2 == 0
@@ -174,11 +176,12 @@ def plant_valve_model(plant: PlantConfig, degree: tuple[int, int] = (3, 3), vari
         scale = max(float(q.max()), 1e-12)
         coef = np.zeros(keep.size)
         coef[keep] = nnls(X[:, keep], q / scale)[0] * scale
+        errors.append(float(np.sqrt(np.mean((X @ coef - q) ** 2)) / max(np.sqrt(np.mean(q * q)), 1e-300)))
         maps.append(ValveMap(name, v.u_crack_V, v.u_sat_V, pa, ps, basis.increments_to_coefficients(coef, d, m),
                              variable, x_range[0], x_range[1], ps, pa))
     lag = float(np.mean([v.lag_s for v in plant.valves]))
     return ValveModel(tuple(maps), plant.timing.valve_delay_s, lag, ps, pa,  # type: ignore[arg-type]
-                      plant.conditions.temperature_K)
+                      plant.conditions.temperature_K, fit={"flow_error_rel": errors})
 
 
 def perturbed(model: ValveModel, seed: int = 0, floor: float = 0.15, transport_delay_s: float | None = None,
