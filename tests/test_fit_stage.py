@@ -25,7 +25,7 @@ from pneuid.cli import main
 from pneuid.config import PlantConfig, load_plant
 from pneuid.errors import IdentifiabilityError, InputError
 from pneuid.identify.mechanics import measured_force, propagated_covariance
-from pneuid.identify.stage import GLOBAL_NAMES, fit_stage
+from pneuid.identify.stage import GLOBAL_NAMES, fit_stage, valve_flow_error
 from pneuid.identify.synth import plant_valve_model, simulate_stage_model_run
 from pneuid.sim.excite import ExcitedCascade, stage_excitation
 from pneuid.sim.interface import CommandSequence
@@ -211,6 +211,13 @@ def test_cli_end_to_end_on_bundled_data(tmp_path: Path) -> None:
         assert abs(p["value"] - value) <= 3.0 * p["stderr"], (name, p, value)
     assert (tmp_path / "plots" / "stage_stage_01.png").exists()
     assert (tmp_path / "plots" / "stage_stage_02.png").exists()
+    # n's standard error has a valve-model part (from fit-valve's standard errors of the maps) beside
+    # the statistical one, and covers n's error.
+    n = fitted["polytropic_n"]
+    assert n["stderr"] == pytest.approx(math.hypot(n["stderr_statistical"], n["stderr_valve_model"]))
+    assert n["stderr_valve_model"] > n["stderr_statistical"] > 0
+    assert abs(n["value"] - truth.conditions.polytropic_n) <= n["stderr"]
+    assert "fit-valve's standard errors of the map's increments" in r.output
 
 
 # --------------------------------------------------------------------------------------------------
@@ -230,15 +237,36 @@ def _true_run(ext: pd.DataFrame, *, noise: bool, seed: int = 0, resolution_m: fl
 
 
 @pytest.fixture(scope="module")
-def staged_clean(bench_valve, ext):  # noqa: ANN001, ANN201
+def clean_true_run(ext):  # noqa: ANN001, ANN201
     # Noise-free: no pressure noise and an encoder fine enough (0.1 nm) that its quantisation does not
     # limit the mode's damping (the bundled 0.1 µm one leaves ζ_m a standard error of 0.4 %).
-    run = _true_run(ext, noise=False, resolution_m=1e-10)
-    return fit_stage([run], bench_valve, start=START, segment_s=None)
+    return _true_run(ext, noise=False, resolution_m=1e-10)
 
 
-def test_staged_noise_free_true_plant_recovers_the_mechanics_to_1e3(staged_clean, tmp_path: Path) -> None:  # noqa: ANN001
-    fit = staged_clean
+@pytest.fixture(scope="module")
+def staged_clean(bench_valve, clean_true_run):  # noqa: ANN001, ANN201
+    return fit_stage([clean_true_run], bench_valve, start=START, segment_s=None)
+
+
+@pytest.fixture(scope="module")
+def accurate_valve():  # noqa: ANN201
+    # A degree-(5, 5) map of the plant's valves (its delay as fit-valve reports it, as bench_valve):
+    # its flow error against the ISO 6358 law is 0.11–0.21 % rms of the flow, as the degree-3 map's
+    # 0.23–0.26 %, but shaped so that n sees far less of it (docs/design.md §5.5).
+    v = plant_valve_model(PlantConfig(), (5, 5))
+    return dataclasses.replace(v, transport_delay_s=v.transport_delay_s + PlantConfig().sensors.pressure_lag_s)
+
+
+@pytest.fixture(scope="module")
+def staged_accurate(accurate_valve, clean_true_run):  # noqa: ANN001, ANN201
+    return fit_stage([clean_true_run], accurate_valve, start=START, segment_s=None)
+
+
+def test_staged_noise_free_true_plant_recovers_every_parameter_to_1e3(staged_accurate, tmp_path: Path) -> None:  # noqa: ANN001
+    # The issue's target, fit-stage given an accurate valve model: n's error is the valve map's
+    # (with the plant's own ISO 6358 law in the chambers it is 2e-6), so this checks fit-stage
+    # itself; the degree-3 map's share is the next test's.
+    fit = staged_accurate
     assert fit.stats["method"] == "staged" and fit.stats["sensor_lag_s"] == pytest.approx(3e-4)
     for name, want in MECH_TRUTH.items():
         got = fit.value(name)
@@ -246,38 +274,70 @@ def test_staged_noise_free_true_plant_recovers_the_mechanics_to_1e3(staged_clean
     # The plant has no Coulomb friction: the fit ends on its zero bound (flagged, no standard error).
     assert fit.value("coulomb_N") < 1e-3
     assert fit.params["coulomb_N"].at_bound(1e-5) == "min"
-    # n and the biases' mean come from the chambers, where the Bernstein valve model meets the ISO
-    # 6358 valves. Each valve's own lag, fitted beside them, recovers the plant's (2.0, 2.1, 1.9,
-    # 2.0 ms, the valve model's one lag 2.0 ms) and halves both errors; the map's shape error (0.1 %
-    # rms of the flow) still costs n 1.7e-3: UNMET, the target is 1e-3 (docs/design.md §5.5).
     n_err = abs(fit.value("polytropic_n") - 1.2) / 1.2
-    assert n_err <= 2.5e-3, n_err
+    assert n_err <= 1e-3, n_err
+    # Each valve's own lag, fitted beside n and β̄, recovers the plant's (2.0, 2.1, 1.9, 2.0 ms; the
+    # valve model's one lag 2.0 ms); the two that differ from the common one come out nearer their own.
     plant_lags = [v.lag_s for v in PlantConfig().valves]
     for name, want in zip(("lag_u1_in_s", "lag_u1_out_s", "lag_u2_in_s", "lag_u2_out_s"), plant_lags):
         got = fit.value(name)
-        assert abs(got - want) <= 0.04 * want, (name, got, want)
-    # The two valves whose lag differs from the common one (2.1 and 1.9 ms) come out nearer their own.
+        assert abs(got - want) <= 0.02 * want, (name, got, want)
     for name, want in (("lag_u1_out_s", plant_lags[1]), ("lag_u2_in_s", plant_lags[2])):
         assert abs(fit.value(name) - want) < abs(fit.valve.lag_s - want), name
-    # β1 − β2 is the mechanics' F_0, exact; the map's error moves both biases together, by < 1.2 kPa.
+    # β1 − β2 is the mechanics' F_0, exact; the map's error moves both biases together.
     assert fit.value("bias1_Pa") - fit.value("bias2_Pa") == pytest.approx(250.0, rel=1e-3)
     assert -fit.value("force_offset_N") / AREA == pytest.approx(250.0, rel=1e-3)
-    assert abs(fit.value("bias_mean_Pa") - 25.0) <= 1.2e3
-    # Their standard errors: the mean's and F_0's, propagated (F_0's share is negligible here).
-    for name in ("bias1_Pa", "bias2_Pa"):
-        assert fit.params[name].stderr == pytest.approx(fit.params["bias_mean_Pa"].stderr, rel=1e-3), name
+    assert abs(fit.value("bias_mean_Pa") - 25.0) <= 400.0
     # The report and the plant file carry the staged result.
     text = fit.report()
     assert "model (staged)" in text and "force offset F_0" in text
     plant = load_plant(fit.save(tmp_path / "plant.toml"))
     assert plant.structure.mode_zeta == pytest.approx(0.02, rel=1e-3)
     assert plant.structure.piston_fraction == pytest.approx(0.1, rel=1e-3)
+    assert plant.conditions.polytropic_n == pytest.approx(1.2, rel=1e-3)
 
 
-def _staged_z(valve, ext, seeds) -> np.ndarray:  # noqa: ANN001
+def test_staged_noise_free_degree_3_valve_n_error_is_the_valve_models(staged_clean) -> None:  # noqa: ANN001
+    # The degree-3 map (the fixture the other staged tests hold): the mechanics do not see it, and
+    # n's error (2e-3) is what the map's flow error predicts, the valve-model part of its standard
+    # error: each map's relative flow error (recorded by plant_valve_model) as a gain on that
+    # valve, through n's sensitivity to the four gains.
+    fit = staged_clean
+    for name, want in MECH_TRUTH.items():
+        assert abs(fit.value(name) - want) <= 1e-4 * abs(want), (name, fit.value(name), want)
+    assert fit.stats["valve_flow_error"]["source"] == "the valve model's recorded flow error"
+    assert fit.stats["valve_flow_error"]["per_valve"] == pytest.approx(fit.valve.fit["flow_error_rel"])
+    parts = fit.stats["stderr_parts"]["polytropic_n"]
+    err = fit.value("polytropic_n") - 1.2
+    # Covered by the valve model's part alone, which is not more than twice the error.
+    assert abs(err) <= parts["valve_model"] <= 2.0 * abs(err), (err, parts)
+    assert parts["valve_model"] > 3.0 * parts["statistical"], parts
+    # The reported standard error is the root sum square of the two parts, for every chamber parameter.
+    for name in ("polytropic_n", "bias_mean_Pa", "bias1_Pa", "bias2_Pa", "lag_u1_in_s", "lag_u2_out_s"):
+        p, sp = fit.params[name], fit.stats["stderr_parts"][name]
+        assert p.stderr == pytest.approx(math.hypot(sp["statistical"], sp["valve_model"]), rel=1e-9), name
+    # The biases share β̄'s valve part (their difference is the mechanics'): within two of its errors.
+    for name, want in zip(("bias1_Pa", "bias2_Pa"), (150.0, -100.0)):
+        assert abs(fit.value(name) - want) <= 2.0 * fit.params[name].stderr, name
+        assert fit.stats["stderr_parts"][name]["valve_model"] == pytest.approx(
+            fit.stats["stderr_parts"]["bias_mean_Pa"]["valve_model"], rel=1e-9)
+    # The mechanics' standard errors carry no valve part.
+    assert "mass_kg" not in fit.stats["stderr_parts"]
+    d = fit.to_dict()["parameters"]
+    assert d["polytropic_n"]["stderr_valve_model"] == pytest.approx(parts["valve_model"])
+    assert d["polytropic_n"]["stderr_statistical"] == pytest.approx(parts["statistical"])
+    assert "stderr_valve_model" not in d["mass_kg"]
+    text = fit.report()
+    assert "statistical valve model" in " ".join(text.split()) and "as an unknown gain on that valve" in text
+
+
+def _staged_fits(valve, ext, seeds) -> list:  # noqa: ANN001
+    return [fit_stage([_true_run(ext, noise=True, seed=seed)], valve, start=START, segment_s=None) for seed in seeds]
+
+
+def _mech_z(fits) -> np.ndarray:  # noqa: ANN001
     z = []
-    for seed in seeds:
-        fit = fit_stage([_true_run(ext, noise=True, seed=seed)], valve, start=START, segment_s=None)
+    for fit in fits:
         for n, want in MECH_TRUTH.items():
             p = fit.params[n]
             assert p.stderr is not None and math.isfinite(p.stderr) and p.stderr > 0, n
@@ -285,22 +345,87 @@ def _staged_z(valve, ext, seeds) -> np.ndarray:  # noqa: ANN001
     return np.asarray(z)
 
 
-def test_staged_with_noise_the_mechanics_errors_match_the_reported_uncertainty(bench_valve, ext) -> None:  # noqa: ANN001
+def test_staged_with_noise_the_errors_match_the_reported_uncertainty(bench_valve, ext) -> None:  # noqa: ANN001
     # One seed, six parameters (M, b, f_m, ζ_m, φ, F_0): with right standard errors the rms z-score
-    # is √(χ²₆/6), inside [0.3, 1.8] with 99.5 % probability. n and the biases are left out: their
-    # error is the valve model's bias, not noise (test above).
-    z = _staged_z(bench_valve, ext, [11])
+    # is √(χ²₆/6), inside [0.3, 1.8] with 99.5 % probability.
+    fits = _staged_fits(bench_valve, ext, [11])
+    z = _mech_z(fits)
     rms = float(np.sqrt(np.mean(z**2)))
     assert 0.3 <= rms <= 1.8, (rms, z)
     assert np.max(np.abs(z)) < 4.0, z
+    # n: its error is the valve map's bias, which the valve-model part of its standard error stands
+    # for (the next tests); within two standard errors.
+    p = fits[0].params["polytropic_n"]
+    assert abs(p.value - 1.2) <= 2.0 * p.stderr, (p.value, p.stderr)
+
+
+@pytest.fixture(scope="module")
+def staged_noisy(bench_valve, ext):  # noqa: ANN001, ANN201
+    return _staged_fits(bench_valve, ext, [1, 2, 3, 4])
 
 
 @pytest.mark.slow
-def test_staged_with_noise_rms_z_score_over_seeds_is_near_one(bench_valve, ext) -> None:  # noqa: ANN001
+def test_staged_with_noise_rms_z_score_over_seeds_is_near_one(staged_noisy) -> None:  # noqa: ANN001
     # 4 seeds × 6 parameters: √(χ²₂₄/24) lies in [0.64, 1.38] with 99 % probability.
-    z = _staged_z(bench_valve, ext, [1, 2, 3, 4])
+    z = _mech_z(staged_noisy)
     rms = float(np.sqrt(np.mean(z**2)))
     assert 0.64 <= rms <= 1.38, (rms, z)
+
+
+@pytest.mark.slow
+def test_staged_with_noise_n_z_score_counts_the_valve_model(staged_noisy) -> None:  # noqa: ANN001
+    # n's error over the seeds is mostly the valve map's bias, the same in every seed: the rms z is
+    # not √(χ²₄/4) but the bias over its valve-model standard error, so [0.5, 1.5] says that part
+    # has the error's size (at most twice it, and covering it to 1.5 standard errors).
+    z = np.array([(f.value("polytropic_n") - 1.2) / f.params["polytropic_n"].stderr for f in staged_noisy])
+    rms = float(np.sqrt(np.mean(z**2)))
+    assert 0.5 <= rms <= 1.5, (rms, z)
+
+
+@pytest.mark.slow
+def test_staged_flow_gain_sensitivity_is_the_refit_shift(bench_valve, clean_true_run, staged_clean) -> None:  # noqa: ANN001
+    # The valve-model part rests on ∂θ/∂g_j from the Jacobian: fitting again with one map's flow
+    # 0.2 % larger and smaller (u2_out, the valve n is most sensitive to) moves n and β̄ by that
+    # much. The refits' central slope is 5-8 % below the Jacobian's: a refit also redoes the force
+    # correction between samples with the changed map, which the sensitivity holds.
+    moved = {}
+    for g in (1.002, 0.998):
+        maps = list(bench_valve.valves)
+        maps[3] = dataclasses.replace(maps[3], coefficients=maps[3].coefficients * g)
+        moved[g] = fit_stage([clean_true_run], dataclasses.replace(bench_valve, valves=tuple(maps)), start=START,
+                             segment_s=None)
+    for name in ("polytropic_n", "bias_mean_Pa"):
+        k = staged_clean.stats["flow_gain_sensitivity"][name][3]
+        slope = (moved[1.002].value(name) - moved[0.998].value(name)) / 0.004
+        assert slope == pytest.approx(k, rel=0.15), (name, slope, k)
+
+
+def test_valve_flow_error_sources(valve) -> None:  # noqa: ANN001
+    # plant_valve_model records each map's error against the plant's law, RMS(q_map − q)/RMS(q).
+    sig, source = valve_flow_error(valve)
+    assert source == "the valve model's recorded flow error"
+    np.testing.assert_allclose(sig, valve.fit["flow_error_rel"])
+    assert np.all((sig > 1e-3) & (sig < 5e-3)), sig
+    # fit-valve's record: the increments' standard errors, combined per valve as a gain's,
+    # (Σ (δ/σ)²)^(−1/2); an increment without a standard error (held) does not count.
+    pars = {"u1_in.d11": {"value": 2.0, "stderr": 0.02}, "u1_in.d12": {"value": 1.0, "stderr": 0.01},
+            "u1_in.d10": {"value": 0.0, "stderr": None}}
+    for name in ("u1_out", "u2_in", "u2_out"):
+        pars[f"{name}.d21"] = {"value": 1.0, "stderr": 0.005}
+    sig, source = valve_flow_error(valve.with_fit({"parameters": pars}))
+    assert source.startswith("fit-valve")
+    np.testing.assert_allclose(sig, [1.0 / math.sqrt(2 * 100.0**2), 0.005, 0.005, 0.005])
+    # Nothing to go by: no valve-model part.
+    assert valve_flow_error(valve.with_fit({})) is None
+    with pytest.raises(InputError, match="fit.flow_error_rel: must be 4 numbers"):
+        valve_flow_error(valve.with_fit({"flow_error_rel": [0.001, -0.002, 0.001, 0.001]}))
+
+
+def test_staged_flow_error_argument_is_checked(valve, clean_run) -> None:  # noqa: ANN001
+    with pytest.raises(InputError, match="one relative flow error ≥ 0, or four"):
+        fit_stage([clean_run], valve, flow_error=[0.001, 0.002])
+    with pytest.raises(InputError, match="one relative flow error ≥ 0, or four"):
+        fit_stage([clean_run], valve, flow_error=-0.01)
 
 
 def test_measured_force_undoes_the_sensor_lag() -> None:

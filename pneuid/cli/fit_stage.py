@@ -32,6 +32,9 @@ from pneuid.cli.common import Progress, fix_option, out_file_option, plant_optio
 @click.option("--valve-lags/--no-valve-lags", default=True, show_default=True,
               help="Staged fit: fit each valve's own lag beside n and the biases (nuisance parameters, started "
                    "from the valve model's common lag); --no-valve-lags holds the common lag.")
+@click.option("--valve-flow-error", type=click.FloatRange(0.0, 1.0), default=None,
+              help="Staged fit: the valve maps' relative flow error (0.002 = 0.2 %), a systematic part of the "
+                   "standard errors of n, the biases and the lags (default: from the valve JSON; 0: none).")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for measured-vs-simulated plots (stage_<run>.png).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
@@ -39,14 +42,15 @@ from pneuid.cli.common import Progress, fix_option, out_file_option, plant_optio
 @reports_errors
 def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | None, validate: tuple[str, ...],
                       out_path: str, fix: dict[str, float], segment_s: float, method: str,
-                      sensor_lag_s: float | None, valve_lags: bool, plot_dir: str | None,
-                      json_path: str | None) -> None:
+                      sensor_lag_s: float | None, valve_lags: bool, valve_flow_error: float | None,
+                      plot_dir: str | None, json_path: str | None) -> None:
     """Identify mass, friction, polytropic index, structural mode and sensor biases from free-piston RUNS.
 
     The valve model (--valve) is held fixed; by default (--method staged) it enters only the fit
     of the polytropic index and the biases, the mechanics being fitted to the measured pressures.
-    Prints the fit report (values ± standard errors, parameters at a bound flagged, NRMSE of the
-    fitted and held-out runs) and writes the plant TOML that `pneuid tune --plant` and
+    Prints the fit report (values ± standard errors, those of n and the biases split into the
+    statistical and the valve model's part, parameters at a bound flagged, NRMSE of the fitted
+    and held-out runs) and writes the plant TOML that `pneuid tune --plant` and
     `pneuid simulate --plant` read.
     """
     import json
@@ -71,7 +75,7 @@ def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | 
     bar = Progress("fit-stage", 0)
     try:
         fit = fit_stage(fit_runs, valve, start=start, validate=val_runs, fix=fix, segment_s=segment_s or None,
-                        method=method, sensor_lag_s=sensor_lag_s, valve_lags=valve_lags,
+                        method=method, sensor_lag_s=sensor_lag_s, valve_lags=valve_lags, flow_error=valve_flow_error,
                         progress=lambda it, cost: bar(it, it))
     finally:
         bar.close()

@@ -510,6 +510,91 @@ def _covariance(prob: StageProblem, r: np.ndarray, J: np.ndarray) -> np.ndarray:
     return cov_w / np.outer(dw, dw) * np.sqrt(np.outer(var, var))
 
 
+def valve_flow_error(valve: ValveModel) -> tuple[np.ndarray, str] | None:
+    """Each valve map's relative flow error σ_g,j (a gain-equivalent standard error) and where it comes from.
+
+    Taken from the valve model's ``fit`` record: its ``flow_error_rel`` (four numbers, as
+    :func:`pneuid.identify.synth.plant_valve_model` records its map's error against the plant's
+    law) when present; else, from the standard errors σ_k of the map's increments δ_k that
+    ``pneuid fit-valve`` saves, σ_g,j = (Σ_k (δ_k/σ_k)²)^(−1/2): the standard error of a common gain
+    on valve j's map, were its increments independent. None when the record carries neither.
+
+    Parameters
+    ----------
+    valve : ValveModel
+
+    Returns
+    -------
+    (ndarray (4,), str) or None
+        σ_g per valve (u1_in, u1_out, u2_in, u2_out; relative, 0.01 = 1 %) and its source.
+
+    Raises
+    ------
+    InputError
+        ``flow_error_rel`` is not four finite numbers ≥ 0.
+    """
+    rec = valve.fit or {}
+    given = rec.get("flow_error_rel")
+    if given is not None:
+        vals = given if isinstance(given, (list, tuple)) else [given]
+        ok = len(vals) == 4 and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                                    and v >= 0 for v in vals)
+        if not ok:
+            raise InputError("valve model", "fit.flow_error_rel",
+                             f"must be 4 numbers ≥ 0 (one per valve), got {given!r}")
+        return np.asarray(vals, dtype=float), "the valve model's recorded flow error"
+    pars = rec.get("parameters")
+    if not isinstance(pars, dict):
+        return None
+    out = []
+    for vm in valve.valves:
+        d, m = vm.degree
+        info = 0.0
+        for i in range(1, d + 1):
+            for k in range(m + 1):
+                e = pars.get(f"{vm.name}.d{i}{k}")
+                if not isinstance(e, dict):
+                    continue
+                val, se = e.get("value"), e.get("stderr")
+                if isinstance(val, (int, float)) and isinstance(se, (int, float)) and val > 0 and se > 0 \
+                        and math.isfinite(val) and math.isfinite(se):
+                    info += (val / se) ** 2
+        if info <= 0.0:
+            return None
+        out.append(info ** -0.5)
+    return np.asarray(out), "fit-valve's standard errors of the map's increments"
+
+
+def _flow_gain_sensitivity(prob: StageProblem, J: np.ndarray, scale: np.ndarray, n_valve: int,
+                           eps: float = 1e-4) -> np.ndarray:
+    """(p, 4): how a fit's free parameters move per unit relative flow gain g_j of each valve map [θ units].
+
+    A gain g_j scales valve j's Bernstein coefficients (its flow) and is held at 1. The weighted
+    residuals' derivative in it, J_g, comes from central differences (the model is smooth in g);
+    the parameters then move as for any held parameter, δθ = −(JᵀJ)⁻¹JᵀJ_g·δg (``J`` in ξ, the
+    columns of the parameters kept, ``scale`` theirs).
+    """
+    th = np.array([p.value for p in prob.params])
+    xi = prob.xi(th)
+    saved = [s.chamber_consts for s in prob.segs]  # type: ignore[attr-defined]
+    cols = []
+    try:
+        for j in range(4):
+            coef = slice(j * n_valve + 5, (j + 1) * n_valve)
+            out = []
+            for sign in (1.0, -1.0):
+                for s, c in zip(prob.segs, saved):
+                    c = c.copy()
+                    c[coef] *= 1.0 + sign * eps
+                    s.chamber_consts = c  # type: ignore[attr-defined]
+                out.append(np.concatenate([r.ravel() for r in prob.residuals(xi)]))
+            cols.append((out[0] - out[1]) / (2.0 * eps))
+    finally:
+        for s, c in zip(prob.segs, saved):
+            s.chamber_consts = c  # type: ignore[attr-defined]
+    return -np.linalg.lstsq(J, np.stack(cols, axis=1), rcond=None)[0] * scale[:, None]
+
+
 # --------------------------------------------------------------------------------------------------
 @dataclass
 class StageFit:
@@ -568,10 +653,20 @@ class StageFit:
         def clean(x: float | None) -> float | None:
             return None if x is None or not math.isfinite(x) else float(x)
 
+        parts = self.stats.get("stderr_parts") or {}
+
+        def entry(p: Any) -> dict[str, Any]:
+            e = {"value": p.value, "stderr": clean(p.stderr), "unit": p.unit, "vary": p.vary,
+                 "at_bound": p.at_bound(1e-5)}
+            if p.name in parts:
+                # The staged fit's chamber parameters: stderr is the root sum square of the two.
+                e["stderr_statistical"] = clean(parts[p.name]["statistical"])
+                e["stderr_valve_model"] = clean(parts[p.name]["valve_model"])
+            return e
+
         return {
             "format": "pneuid.stage_fit", "version": 1,
-            "parameters": {p.name: {"value": p.value, "stderr": clean(p.stderr), "unit": p.unit, "vary": p.vary,
-                                    "at_bound": p.at_bound(1e-5)} for p in self.params},
+            "parameters": {p.name: entry(p) for p in self.params},
             "nrmse": self.nrmse, "validation_nrmse": self.validation,
             "stats": {k: v for k, v in self.stats.items() if isinstance(v, (int, float, str, list, dict))},
             "warnings": list(self.warnings),
@@ -613,9 +708,12 @@ class StageFit:
                 lines.append(f"  {name:<16} p1 {v['p1'] * 100:6.2f} %   p2 {v['p2'] * 100:6.2f} %   "
                              f"x {v['x'] * 100:6.3f} %{label}")
         if st.get("method") == "staged":
-            lines += ["", "standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate per stage; those of "
-                      "n and the biases include the mechanics' uncertainty (propagated); they do not include the "
-                      "bias of the valve model's mismatch, which reaches n and the biases only",
+            lines += ["", *self._parts_lines(),
+                      "standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate per stage; those of "
+                      "n, the biases and the lags include the mechanics' uncertainty (propagated)"
+                      + ("" if st.get("valve_flow_error") else "; they do not include the bias of the valve "
+                         "model's mismatch, which reaches n and the biases only (the valve model carries no flow "
+                         "uncertainty)"),
                       "NRMSE: the whole fitted plant (valve model, chambers, stage) simulated segment by segment"]
         else:
             lines += ["", "standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate; they do not include "
@@ -638,6 +736,21 @@ class StageFit:
                     *self._lag_lines()]
         return [f"model: {valve}, polytropic chambers, two-mass stage with viscous and Coulomb "
                 f"friction, sensor biases; RK4, {st['substeps']} sub-steps per sample"]
+
+    def _parts_lines(self) -> list[str]:
+        """The chamber parameters' standard errors split into the statistical and the valve model's part."""
+        fe, parts = self.stats.get("valve_flow_error"), self.stats.get("stderr_parts") or {}
+        if not fe or not parts:
+            return []
+        lines = ["standard errors of the chambers' parameters = √(statistical² + valve model²); the valve model's "
+                 "part: each map's relative flow error σ_g (" + ", ".join(f"{x * 100:.3g}" for x in fe["per_valve"])
+                 + f" %, {fe['source']}) taken as an unknown gain on that valve",
+                 f"  {'parameter':<20} {'statistical':>11} {'valve model':>11}  unit"]
+        for n, v in parts.items():
+            if v["valve_model"] is None:
+                continue
+            lines.append(f"  {n:<20} {v['statistical']:>11.3g} {v['valve_model']:>11.3g}  {self.params[n].unit}")
+        return lines + [""]
 
     def _lag_lines(self) -> list[str]:
         """The chambers' per-valve lags, when they were fitted."""
@@ -767,7 +880,8 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
               validate: Sequence[Any] = (), fix: Mapping[str, float] | None = None, substeps: int = 4,
               segment_s: float | None = 0.25, method: str = "staged", sensor_lag_s: float | None = None,
               max_iter: int = 200, compiled: bool = True,
-              progress: Callable[[int, float], None] | None = None, valve_lags: bool = True) -> StageFit:
+              progress: Callable[[int, float], None] | None = None, valve_lags: bool = True,
+              flow_error: float | Sequence[float] | None = None) -> StageFit:
     """Identify the stage of free-piston runs with the valve model held fixed (docs/design.md §5.5).
 
     Parameters
@@ -806,6 +920,11 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
         Staged fit: fit each valve's own first-order lag T_j (four nuisance parameters, started
         from the valve model's common lag T) beside n and the biases' mean; False holds the common
         lag. The joint fit holds it.
+    flow_error : float or sequence of 4 floats, optional
+        Staged fit: the valve maps' relative flow error σ_g (one for the four valves, or one per
+        valve; 0.001 = 0.1 %), which enters the standard errors of n, the biases and the lags as a
+        systematic term (each valve's error taken as an unknown gain on its map); default from
+        the valve model (:func:`valve_flow_error`); 0 leaves the term out.
 
     Returns
     -------
@@ -815,7 +934,8 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
     ------
     InputError
         A blocked-piston run, too short a run, a supply pressure the valve map was not made at, an
-        unknown ``fix`` name, an unknown ``method``, a sensor lag outside [0, 0.1) s.
+        unknown ``fix`` name, an unknown ``method``, a sensor lag outside [0, 0.1) s, a
+        ``flow_error`` that is not 1 or 4 numbers ≥ 0.
     IdentifiabilityError
         The data cannot determine a parameter (the message names it and the missing excitation).
     """
@@ -851,8 +971,17 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
         lag = start.sensors.pressure_lag_s if sensor_lag_s is None else float(sensor_lag_s)
         if not (math.isfinite(lag) and 0.0 <= lag < 0.1):
             raise InputError("--sensor-lag-s", None, f"{lag!r} s: a pressure-sensor lag in [0, 0.1) s")
+        errors: tuple[np.ndarray, str] | None
+        if flow_error is None:
+            errors = valve_flow_error(valve)
+        else:
+            given = np.atleast_1d(np.asarray(flow_error, dtype=float)).ravel()
+            if given.size not in (1, 4) or not np.all(np.isfinite(given)) or np.any(given < 0):
+                raise InputError("--valve-flow-error", None,
+                                 f"{flow_error!r}: one relative flow error ≥ 0, or four (one per valve)")
+            errors = (np.broadcast_to(given, (4,)).copy(), "given")
         return fit_staged(runs, names[:len(runs)], validate, names[len(runs):], valve, start, fix, substeps,
-                          segment_s, lag, max_iter, compiled, progress, valve_lags=valve_lags)
+                          segment_s, lag, max_iter, compiled, progress, valve_lags=valve_lags, flow_error=errors)
     kern = stage_kernel(valve, substeps, compiled)
     by_run = {n: prepare_segments(r, n, valve, substeps, segment_s) for r, n in zip(runs, names)}
     segs = [s for v in by_run.values() for s in v]
@@ -1003,7 +1132,7 @@ def _solve(prob: Any, params: Any, max_iter: int) -> tuple[np.ndarray, str, int]
 def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any], vnames: Sequence[str],
                valve: ValveModel, start: Any, fix: dict[str, float], substeps: int, segment_s: float | None,
                sensor_lag_s: float, max_iter: int, compiled: bool, progress: Any, intersample: bool = True,
-               valve_lags: bool = True) -> Any:
+               valve_lags: bool = True, flow_error: tuple[np.ndarray, str] | None = None) -> Any:
     """The staged fit behind :func:`fit_stage` (``method="staged"``, :mod:`pneuid.identify.mechanics`), docs/design.md §5.5.
 
     Parameters
@@ -1035,17 +1164,25 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     valve_lags : bool
         Fit a lag T_j per valve beside n and the biases' mean (nuisance parameters, started from
         the valve model's common lag); False holds the common lag.
+    flow_error : (ndarray (4,), str) or None
+        The valve maps' relative flow errors σ_g,j and their source (:func:`valve_flow_error`);
+        None: the chambers' standard errors are statistical only.
 
     Returns
     -------
     pneuid.identify.stage.StageFit
         With ``stats["method"] == "staged"`` and, among the parameters, the force offset
         ``force_offset_N`` F_0 [N], the biases' mean ``bias_mean_Pa`` β̄ [Pa] (β1, β2 derived from
-        β̄ and F_0, with their propagated standard errors) and the valves' lags ``lag_*_s`` T_j [s].
+        β̄ and F_0, with their propagated standard errors) and the valves' lags ``lag_*_s`` T_j [s];
+        ``stats["stderr_parts"]`` splits the standard errors of these (n, β̄, β1, β2, T_j) into the
+        statistical part and the valve model's (None without ``flow_error``), and
+        ``stats["flow_gain_sensitivity"]`` holds their ∂θ/∂g_j per valve.
     """
     import time
 
     t0 = time.process_time()
+    have_flow_error = flow_error is not None
+    sigma_g = np.zeros(4) if flow_error is None else np.asarray(flow_error[0], dtype=float)
     mk = mechanics_kernel(substeps, compiled)
     dt_min = min(float(np.median(np.diff(r.data["time_s"].to_numpy(float)))) for r in runs)
     ck = chamber_kernel(valve, substeps, compiled, sensor_lag=sensor_lag_s >= 0.5 * dt_min / substeps)
@@ -1178,6 +1315,8 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     bad += [n for n in bad2 if n not in bad]
     cov2 = np.full((len(free2), len(free2)), np.nan)
     cross = np.zeros((len(free2), len(free1)))
+    gain_k = np.full((len(free2), 4), np.nan)
+    cov2_valve = np.zeros((len(free2), len(free2)))
     if keep2.any() and not bad:
         own = _covariance(prob2, rr2, J2[:, keep2]) * np.outer(prob2.scale[keep2], prob2.scale[keep2])
         # The first stage's uncertainty, through the chambers' sensitivity to what they hold.
@@ -1199,8 +1338,13 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
         K = -np.linalg.lstsq(Ja[:, cf], Ja[:, ch], rcond=None)[0]
         cov2[np.ix_(keep2, keep2)] = own + K @ c1 @ K.T
         cross[np.ix_(keep2, keep1)] = K @ c1
+        gain_k[keep2] = _flow_gain_sensitivity(prob2, J2[:, keep2], prob2.scale[keep2], ck.n_valve)
+        # The valve maps' flow errors, each taken as an unknown gain on its valve (independent between
+        # valves): a systematic term the data cannot average out.
+        cov2_valve[np.ix_(keep2, keep2)] = (gain_k[keep2] * sigma_g**2) @ gain_k[keep2].T
     # The identifiability verdict after both stages: one message naming everything missing.
     if not bad:
+        # What the data cannot determine: the statistical covariance (the valve model's part is not the data's).
         for prob, J, cov, keep, free, pp in ((prob1, J1, cov1, keep1, free1, p1), (prob2, J2, cov2, keep2, free2, p2)):
             if keep.any():
                 sub = _Sub(prob, [i for i, k in zip(prob.free, keep) if k])
@@ -1211,11 +1355,15 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
 
     # The globals' covariance over both stages (the chambers' part carries the mechanics' through K).
     allnames = free1 + free2
+    # The chambers' standard errors: statistical (with the mechanics' propagated) plus the valve model's.
+    cov2 = cov2 + cov2_valve
     C = np.full((len(allnames), len(allnames)), np.nan)
     C[:len(free1), :len(free1)] = cov1
     C[len(free1):, len(free1):] = cov2
     C[len(free1):, :len(free1)] = cross
     C[:len(free1), len(free1):] = cross.T
+    Cv = np.zeros_like(C)
+    Cv[len(free1):, len(free1):] = cov2_valve
     # β1 = β̄ − F_0/(2A), β2 = β̄ + F_0/(2A): linear in the two stages' parameters, so their covariance
     # (and their correlation with the rest) follows by the same map.
     f0, mean = p1["force_offset_N"].value, p2["bias_mean_Pa"].value
@@ -1229,8 +1377,9 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     cols = np.flatnonzero(np.any(T != 0.0, axis=0))
     derived = [n for n in ("bias1_Pa", "bias2_Pa") if n not in fix]
     T = T[[("bias1_Pa", "bias2_Pa").index(n) for n in derived]]
-    CT = C[:, cols] @ T[:, cols].T
-    C = np.block([[C, CT], [CT.T, T[:, cols] @ C[np.ix_(cols, cols)] @ T[:, cols].T]])
+    C, Cv = (np.block([[X, X[:, cols] @ T[:, cols].T],
+                       [(X[:, cols] @ T[:, cols].T).T, T[:, cols] @ X[np.ix_(cols, cols)] @ T[:, cols].T]])
+             for X in (C, Cv))
     allnames = allnames + derived
 
     # One parameter set: the globals in the joint fit's order, the force offset, the chambers'
@@ -1255,6 +1404,16 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     for n in derived:
         v = C[allnames.index(n), allnames.index(n)]
         params[n].stderr = float(math.sqrt(v)) if math.isfinite(v) else math.nan
+    # Each chamber parameter's standard error in its two parts (the reported one is their root sum square).
+    stderr_parts: dict[str, dict[str, float | None]] = {}
+    for n in (*CHAMBER_NAMES, *derived):
+        k = allnames.index(n) if n in allnames else None
+        if k is None or not params[n].vary and n not in derived or not math.isfinite(C[k, k]):
+            continue
+        valve_var = float(Cv[k, k]) if have_flow_error else math.nan
+        stat_var = float(C[k, k]) - (valve_var if have_flow_error else 0.0)
+        stderr_parts[n] = {"statistical": math.sqrt(max(stat_var, 0.0)),
+                           "valve_model": math.sqrt(max(valve_var, 0.0)) if have_flow_error else None}
     warnings: list[str] = []
     for n in (*GLOBAL_NAMES, "force_offset_N", *CHAMBER_NAMES):
         p = params[n]
@@ -1288,7 +1447,13 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
                  "samples": int(sum(s.n for s in segs)), "segments": len(segs), "segment_s": segment_s,
                  "iterations": iterations, "status": f"mechanics: {st1}; chambers: {st2}", "substeps": substeps,
                  "sensor_lag_s": sensor_lag_s, "sigma": [float(sigma_p[0]), float(sigma_p[1]), sigma_x],
-                 "valve_lags": bool(valve_lags), "time_s": time.process_time() - t0}
+                 "valve_lags": bool(valve_lags),
+                 "flow_gain_sensitivity": {n: [float(x) for x in gain_k[k]] for k, n in enumerate(free2)
+                                           if n in CHAMBER_NAMES and keep2[k] and np.all(np.isfinite(gain_k[k]))},
+                 "valve_flow_error": ({"per_valve": [float(x) for x in sigma_g], "source": flow_error[1]}
+                                      if flow_error is not None else None),
+                 "stderr_parts": stderr_parts,
+                 "time_s": time.process_time() - t0}
     return fit
 
 
@@ -1300,4 +1465,4 @@ class _Sub:
 
 
 __all__ = ["GLOBAL_NAMES", "StageFit", "StageKernel", "WhitenedProblem", "fit_stage", "fit_staged",
-           "prepare_staged_segments", "stage_kernel"]
+           "prepare_staged_segments", "stage_kernel", "valve_flow_error"]
