@@ -24,8 +24,9 @@ from click.testing import CliRunner
 from pneuid.cli import main
 from pneuid.config import PlantConfig, load_plant
 from pneuid.errors import IdentifiabilityError, InputError
-from pneuid.identify.mechanics import measured_force, propagated_covariance
-from pneuid.identify.stage import GLOBAL_NAMES, fit_stage, valve_flow_error
+from pneuid.identify.mechanics import CHAMBER_NAMES, StagedPlantKernel, measured_force, propagated_covariance
+from pneuid.identify.stage import (GLOBAL_NAMES, _nrmse, fit_stage, prepare_segments, prepare_staged_segments,
+                                   stage_kernel, valve_flow_error)
 from pneuid.identify.synth import plant_valve_model, simulate_stage_model_run
 from pneuid.sim.excite import ExcitedCascade, stage_excitation
 from pneuid.sim.interface import CommandSequence
@@ -218,6 +219,10 @@ def test_cli_end_to_end_on_bundled_data(tmp_path: Path) -> None:
     assert n["stderr_valve_model"] > n["stderr_statistical"] > 0
     assert abs(n["value"] - truth.conditions.polytropic_n) <= n["stderr"]
     assert "fit-valve's standard errors of the map's increments" in r.output
+    # The held-out run simulated by the staged model (each valve's lag, the sensor lag) whole from
+    # rest: p1, p2 within 0.5 % of their range (the joint model with the mean lag gave 0.62, 0.65 %).
+    held = json.loads((tmp_path / "stage.json").read_text())["validation_nrmse"]["stage_02"]
+    assert held["p1"] < 5e-3 and held["p2"] < 5e-3 and held["x"] < 1e-2, held
 
 
 # --------------------------------------------------------------------------------------------------
@@ -398,6 +403,29 @@ def test_staged_flow_gain_sensitivity_is_the_refit_shift(bench_valve, clean_true
         k = staged_clean.stats["flow_gain_sensitivity"][name][3]
         slope = (moved[1.002].value(name) - moved[0.998].value(name)) / 0.004
         assert slope == pytest.approx(k, rel=0.15), (name, slope, k)
+
+
+def test_staged_plant_model_tracks_the_true_plant_better_than_the_joint_model(bench_valve, clean_true_run,
+                                                                             staged_clean) -> None:  # noqa: ANN001
+    # The staged fit's NRMSE (fitted and held-out runs) simulates its own model: each valve's lag and
+    # the sensor lag, the stage driven by the chambers' force. With the true plant's parameters it
+    # follows a noise-free true-plant run from rest closer than the joint model (one lag, no sensor
+    # lag, the valve model's delay) does.
+    assert isinstance(staged_clean._kern, StagedPlantKernel)
+    truth = {**MECH_TRUTH, **dict(zip(CHAMBER_NAMES, (1.2, 25.0, *(v.lag_s for v in PlantConfig().valves)))),
+             "coulomb_N": 0.0, "bias1_Pa": 150.0, "bias2_Pa": -100.0}
+    seg = prepare_staged_segments(clean_true_run, "run", bench_valve, 4, None, 3e-4)[0]
+    kern = staged_clean._kern
+    p0 = seg.meas[0, :2] - np.array([150.0, -100.0]) + seg.sensor_offset
+    init = [p0[0], p0[1], seg.x0, 0.0, 0.0, 0.0]
+    staged = _nrmse(kern.run(seg, np.array([truth[n] for n in kern.global_names] + init))[0], seg.meas)
+    jseg = prepare_segments(clean_true_run, "run", bench_valve, 4, None)[0]
+    joint = _nrmse(stage_kernel(bench_valve, 4).run(jseg, np.array([truth[n] for n in GLOBAL_NAMES] + init),
+                                                    False)[0], jseg.meas)
+    for k in ("p1", "p2", "x"):
+        assert staged[k] < 0.7 * joint[k], (k, staged, joint)
+    # The fitted run's NRMSE is that model's, with the fitted parameters.
+    assert max(staged_clean.nrmse["run1"].values()) < 2e-3, staged_clean.nrmse
 
 
 def test_valve_flow_error_sources(valve) -> None:  # noqa: ANN001

@@ -21,6 +21,9 @@ The mechanics' residuals are whitened against the force noise the measured press
 corrected by the chamber model's own spline error and both are fitted again (:func:`_correct_force`).
 The second stage's standard errors include the first stage's uncertainty, propagated through the
 second stage's sensitivity to the held parameters (:func:`propagated_covariance`).
+
+The fitted plant is simulated whole by :class:`StagedPlantKernel` (the chambers of 2 driving the
+stage with their own force): the NRMSE of the fitted and held-out runs.
 """
 
 from __future__ import annotations
@@ -420,6 +423,91 @@ class ChamberKernel(_Kernel):
         return seg.chamber_consts
 
 
+class StagedPlantKernel(_Kernel):
+    """The staged fit's whole plant, simulated from the commands alone (held-out runs, NRMSE); outputs p1, p2, x.
+
+    The chambers of :class:`ChamberKernel` (the fitted valve model NL with each valve's own lag T_j,
+    the polytropic index n, the sensor lag τ_m) drive the two-mass stage of
+    :class:`MechanicsKernel` with their own force A(P1 − P2): no measured force, no force offset
+    (F_0 is the sensors' −A(β1 − β2), which the outputs carry as the biases). State: P1, P2, the
+    four valve-lag states, the two sensor outputs, x_p, v_p, x_t, v_t. Inputs per sample: the
+    delayed commands of each sub-step (4·S), then the measured p1, p2, x. Constants and parameters
+    as :class:`ChamberKernel`'s. No sensitivities: it only simulates.
+    """
+
+    global_names = CHAMBER_NAMES + MECH_NAMES
+    initial_names = CHAMBER_INITIAL + MECH_INITIAL
+    n_state, n_out = 12, 3
+
+    def __init__(self, degree: tuple[int, int], variable: str, lag: bool, substeps: int,
+                 compiled: bool = True, sensor_lag: bool = True) -> None:
+        self.d, self.m = degree
+        self.variable, self.lag, self.substeps, self.sensor_lag = variable, lag, substeps, sensor_lag
+        self.n_valve = 5 + (self.d + 1) * (self.m + 1)
+        self.n_const = 4 * self.n_valve + 9
+        self.n_in = 4 * substeps + 3
+        self.label = (f"staged_plant_d{self.d}m{self.m}{'s' if variable == 'sqrt_ratio' else 'p'}"
+                      f"{'_lag' if lag else ''}{'_slag' if sensor_lag else ''}_s{substeps}")
+        step = self._step()
+        self._plain, self.native = self._chunk(step, False, compiled)
+
+    def _outputs(self, z: Any, th: Any, c: Any) -> Any:
+        half_diff = th[len(CHAMBER_NAMES) + 6] / (2.0 * c[4 * self.n_valve + 2])
+        return ca.vertcat(z[6] + th[1] - half_diff, z[7] + th[1] + half_diff, z[10])
+
+    def _rhs(self, z: Any, u: Any, th: Any, c: Any) -> Any:
+        d, m, nv = self.d, self.m, self.n_valve
+        P1, P2 = z[0], z[1]
+        e = [z[2 + i] for i in range(4)]
+        s1, s2 = z[6], z[7]
+        mech = z[8:12]
+        tau_m = c[4 * nv + 7]
+        eff = e if self.lag else [u[i] for i in range(4)]
+        dP1, dP2 = chamber_rates(c, nv, d, m, self.variable, eff, P1, P2, mech[0], mech[1], th[0])
+        de = [(u[i] - e[i]) / th[2 + i] for i in range(4)] if self.lag else [0.0 * P1] * 4
+        ds = [(P1 - s1) / tau_m, (P2 - s2) / tau_m] if self.sensor_lag else [dP1, dP2]
+        nc = len(CHAMBER_NAMES)
+        # The true pressures push the piston: the force offset F_0 (the biases') is left out.
+        mth = ca.vertcat(th[nc:nc + len(MECH_NAMES) - 1], 0.0)
+        force = c[4 * nv + 2] * (P1 - P2)
+        return ca.vertcat(dP1, dP2, *de, *ds, _mech_rhs(mech, force, mth))
+
+    def _step(self) -> ca.Function:
+        z = ca.SX.sym("z", self.n_state)
+        inp = ca.SX.sym("in", self.n_in)
+        th = ca.SX.sym("theta", self.n_local)
+        c = ca.SX.sym("c", self.n_const)
+        h = c[4 * self.n_valve + 8]
+        x = z
+        for j in range(self.substeps):
+            u = inp[4 * j:4 * j + 4]
+            k1 = self._rhs(x, u, th, c)
+            k2 = self._rhs(x + h / 2 * k1, u, th, c)
+            k3 = self._rhs(x + h / 2 * k2, u, th, c)
+            k4 = self._rhs(x + h * k3, u, th, c)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("staged_plant_step", [z, inp, th, c], [x])
+
+    def initial_state(self, seg: Any, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nb = len(self.global_names)
+        p1, p2, x0, v0, dx, dv = theta[nb:nb + 6]
+        s0 = np.array([p1, p2]) - seg.sensor_offset
+        z = np.array([p1, p2, *(seg.e0 if self.lag else np.zeros(4)), *s0, x0, v0, x0 + dx, v0 + dv])
+        return z, np.zeros((self.n_state, self.n_local))
+
+    def inputs(self, seg: Any) -> np.ndarray:
+        return np.ascontiguousarray(np.c_[seg.chamber_inputs[:, :4 * self.substeps], seg.meas])
+
+    def consts(self, seg: Any) -> np.ndarray:
+        return seg.chamber_consts
+
+    def run(self, seg: Any, theta: np.ndarray, sens: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """Residuals model − measured (N, 3); it has no sensitivities."""
+        if sens:
+            raise NotImplementedError("StagedPlantKernel only simulates")
+        return super().run(seg, theta, False)
+
+
 _KERNELS: dict[tuple[Any, ...], _Kernel] = {}
 
 
@@ -438,6 +526,16 @@ def chamber_kernel(valve: ValveModel, substeps: int, compiled: bool = True,
     if key not in _KERNELS:
         _KERNELS[key] = ChamberKernel(valve.degree, valve.valves[0].variable, valve.lag_s > 0, substeps, compiled,
                                       sensor_lag)
+    return _KERNELS[key]  # type: ignore[return-value]
+
+
+def staged_plant_kernel(valve: ValveModel, substeps: int, compiled: bool = True,
+                        sensor_lag: bool = True) -> StagedPlantKernel:
+    """The (cached) compiled whole staged plant for ``valve``'s structure (``sensor_lag``: with the τ_m state)."""
+    key = ("staged_plant", valve.degree, valve.valves[0].variable, valve.lag_s > 0, substeps, compiled, sensor_lag)
+    if key not in _KERNELS:
+        _KERNELS[key] = StagedPlantKernel(valve.degree, valve.valves[0].variable, valve.lag_s > 0, substeps,
+                                          compiled, sensor_lag)
     return _KERNELS[key]  # type: ignore[return-value]
 
 
@@ -636,6 +734,6 @@ def _put(params: Parameters, p: Any, **changes: Any) -> None:
 
 
 __all__ = ["CHAMBER_INITIAL", "CHAMBER_NAMES", "MECH_INITIAL", "MECH_NAMES", "VALVE_LAG_NAMES", "ChamberKernel",
-           "MechanicsKernel",
+           "MechanicsKernel", "StagedPlantKernel",
            "StagedSegment", "chamber_kernel", "measured_force", "mechanics_kernel",
-           "propagated_covariance"]
+           "propagated_covariance", "staged_plant_kernel"]

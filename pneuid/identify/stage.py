@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +40,7 @@ from pneuid.errors import IdentifiabilityError, InputError, SolverError
 from pneuid.identify.mechanics import (CHAMBER_INITIAL, CHAMBER_NAMES, MECH_INITIAL, MECH_NAMES, VALVE_LAG_NAMES,
                                       StagedSegment, _correct_force, _filter, _put, _set_drift, _shift_positions,
                                       _valve_consts, chamber_kernel, chamber_rates, measured_force, mechanics_kernel,
-                                      pressure_noise, segment_edges, whitening_filter)
+                                      pressure_noise, segment_edges, staged_plant_kernel, whitening_filter)
 from pneuid.identify.params import Parameters, ScaledProblem
 from pneuid.identify.valve_model import ValveModel
 from pneuid.runtime.compile import compile_function
@@ -626,8 +626,11 @@ class StageFit:
     stats: dict[str, Any]
     warnings: list[str] = field(default_factory=list)
     correlation: pd.DataFrame | None = None
-    _segs: dict[str, list[StageSegment]] = field(default_factory=dict, repr=False)
-    _kern: StageKernel | None = field(default=None, repr=False)
+    _segs: dict[str, list[Any]] = field(default_factory=dict, repr=False)
+    """Per run, its :class:`StageSegment` (joint fit) or :class:`StagedSegment` (staged) stretches."""
+    _kern: Any = field(default=None, repr=False)
+    """What :meth:`simulate` runs: the joint fit's :class:`StageKernel` or the staged fit's
+    :class:`pneuid.identify.mechanics.StagedPlantKernel`."""
 
     def value(self, name: str) -> float:
         """Fitted value of a parameter (SI, see :data:`GLOBAL_NAMES`)."""
@@ -714,7 +717,8 @@ class StageFit:
                       + ("" if st.get("valve_flow_error") else "; they do not include the bias of the valve "
                          "model's mismatch, which reaches n and the biases only (the valve model carries no flow "
                          "uncertainty)"),
-                      "NRMSE: the whole fitted plant (valve model, chambers, stage) simulated segment by segment"]
+                      "NRMSE: the whole fitted plant (valve model with each valve's lag, chambers, sensor lag, stage "
+                      "driven by the chambers' force) simulated segment by segment; held-out runs whole from rest"]
         else:
             lines += ["", "standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate; they do not include "
                       "the bias of the model's mismatch (the valve model is held fixed)"]
@@ -768,11 +772,14 @@ class StageFit:
         """Measured and simulated p1, p2, x of a fitted run (segment by segment, as fitted) or a held-out run.
 
         A held-out run is simulated whole from rest, from its first samples (less the fitted biases).
+        The model is the fit's own: for the staged fit its chambers (each valve's lag, the sensor
+        lag) driving the stage with their force.
         """
         kern = self._kern if self._kern is not None else stage_kernel(self.valve, self.stats.get("substeps", 4))
+        names = getattr(kern, "global_names", GLOBAL_NAMES)
         frames = []
         for seg in self._segs[name]:
-            th = np.array([self.value(n) for n in GLOBAL_NAMES] + list(self._initial(seg)))
+            th = np.array([self.value(n) for n in names] + list(self._initial(seg)))
             r, _ = kern.run(seg, th, False)
             sim = seg.meas + r
             frames.append(pd.DataFrame({"time_s": seg.time, "p1_Pa": seg.meas[:, 0], "p2_Pa": seg.meas[:, 1],
@@ -780,12 +787,14 @@ class StageFit:
                                         "x_sim_m": sim[:, 2]}))
         return pd.concat(frames, ignore_index=True)
 
-    def _initial(self, seg: StageSegment) -> tuple[float, ...]:
+    def _initial(self, seg: Any) -> tuple[float, ...]:
         keys = [f"p0.{seg.name}.{k}" for k in INITIAL_NAMES]
         if keys[0] in self.params:
             return tuple(self.params[k].value for k in keys)
-        return (seg.meas[0, 0] - self.value("bias1_Pa"), seg.meas[0, 1] - self.value("bias2_Pa"), seg.x0,
-                0.0, 0.0, 0.0)
+        # The true pressure leads the lagged sensor by τ_m·Ṗ (a staged segment knows it).
+        lead = getattr(seg, "sensor_offset", np.zeros(2))
+        return (seg.meas[0, 0] - self.value("bias1_Pa") + lead[0], seg.meas[0, 1] - self.value("bias2_Pa") + lead[1],
+                seg.x0, 0.0, 0.0, 0.0)
 
     def plot(self, out_dir: str | Path) -> list[Path]:
         """One PNG per run (``stage_<run>.png``): measured and simulated p1, p2, x and their errors."""
@@ -1430,15 +1439,12 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
             if abs(corr[a, b]) > 0.99 and not {gnames[a], gnames[b]} <= {"bias1_Pa", "bias2_Pa", "bias_mean_Pa"}:
                 warnings.append(f"{gnames[a]} and {gnames[b]} are strongly correlated ({corr[a, b]:+.3f}): "
                                 "the data barely tell them apart")
-    # The whole fitted plant is simulated by the joint fit's model, which has one lag for the four
-    # valves: the mean of the fitted ones.
-    sim_valve = replace(valve, lag_s=float(np.mean([p2[n].value for n in VALVE_LAG_NAMES]))
-                        if valve.lag_s > 0 else valve.lag_s)
-    joint = {n: prepare_segments(r, n, sim_valve, substeps, segment_s) for r, n in zip(runs, names)}
-    vsegs = {n: prepare_segments(r, n, sim_valve, substeps, None) for r, n in zip(validate, vnames)}
+    # The whole fitted plant, simulated by the staged fit's own chambers (each valve's lag, the sensor
+    # lag) driving the stage with their force: the fitted runs segment by segment, as fitted.
+    vsegs = {n: prepare_staged_segments(r, n, valve, substeps, None, sensor_lag_s) for r, n in zip(validate, vnames)}
     fit = StageFit(params, start, valve, {}, {}, {}, warnings, pd.DataFrame(corr, index=gnames, columns=gnames),
-                   {**joint, **vsegs}, stage_kernel(valve, substeps, compiled))
-    for table, group in ((fit.nrmse, joint), (fit.validation, vsegs)):
+                   {**by_run, **vsegs}, staged_plant_kernel(valve, substeps, compiled, ck.sensor_lag))
+    for table, group in ((fit.nrmse, by_run), (fit.validation, vsegs)):
         for name in group:
             df = fit.simulate(name)
             meas = df[["p1_Pa", "p2_Pa", "x_m"]].to_numpy()
