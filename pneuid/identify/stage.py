@@ -988,7 +988,7 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
             if given.size not in (1, 4) or not np.all(np.isfinite(given)) or np.any(given < 0):
                 raise InputError("--valve-flow-error", None,
                                  f"{flow_error!r}: one relative flow error ≥ 0, or four (one per valve)")
-            errors = (np.broadcast_to(given, (4,)).copy(), "given")
+            errors = (np.broadcast_to(given, (4,)).copy(), "as given to fit-stage")
         return fit_staged(runs, names[:len(runs)], validate, names[len(runs):], valve, start, fix, substeps,
                           segment_s, lag, max_iter, compiled, progress, valve_lags=valve_lags, flow_error=errors)
     kern = stage_kernel(valve, substeps, compiled)
