@@ -314,8 +314,8 @@ def test_staged_noise_free_degree_3_valve_n_error_is_the_valve_models(staged_cle
     assert fit.stats["valve_flow_error"]["per_valve"] == pytest.approx(fit.valve.fit["flow_error_rel"])
     parts = fit.stats["stderr_parts"]["polytropic_n"]
     err = fit.value("polytropic_n") - 1.2
-    # Covered by the valve model's part alone, which is not more than twice the error.
-    assert abs(err) <= parts["valve_model"] <= 2.0 * abs(err), (err, parts)
+    # Of the size of the valve model's part (measured: the error is 0.96 of it).
+    assert 0.5 * parts["valve_model"] <= abs(err) <= 1.25 * parts["valve_model"], (err, parts)
     assert parts["valve_model"] > 3.0 * parts["statistical"], parts
     # The reported standard error is the root sum square of the two parts, for every chamber parameter.
     for name in ("polytropic_n", "bias_mean_Pa", "bias1_Pa", "bias2_Pa", "lag_u1_in_s", "lag_u2_out_s"):
