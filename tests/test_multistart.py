@@ -1,4 +1,4 @@
-"""The tuner's multistart machinery: identical chambers as one problem, warm-started exchange re-solves, work beside a stage."""
+"""The tuner's multistart machinery: identical chambers as one problem, work beside a stage."""
 
 from __future__ import annotations
 
@@ -41,24 +41,6 @@ def test_chambers_that_differ_keep_their_own_variables(same: DesignModel) -> Non
     assert plant_law.pressure[0] != plant_law.pressure[1]
     nlp = P._PressureNLP(plant_law, preset("case1").pressure)
     assert not nlp.sym and {"lkp0", "lkp1"} <= set(nlp.v.names)
-
-
-def test_warm_resolve_stays_at_the_optimum(same: DesignModel) -> None:
-    """From an optimum and its multipliers, the warm solver stays there; a cold solve from the same point wanders."""
-    t = preset("case3").pressure
-    nlp = P._PressureNLP(same, t)
-    p = nlp.p_default(nlp.w_default)
-    x, status = nlp.solve(nlp.encode(P.pressure_starts(same, t, 1)[0]), p)
-    assert status == "Solve_Succeeded"
-    lam = (nlp.last_lam_x, nlp.last_lam)
-    xw, sw = nlp.solve(x, p, lam)
-    warm_iters = nlp.warm_solver().stats()["iter_count"]
-    xc, _sc = nlp.solve(x, p)
-    cold_iters = nlp.solver.stats()["iter_count"]
-    assert sw == "Solve_Succeeded" and warm_iters <= 3, warm_iters
-    assert np.max(np.abs(xw - x)) < 1e-5
-    # what the warm start buys: a cold start pushes the point off its active bounds and climbs back
-    assert cold_iters > 3 * warm_iters, (cold_iters, warm_iters)
 
 
 def test_background_task_gives_its_result_and_its_exception() -> None:

@@ -201,15 +201,13 @@ def test_progress_is_reported(model: DesignModel) -> None:
 
 
 def test_altered_plant_still_verified_stable() -> None:
-    """15 kg and 15 ms of valve delay: the tuner does not reach chamber 2's gain-margin target, and the
-    report says so (naming the loop and the target) while both loops of the compromise are proven stable.
-
-    (At 12 ms it reaches every target since the exchange re-solves are warm-started.)"""
-    plant = PlantConfig().with_changes(geometry={"mass_kg": 15.0}, timing={"valve_delay_s": 0.015})
+    """15 kg and 12 ms of valve delay: the pressure loops' gain-margin target is out of reach, and the
+    report says so (naming the loop and the target) while both loops of the compromise are proven stable."""
+    plant = PlantConfig().with_changes(geometry={"mass_kg": 15.0}, timing={"valve_delay_s": 0.012})
     r = tuner.tune(plant, None, replace(preset("case3"), n_starts=N))
-    assert r.model.pressure[0].delay_s == pytest.approx(0.0155)
+    assert r.model.pressure[0].delay_s == pytest.approx(0.0125)
     assert not r.feasible
-    assert len(r.pressure.unmet) == 1 and r.pressure.unmet[0].startswith("pressure2: gain margin "), r.pressure.unmet
+    assert len(r.pressure.unmet) == 1 and r.pressure.unmet[0].startswith("pressure1: gain margin "), r.pressure.unmet
     assert r.position.unmet == []
     assert r.pressure.reached["stable"] and r.position.reached["stable"]
     assert r.position.reached["gain_margin_db"] >= 9.6 - 0.2

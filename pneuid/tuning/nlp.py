@@ -62,18 +62,6 @@ GM_ASPECT = 0.3
 the exchange step catches a crossing that slips between grid points)."""
 N_EXCHANGE = 3
 """Parametric frequencies per loop where the verification's worst points are added (exchange method)."""
-WARM_OPTIONS = {
-    "ipopt.warm_start_init_point": "yes",
-    "ipopt.mu_init": 1e-6,
-    "ipopt.warm_start_bound_push": 1e-6,
-    "ipopt.warm_start_bound_frac": 1e-6,
-    "ipopt.warm_start_slack_bound_push": 1e-6,
-    "ipopt.warm_start_slack_bound_frac": 1e-6,
-    "ipopt.warm_start_mult_bound_push": 1e-6,
-}
-"""Added for an exchange re-solve, which starts from the previous solve's primal and dual point: only a
-few constraints at new frequencies changed, so the optimum sought is the nearby one (a cold start lets
-the interior-point method wander off to another local optimum, at the cost of a whole solve)."""
 MAX_EXCHANGE = 2
 """Re-solves per start with new exchange points."""
 EXCHANGE_BATCH = 2
@@ -242,36 +230,18 @@ class _Problem:
         """The IPOPT solver of min ``objective`` (plus the slack penalty), with IPOPT_OPTIONS updated by ``options``."""
         f = objective + SLACK_WEIGHT * sum(s * s for s in self.slacks)
         self.nlp = {"x": self.v.x, "f": f, "g": ca.vertcat(*self.c.g), "p": ca.vertcat(*self.p_syms)}
-        self.options = {**IPOPT_OPTIONS, **(options or {})}
-        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, self.options)
-        self._warm: ca.Function | None = None
-
-    def warm_solver(self) -> ca.Function:
-        """The solver for warm-started re-solves: the same NLP and derivatives with :data:`WARM_OPTIONS`.
-
-        The derivative functions are the cold solver's (generating them is most of a build).
-        """
-        if self._warm is None:
-            fns = {k: self.solver.get_function(f"nlp_{k}") for k in ("hess_l", "jac_g", "grad_f")}
-            self._warm = ca.nlpsol(self.name + "_warm", "ipopt", self.nlp,
-                                   {**self.options, **WARM_OPTIONS, "hess_lag": fns["hess_l"], "jac_g": fns["jac_g"],
-                                    "grad_f": fns["grad_f"]})
-        return self._warm
+        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, {**IPOPT_OPTIONS, **(options or {})})
 
     def p_default(self, w: float) -> np.ndarray:
         return np.full(len(self.p_syms), float(w))
 
-    def solve(self, x0: np.ndarray, p: np.ndarray, lam: tuple[np.ndarray, np.ndarray] | None = None
-              ) -> tuple[np.ndarray | None, str]:
-        """Solve from ``x0`` with exchange frequencies ``p``; warm-started from the multipliers ``lam`` (λ_x, λ_g) if given."""
+    def solve(self, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray | None, str]:
         from pneuid.errors import interruptible
 
-        solver = self.solver if lam is None else self.warm_solver()
-        warm = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
         try:
             # CasADi reports Ctrl-C as a failed solve ("NonIpopt_Exception_Thrown"): make it an interrupt.
             with interruptible():
-                sol = solver(x0=x0, p=p, lbx=self.v.lb, ubx=self.v.ub, lbg=self.c.lb, ubg=self.c.ub, **warm)
+                sol = self.solver(x0=x0, p=p, lbx=self.v.lb, ubx=self.v.ub, lbg=self.c.lb, ubg=self.c.ub)
         except RuntimeError as exc:  # an evaluation error (NaN) aborts the solve
             return None, f"error: {exc}"
         x = np.asarray(sol["x"]).ravel()
@@ -279,8 +249,7 @@ class _Problem:
             return None, "non-finite solution"
         self.last_g = np.asarray(sol["g"]).ravel()
         self.last_lam = np.asarray(sol["lam_g"]).ravel()
-        self.last_lam_x = np.asarray(sol["lam_x"]).ravel()
-        return x, str(solver.stats().get("return_status", "unknown"))
+        return x, str(self.solver.stats().get("return_status", "unknown"))
 
     def active(self) -> list[str]:
         """Constraint families with a non-zero multiplier at the last solution (what limits the objective)."""
@@ -389,8 +358,6 @@ class _Track:
     p: np.ndarray
     cursor: dict[str, int]
     rounds: int = 0
-    lam: tuple[np.ndarray, np.ndarray] | None = None
-    """The last solve's multipliers (λ_x, λ_g): the next round starts from them."""
     open: bool = True
     """The last round found offending frequencies not yet in the NLP (another round may help)."""
 
@@ -403,11 +370,10 @@ def _run_start(problem: _Problem, x0: np.ndarray | None, evaluate: Callable[[Any
     for _ in range(rounds):
         if not track.open or track.x is None:
             break
-        x, status = problem.solve(track.x, track.p, track.lam)
+        x, status = problem.solve(track.x, track.p)
         track.open = False
         if x is None:
             break
-        track.lam = (problem.last_lam_x, problem.last_lam)
         try:
             decoded = problem.decode(x)  # type: ignore[attr-defined]
             reached, viol, score, off = evaluate(decoded)
@@ -593,8 +559,6 @@ def _multistart(nlp: Any, starts: Sequence[Any], evaluate: Any, key: str,
 
     tracks = _map_starts(first, len(starts), progress)
     pending = _open_by_score(tracks)
-    if pending:
-        nlp.warm_solver()  # built once here, not in every worker
     while pending:
         bar = _verified_best(tracks)
         pending = [k for k in pending if tracks[k].best.score > bar]  # type: ignore[union-attr]
@@ -614,7 +578,6 @@ def _best_compromise(elastic: Any, starts: Sequence[Any], evaluate: Any, cands: 
                      stage: str) -> _Candidate:
     """No start was feasible: re-solve half of them with elastic (slacked) targets, keep the least violation."""
     chosen = list(starts[: max(2, (len(starts) + 1) // 2)])
-    elastic.warm_solver()  # for the exchange rounds: built once here, not in every worker
 
     def task(k: int) -> _Candidate | None:
         x0 = elastic.encode(chosen[k])
