@@ -50,3 +50,30 @@ def test_gain_margin_confirmed_on_the_nonlinear_simulator(tuned_presets: dict, c
     above = _oscillation(res.spec, plant, chamber, gm + HALF_BAND_DB)
     assert below < 1.5 * nominal, (gm, nominal, below, above)
     assert above > 2.0 * nominal, (gm, nominal, below, above)
+
+
+@pytest.fixture(scope="module")
+def bench_designs(bench_fit, tmp_path_factory: pytest.TempPathFactory) -> dict:  # noqa: ANN001
+    """case 3 (case 2's pressure loops) and beyond tuned as ``pneuid tune`` does on the valve fitted to bench_01."""
+    from pneuid.tuning import tuner
+
+    path = bench_fit.model.save(tmp_path_factory.mktemp("valve") / "valve.json")
+    return {name: tuner.tune(PlantConfig(), bench_fit.model, name, valve_model=str(path)) for name in ("case3", "beyond")}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["case3", "beyond"])
+@pytest.mark.parametrize("chamber", [0, 1])
+def test_gain_margin_of_the_bench_01_designs_confirmed_on_the_nonlinear_simulator(bench_designs: dict, name: str,
+                                                                                   chamber: int) -> None:
+    """The designs a user gets from bench_01, on the simulation plant (its four valves' own lags):
+    measured below/nominal 1.21–1.29, above/nominal 2.04–3.21."""
+    res = bench_designs[name]
+    plant = PlantConfig()
+    gm = res.pressure.reached[f"pressure{chamber + 1}"]["gain_margin_db"]
+    assert gm >= 6.0 - 0.2
+    nominal = _oscillation(res.spec, plant, chamber, 0.0)
+    below = _oscillation(res.spec, plant, chamber, gm - HALF_BAND_DB)
+    above = _oscillation(res.spec, plant, chamber, gm + HALF_BAND_DB)
+    assert below < 1.5 * nominal, (gm, nominal, below, above)
+    assert above > 2.0 * nominal, (gm, nominal, below, above)
