@@ -29,7 +29,7 @@ stage with their own force): the NRMSE of the fitted and held-out runs.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,6 +59,22 @@ CHUNK = 250
 """Samples per compiled ``mapaccum`` call."""
 COULOMB_V_M_S = 1.0e-3
 """Velocity scale v_c of the smoothed Coulomb friction F_c·tanh(v/v_c) [m/s] (as the joint fit)."""
+
+
+def rk4(x: Any, h: Any, f_start: Callable[[Any], Any], f_mid: Callable[[Any], Any] | None = None,
+        f_end: Callable[[Any], Any] | None = None) -> tuple[Any, Any]:
+    """One classical Runge–Kutta step of ẋ = f(x) over h: the state after it and its first stage k1.
+
+    ``f_mid`` and ``f_end`` are the right-hand side with the inputs at the step's middle and end
+    (a force sampled between samples); both default to ``f_start`` (inputs held over the step).
+    """
+    f_mid = f_mid or f_start
+    f_end = f_end or f_mid
+    k1 = f_start(x)
+    k2 = f_mid(x + h / 2 * k1)
+    k3 = f_mid(x + h / 2 * k2)
+    k4 = f_end(x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), k1
 
 
 def _mech_rhs(z: Any, force_in: Any, th: Any) -> Any:
@@ -255,11 +271,8 @@ class MechanicsKernel(_Kernel):
         x = z
         for j in range(self.substeps):
             fa, fm, fb = inp[2 * j], inp[2 * j + 1], inp[2 * j + 2]
-            k1 = _mech_rhs(x, fa, th)
-            k2 = _mech_rhs(x + h / 2 * k1, fm, th)
-            k3 = _mech_rhs(x + h / 2 * k2, fm, th)
-            k4 = _mech_rhs(x + h * k3, fb, th)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            x, _ = rk4(x, h, lambda y, f=fa: _mech_rhs(y, f, th), lambda y, f=fm: _mech_rhs(y, f, th),
+                       lambda y, f=fb: _mech_rhs(y, f, th))
         return ca.Function("mech_step", [z, inp, th, c], [x])
 
     def initial_state(self, seg: Any, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -287,6 +300,26 @@ def _valve_consts(valve: ValveModel) -> np.ndarray:
     return np.asarray(out, dtype=float)
 
 
+def _chamber_setup(kern: Any, prefix: str, degree: tuple[int, int], variable: str, lag: bool, substeps: int,
+                   sensor_lag: bool) -> None:
+    """The chamber kernels' structure: map degree, pressure variable, lags, sub-steps, constants' layout, label."""
+    kern.d, kern.m = degree
+    kern.variable, kern.lag, kern.substeps, kern.sensor_lag = variable, lag, substeps, sensor_lag
+    kern.n_valve = 5 + (kern.d + 1) * (kern.m + 1)
+    kern.n_const = 4 * kern.n_valve + 9
+    kern.label = (f"{prefix}_d{kern.d}m{kern.m}{'s' if variable == 'sqrt_ratio' else 'p'}"
+                  f"{'_lag' if lag else ''}{'_slag' if sensor_lag else ''}_s{substeps}")
+
+
+def _sensed_pressures(z: Any, th: Any, c: Any, n_valve: int) -> tuple[Any, Any]:
+    """The sensors' p1, p2: their lagged outputs plus the biases β̄ ∓ (β1 − β2)/2.
+
+    β1 − β2 = −F_0/A is the mechanics' (held by the chambers): only the mean β̄ is the chambers'.
+    """
+    half_diff = th[len(CHAMBER_NAMES) + 6] / (2.0 * c[4 * n_valve + 2])
+    return z[6] + th[1] - half_diff, z[7] + th[1] + half_diff
+
+
 class ChamberKernel(_Kernel):
     """The chambers with the fitted valve model, the sensor lag and the held mechanics; outputs p1, p2.
 
@@ -304,20 +337,13 @@ class ChamberKernel(_Kernel):
 
     def __init__(self, degree: tuple[int, int], variable: str, lag: bool, substeps: int,
                  compiled: bool = True, sensor_lag: bool = True) -> None:
-        self.d, self.m = degree
-        self.variable, self.lag, self.substeps, self.sensor_lag = variable, lag, substeps, sensor_lag
-        self.n_valve = 5 + (self.d + 1) * (self.m + 1)
-        self.n_const = 4 * self.n_valve + 9
+        _chamber_setup(self, "chamber", degree, variable, lag, substeps, sensor_lag)
         self.n_in = 4 * substeps + 3 * (2 * substeps + 1) + 2
         self._trace: ca.Function | None = None
-        self.label = (f"chamber_d{self.d}m{self.m}{'s' if variable == 'sqrt_ratio' else 'p'}"
-                      f"{'_lag' if lag else ''}{'_slag' if sensor_lag else ''}_s{substeps}")
         self._build(compiled)
 
     def _outputs(self, z: Any, th: Any, c: Any) -> Any:
-        # β1 − β2 = −F_0/A is the mechanics' (held here): only the biases' mean β̄ is the chambers'.
-        half_diff = th[len(CHAMBER_NAMES) + 6] / (2.0 * c[4 * self.n_valve + 2])
-        return ca.vertcat(z[6] + th[1] - half_diff, z[7] + th[1] + half_diff)
+        return ca.vertcat(*_sensed_pressures(z, th, c, self.n_valve))
 
     def _rhs(self, z: Any, u: Any, w: tuple[Any, Any, Any], th: Any, c: Any) -> Any:
         """dz/dt; ``w`` = (measured force [N], the mechanics' drift from the encoder [m] and its rate [m/s])."""
@@ -359,11 +385,8 @@ class ChamberKernel(_Kernel):
         """One RK4 sub-step j of the sample: the state after it and its first stage k1."""
         u = inp[4 * j:4 * j + 4]
         fa, fm, fb = (self._w(inp, 2 * j + i) for i in range(3))
-        k1 = self._rhs(x, u, fa, th, c)
-        k2 = self._rhs(x + h / 2 * k1, u, fm, th, c)
-        k3 = self._rhs(x + h / 2 * k2, u, fm, th, c)
-        k4 = self._rhs(x + h * k3, u, fb, th, c)
-        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), k1
+        return rk4(x, h, lambda y: self._rhs(y, u, fa, th, c), lambda y: self._rhs(y, u, fm, th, c),
+                   lambda y: self._rhs(y, u, fb, th, c))
 
     def initial_state(self, seg: Any, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         nb = len(self.global_names)
@@ -441,19 +464,13 @@ class StagedPlantKernel(_Kernel):
 
     def __init__(self, degree: tuple[int, int], variable: str, lag: bool, substeps: int,
                  compiled: bool = True, sensor_lag: bool = True) -> None:
-        self.d, self.m = degree
-        self.variable, self.lag, self.substeps, self.sensor_lag = variable, lag, substeps, sensor_lag
-        self.n_valve = 5 + (self.d + 1) * (self.m + 1)
-        self.n_const = 4 * self.n_valve + 9
+        _chamber_setup(self, "staged_plant", degree, variable, lag, substeps, sensor_lag)
         self.n_in = 4 * substeps + 3
-        self.label = (f"staged_plant_d{self.d}m{self.m}{'s' if variable == 'sqrt_ratio' else 'p'}"
-                      f"{'_lag' if lag else ''}{'_slag' if sensor_lag else ''}_s{substeps}")
         step = self._step()
         self._plain, self.native = self._chunk(step, False, compiled)
 
     def _outputs(self, z: Any, th: Any, c: Any) -> Any:
-        half_diff = th[len(CHAMBER_NAMES) + 6] / (2.0 * c[4 * self.n_valve + 2])
-        return ca.vertcat(z[6] + th[1] - half_diff, z[7] + th[1] + half_diff, z[10])
+        return ca.vertcat(*_sensed_pressures(z, th, c, self.n_valve), z[10])
 
     def _rhs(self, z: Any, u: Any, th: Any, c: Any) -> Any:
         d, m, nv = self.d, self.m, self.n_valve
@@ -481,11 +498,7 @@ class StagedPlantKernel(_Kernel):
         x = z
         for j in range(self.substeps):
             u = inp[4 * j:4 * j + 4]
-            k1 = self._rhs(x, u, th, c)
-            k2 = self._rhs(x + h / 2 * k1, u, th, c)
-            k3 = self._rhs(x + h / 2 * k2, u, th, c)
-            k4 = self._rhs(x + h * k3, u, th, c)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            x, _ = rk4(x, h, lambda y, u=u: self._rhs(y, u, th, c))
         return ca.Function("staged_plant_step", [z, inp, th, c], [x])
 
     def initial_state(self, seg: Any, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -40,7 +40,7 @@ from pneuid.errors import IdentifiabilityError, InputError, SolverError
 from pneuid.identify.mechanics import (CHAMBER_INITIAL, CHAMBER_NAMES, MECH_INITIAL, MECH_NAMES, VALVE_LAG_NAMES,
                                       StagedSegment, _correct_force, _filter, _put, _set_drift, _shift_positions,
                                       _valve_consts, chamber_kernel, chamber_rates, measured_force, mechanics_kernel,
-                                      pressure_noise, segment_edges, staged_plant_kernel, whitening_filter)
+                                      pressure_noise, rk4, segment_edges, staged_plant_kernel, whitening_filter)
 from pneuid.identify.params import Parameters, ScaledProblem
 from pneuid.identify.valve_model import ValveModel
 from pneuid.runtime.compile import compile_function
@@ -151,11 +151,7 @@ class StageKernel:
         x = z
         for j in range(self.substeps):
             u = inp[4 * j:4 * j + 4]
-            k1 = self._rhs(x, u, th, c)
-            k2 = self._rhs(x + h / 2 * k1, u, th, c)
-            k3 = self._rhs(x + h / 2 * k2, u, th, c)
-            k4 = self._rhs(x + h * k3, u, th, c)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            x, _ = rk4(x, h, lambda y, u=u: self._rhs(y, u, th, c))
         return ca.Function("stage_step", [z, inp, th, c], [x])
 
     def step_function(self) -> ca.Function:
