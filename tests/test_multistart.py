@@ -48,6 +48,8 @@ def test_background_task_gives_its_result_and_its_exception() -> None:
     job = _in_background(lambda: 1 / 0)
     with pytest.raises(ZeroDivisionError):
         job.result()
+    with pytest.raises(RuntimeError, match="taken once"):
+        job.result()
 
 
 def test_background_task_runs_in_another_process_and_is_cancelled() -> None:
@@ -99,3 +101,4 @@ def test_background_inline_with_one_job(monkeypatch: pytest.MonkeyPatch) -> None
     monkeypatch.setenv("PNEUID_JOBS", "1")
     job = _in_background(os.getpid)
     assert job.proc is None and job.result() == os.getpid()
+    job.cancel()  # nothing to stop

@@ -468,7 +468,8 @@ class _Background:
     def result(self) -> Any:
         """The task's result (computed here when no process was started); its exception is raised here."""
         if self.proc is None:
-            return self.task()  # type: ignore[misc]
+            task, self.task = self.task, _taken
+            return task()  # type: ignore[misc]
         from pneuid.errors import interruptible
 
         try:
@@ -491,7 +492,11 @@ class _Background:
         self.proc.join()
         self.conn.close()
         self.proc = None
-        self.task = lambda: None
+        self.task = _taken
+
+
+def _taken() -> Any:
+    raise RuntimeError("a background task's result is taken once, and not after cancel()")
 
 
 def _in_background(task: Callable[[], Any]) -> _Background:

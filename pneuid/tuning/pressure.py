@@ -438,7 +438,9 @@ def tune_pressure(model: DesignModel, t: PressureTargets, n_starts: int | None =
     best.reached["active_constraints"] = best.active
     best.reached["exchange_rounds"] = best.rounds
     res = StageResult("pressure", status, _pressure_targets_dict(t), best.reached, unmet, len(starts), n_feasible,
-                      best.status, time.perf_counter() - t0, history, _limit_notes(best))
+                      best.status, time.perf_counter() - t0, history,
+                      (["both chambers have the same design model and targets: one design for both "
+                        "(docs/design.md §9.3)"] if nlp.sym else []) + _limit_notes(best))
     return res, gains, preds
 
 
