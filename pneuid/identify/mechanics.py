@@ -311,6 +311,25 @@ def _chamber_setup(kern: Any, prefix: str, degree: tuple[int, int], variable: st
                   f"{'_lag' if lag else ''}{'_slag' if sensor_lag else ''}_s{substeps}")
 
 
+def _chamber_state_rates(kern: Any, z: Any, u: Any, th: Any, c: Any, xp: Any, vp: Any) -> list[Any]:
+    """dP1, dP2, the four valve-lag states' and the two sensor outputs' rates of a chamber kernel's state ``z``.
+
+    ``xp``, ``vp``: the piston position and velocity the volumes follow; ``th[0]`` is n, ``th[2:6]``
+    the valves' lags T_j.
+    """
+    nv = kern.n_valve
+    P1, P2 = z[0], z[1]
+    e = [z[2 + i] for i in range(4)]
+    s1, s2 = z[6], z[7]
+    tau_m = c[4 * nv + 7]
+    eff = e if kern.lag else [u[i] for i in range(4)]
+    dP1, dP2 = chamber_rates(c, nv, kern.d, kern.m, kern.variable, eff, P1, P2, xp, vp, th[0])
+    de = [(u[i] - e[i]) / th[2 + i] for i in range(4)] if kern.lag else [0.0 * vp] * 4
+    # A lag shorter than half a sub-step would make RK4 unstable: the sensor then follows P.
+    ds = [(P1 - s1) / tau_m, (P2 - s2) / tau_m] if kern.sensor_lag else [dP1, dP2]
+    return [dP1, dP2, *de, *ds]
+
+
 def _sensed_pressures(z: Any, th: Any, c: Any, n_valve: int) -> tuple[Any, Any]:
     """The sensors' p1, p2: their lagged outputs plus the biases β̄ ∓ (β1 − β2)/2.
 
@@ -348,22 +367,11 @@ class ChamberKernel(_Kernel):
     def _rhs(self, z: Any, u: Any, w: tuple[Any, Any, Any], th: Any, c: Any) -> Any:
         """dz/dt; ``w`` = (measured force [N], the mechanics' drift from the encoder [m] and its rate [m/s])."""
         force_in, drift_x, drift_v = w
-        d, m, nv = self.d, self.m, self.n_valve
-        P1, P2 = z[0], z[1]
-        e = [z[2 + i] for i in range(4)]
-        s1, s2 = z[6], z[7]
         mech = z[8:12]
         # The volumes follow the measured motion: the simulated piston less its drift from the encoder.
-        xp, vp = mech[0] - drift_x, mech[1] - drift_v
-        n = th[0]
-        tau_m = c[4 * nv + 7]
-        eff = e if self.lag else [u[i] for i in range(4)]
-        dP1, dP2 = chamber_rates(c, nv, d, m, self.variable, eff, P1, P2, xp, vp, n)
-        de = [(u[i] - e[i]) / th[2 + i] for i in range(4)] if self.lag else [0.0 * vp] * 4
-        # A lag shorter than half a sub-step would make RK4 unstable: the sensor then follows P.
-        ds = [(P1 - s1) / tau_m, (P2 - s2) / tau_m] if self.sensor_lag else [dP1, dP2]
+        rates = _chamber_state_rates(self, z, u, th, c, mech[0] - drift_x, mech[1] - drift_v)
         nc = len(CHAMBER_NAMES)
-        return ca.vertcat(dP1, dP2, *de, *ds, _mech_rhs(mech, force_in, th[nc:nc + len(MECH_NAMES)]))
+        return ca.vertcat(*rates, _mech_rhs(mech, force_in, th[nc:nc + len(MECH_NAMES)]))
 
     def _w(self, inp: Any, i: int) -> tuple[Any, Any, Any]:
         """Force, drift and drift rate at the i-th half-sub-step time of the sample."""
@@ -473,21 +481,13 @@ class StagedPlantKernel(_Kernel):
         return ca.vertcat(*_sensed_pressures(z, th, c, self.n_valve), z[10])
 
     def _rhs(self, z: Any, u: Any, th: Any, c: Any) -> Any:
-        d, m, nv = self.d, self.m, self.n_valve
-        P1, P2 = z[0], z[1]
-        e = [z[2 + i] for i in range(4)]
-        s1, s2 = z[6], z[7]
         mech = z[8:12]
-        tau_m = c[4 * nv + 7]
-        eff = e if self.lag else [u[i] for i in range(4)]
-        dP1, dP2 = chamber_rates(c, nv, d, m, self.variable, eff, P1, P2, mech[0], mech[1], th[0])
-        de = [(u[i] - e[i]) / th[2 + i] for i in range(4)] if self.lag else [0.0 * P1] * 4
-        ds = [(P1 - s1) / tau_m, (P2 - s2) / tau_m] if self.sensor_lag else [dP1, dP2]
+        rates = _chamber_state_rates(self, z, u, th, c, mech[0], mech[1])
         nc = len(CHAMBER_NAMES)
         # The true pressures push the piston: the force offset F_0 (the biases') is left out.
         mth = ca.vertcat(th[nc:nc + len(MECH_NAMES) - 1], 0.0)
-        force = c[4 * nv + 2] * (P1 - P2)
-        return ca.vertcat(dP1, dP2, *de, *ds, _mech_rhs(mech, force, mth))
+        force = c[4 * self.n_valve + 2] * (z[0] - z[1])
+        return ca.vertcat(*rates, _mech_rhs(mech, force, mth))
 
     def _step(self) -> ca.Function:
         z = ca.SX.sym("z", self.n_state)

@@ -232,22 +232,21 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
 def _tune(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callable[[int, int], None] | None,
           corners: tuple[tuple[str, DesignModel], ...] = ()) -> TuneResult:
     keep = spec.position.keep_from
-    ref = None
-    if keep is not None:
-        ref_spec = replace(preset(keep), n_starts=spec.n_starts)
-        if ("tune", model, ref_spec, valve_model) not in _CACHE:
-            # the preset whose position gains are kept is tuned beside this one's pressure stage
-            ref = _in_background(lambda: _tune(model, ref_spec, valve_model, None))
+    ref_spec = replace(preset(keep), n_starts=spec.n_starts) if keep is not None else None
+    job = None
+    if ref_spec is not None and ("tune", model, ref_spec, valve_model) not in _CACHE:
+        # the preset whose position gains are kept is tuned beside this one's pressure stage
+        job = _in_background(lambda: _tune(model, ref_spec, valve_model, None))
     try:
-        return _tune_stages(model, spec, valve_model, progress, corners, ref)
+        return _tune_stages(model, spec, valve_model, progress, corners, ref_spec, job)
     finally:
-        if ref is not None:
-            ref.cancel()
+        if job is not None:
+            job.cancel()
 
 
 def _tune_stages(model: DesignModel, spec: TuneSpec, valve_model: str, progress: Callable[[int, int], None] | None,
-                 corners: tuple[tuple[str, DesignModel], ...], ref_job: Any) -> TuneResult:
-    """The pressure stage, then the position stage or the kept preset's gains (tuned by ``ref_job`` when not cached)."""
+                 corners: tuple[tuple[str, DesignModel], ...], ref_spec: TuneSpec | None, job: Any) -> TuneResult:
+    """The pressure stage, then the position stage or the gains kept from ``ref_spec`` (tuned by ``job`` when not cached)."""
     t0 = time.perf_counter()
     n_p, n_x = spec.pressure_starts, spec.position_starts
     keep = spec.position.keep_from
@@ -277,10 +276,9 @@ def _tune_stages(model: DesignModel, spec: TuneSpec, valve_model: str, progress:
             for _ in range(n_x):
                 tick(0, n_x)
     else:
-        ref_spec = replace(preset(keep), n_starts=spec.n_starts)
-        if ref_job is not None:
-            _cached(("tune", model, ref_spec, valve_model), ref_job.result)
-        ref = _tune_cached(model, ref_spec, valve_model)
+        if job is not None:
+            _cached(("tune", model, ref_spec, valve_model), job.result)
+        ref = _tune_cached(model, ref_spec, valve_model)  # type: ignore[arg-type]
         xg = ref.spec.position
         reached = verify_position(model, xg, gains, preds)
         t = spec.position
