@@ -333,6 +333,9 @@ class Run:
     path: Path | None
     data: pd.DataFrame
     meta: RunMeta
+    conversions: tuple[str, ...] = ()
+    """How a run read through a channel map got its columns (sources, units, resampling), one line each;
+    empty for a run read from a contract CSV (docs/design.md §3.1)."""
 
     def __post_init__(self) -> None:
         if self.path is not None:
@@ -583,13 +586,17 @@ def run_paths(path: str | Path) -> tuple[Path, Path]:
     -------
     csv_path, toml_path : Path
     """
+    from pneuid.daq.readers import SUFFIXES
+
     p = Path(path)
-    if p.suffix.lower() == ".csv":
-        csv_path = p
-    elif p.suffix.lower() == ".toml":
-        csv_path = p.with_suffix(".csv")
-    else:
-        csv_path = p.with_name(p.name + ".csv")
+    if p.suffix.lower() in SUFFIXES:  # a CSV or a DAQ file (.mat, .tdms, .mf4, .mdf)
+        return p, p.with_suffix(".toml")
+    base = p.with_suffix("") if p.suffix.lower() == ".toml" else p
+    csv_path = base.with_name(base.name + ".csv")
+    if not csv_path.exists():  # a sidecar or stem of a DAQ file: the one such file beside it
+        found = [q for s in SUFFIXES if s != ".csv" and (q := base.with_name(base.name + s)).is_file()]
+        if len(found) == 1:
+            return found[0], p.with_suffix(".toml") if p.suffix.lower() == ".toml" else base.with_name(base.name + ".toml")
     return csv_path, csv_path.with_suffix(".toml")
 
 
@@ -790,13 +797,18 @@ def _parse_cells(cells: list[str]) -> tuple[np.ndarray | None, int, str]:
     raise AssertionError("unreachable")  # pragma: no cover
 
 
-def load_run(path: str | Path) -> Run:
+def load_run(path: str | Path, sidecar: str | Path | None = None) -> Run:
     """Read and validate a logged run.
 
     Parameters
     ----------
     path : str or Path
-        The run's CSV (``bench_01.csv``), its sidecar (``bench_01.toml``) or its stem (``bench_01``).
+        The run's CSV (``bench_01.csv``), its sidecar (``bench_01.toml``) or its stem (``bench_01``);
+        or a DAQ file (``.mat`` v5/v7.3, ``.tdms``, ``.mf4``/``.mdf``), read by :mod:`pneuid.daq.readers`.
+    sidecar : str or Path, optional
+        The sidecar TOML (default: the one of the same stem). A sidecar with a ``[channels]`` table (the
+        channel map, :mod:`pneuid.daq.channels`) maps the file's channels and units onto the contract
+        columns; a DAQ file without one has its channels looked up by the contract's names.
 
     Returns
     -------
@@ -829,11 +841,15 @@ def load_run(path: str | Path) -> Run:
     pyarrow does not read cleanly is read again cell by cell to name its first broken cell.
     """
     csv_path, toml_path = run_paths(path)
+    toml_path = toml_path if sidecar is None else Path(sidecar)
     if not csv_path.is_file():
         raise InputError(csv_path, None, "file not found" if not csv_path.exists() else "not a file")
     if not toml_path.is_file():
         raise InputError(toml_path, None, "sidecar file not found (every run needs a .toml of the same stem)")
-    meta = RunMeta.from_dict(read_toml(toml_path), source=toml_path)
+    raw_meta = read_toml(toml_path)
+    if csv_path.suffix.lower() != ".csv" or "channels" in raw_meta:
+        return _load_mapped(csv_path, toml_path, raw_meta)
+    meta = RunMeta.from_dict(raw_meta, source=toml_path)
 
     try:
         raw = csv_path.read_bytes()
@@ -879,6 +895,23 @@ def load_run(path: str | Path) -> Run:
     _check_numbers(arrays, meta, csv_path, lines)
     data = pd.DataFrame({c: arrays.pop(c) for c in CSV_COLUMNS if c in arrays}, copy=False)
     return Run(path=csv_path, data=data, meta=meta)
+
+
+def _load_mapped(path: Path, toml_path: Path, raw: dict[str, Any]) -> Run:
+    """A run read through the channel map (:mod:`pneuid.daq`), then checked as a contract CSV is."""
+    from pneuid.daq import channels, readers
+
+    cmap, rest = channels.split_sidecar(raw, str(toml_path), CSV_COLUMNS)
+    meta = RunMeta.from_dict(rest, source=toml_path)
+    mapped = channels.apply_map(readers.read_channels(path), cmap, meta.p_ambient_Pa, REQUIRED_COLUMNS,
+                                OPTIONAL_COLUMNS, str(toml_path))
+    meta = _check_blocked(list(mapped.arrays), meta, toml_path)
+    try:
+        _check_numbers(mapped.arrays, meta, path, None)
+    except InputError as exc:
+        raise channels.annotate(exc, mapped) from None
+    data = pd.DataFrame({c: mapped.arrays[c] for c in CSV_COLUMNS if c in mapped.arrays})
+    return Run(path=path, data=data, meta=meta, conversions=mapped.notes)
 
 
 

@@ -215,10 +215,14 @@ def test_imports_follow_the_layer_order() -> None:
     assert _violations(graph) == []
 
 
-# modules split out of one file: each imports only those before it (its TYPE_CHECKING imports aside)
+# modules split out of one file, or stacked on each other: each imports only those before it (its TYPE_CHECKING
+# imports aside)
 SPLITS = (
     ("pneuid.tuning.nlp", "pneuid.tuning.verify", ("pneuid.tuning.pressure", "pneuid.tuning.position"),
      "pneuid.tuning.tuner"),
+    # the DAQ readers sit below the run loader, which applies them; the inspection sits above it
+    ("pneuid.errors", "pneuid.daq.units", "pneuid.daq.readers", "pneuid.daq.channels", "pneuid.data",
+     "pneuid.daq.inspect"),
     ("pneuid.sim.freqresp.excitation", "pneuid.sim.freqresp.estimation", "pneuid.sim.freqresp.crossings",
      "pneuid.sim.freqresp.plots", "pneuid.sim.freqresp.result", "pneuid.sim.freqresp.experiment",
      "pneuid.sim.freqresp"),

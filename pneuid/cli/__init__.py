@@ -32,6 +32,8 @@ LAZY_COMMANDS: dict[str, tuple[str, str, str]] = {
                   "Identify mass, friction, polytropic index, structural mode and sensor biases from free-piston RUNS."),
     "freqresp": ("pneuid.cli.freqresp", "freqresp_command",
                  "Measure f̂/f_ref and the position loop L_x on the simulator; print bandwidths and margins."),
+    "inspect": ("pneuid.cli.inspect", "inspect_command",
+                "Show what a logged RUN holds (CSV, .mat, .tdms, .mf4) and which command it is fit for."),
     "learn": ("pneuid.cli.learn", "learn_command",
               "Learn a feedforward table for the repeated scan (ILC, f_{k+1} = Q(f_k + L e_k))."),
     "robustness": ("pneuid.cli.robustness", "robustness_command",
