@@ -201,7 +201,7 @@ class Inspection:
         for ax, ch, rep in zip(axes[:, 0], chans, self.channels):
             t = self._time.get(ch.name)
             x = t if t is not None else np.arange(len(ch.values))
-            ax.plot(x, ch.values, lw=0.7)
+            ax.plot(*_envelope(x, ch.values), lw=0.7)
             label = f"{ch.name} [{rep.unit or '-'}]" + (f" → {rep.column}" if rep.column else "")
             ax.set_ylabel(label, rotation=0, ha="right", va="center", fontsize=8)
             ax.tick_params(labelsize=7)
@@ -215,6 +215,22 @@ class Inspection:
         write_with(path, lambda fh: fig.savefig(fh, format="png", dpi=100), binary=True)
         plt.close(fig)
         return path
+
+
+PLOT_POINTS = 1500
+"""Buckets a channel is drawn with: each bucket's minimum and maximum (the envelope a pixel column shows)."""
+
+
+def _envelope(x: np.ndarray, y: np.ndarray, n: int = PLOT_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, y)`` thinned to the minimum and maximum of ``n`` buckets (a long log draws in a fraction of the time)."""
+    if len(y) <= 2 * n:
+        return x, y
+    edges = np.linspace(0, len(y), n + 1).astype(int)
+    lo = np.minimum.reduceat(y, edges[:-1])
+    hi = np.maximum.reduceat(y, edges[:-1])
+    xs = np.repeat(x[edges[:-1]], 2)
+    ys = np.column_stack([lo, hi]).ravel()
+    return xs, ys
 
 
 def _longest_run(mask: np.ndarray) -> int:
