@@ -9,6 +9,7 @@ the values the tests write are exact in their units, e.g. positions are whole en
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -353,7 +354,7 @@ def test_inspect_the_bundled_runs(tmp_path):
     assert r.exit_code == 0, r.output
     assert "fit-valve  yes  blocked piston; each valve opened" in r.output
     assert "fit-stage  no" in r.output and "learn      no" in r.output
-    assert " p1_Pa    p1_Pa   Pa    19600    5000" in r.output
+    assert re.search(r"\np1_Pa +p1_Pa +Pa +19600 +5000 +100896 +501985 +0 +0 +1 +ok\n", r.output)
     assert (tmp_path / "bench_01_channels.png").stat().st_size > 10_000
     r = CliRunner().invoke(main, ["inspect", str(DATA / "stage_01.csv")])
     assert r.exit_code == 0, r.output
@@ -385,3 +386,31 @@ def test_inspect_a_mapped_file_with_a_reference_and_a_bad_one(tmp_path, stage):
     assert r.exit_code == 1 and r.stdout == ""
     assert r.stderr.strip() == (f"Error: {tmp_path / 's.toml'}: [channels].p1_Pa.unit: unit 'Bars' is not a known "
                                 "pressure unit (known: Pa, kPa, bar, mbar, psi, MPa) for p1_Pa")
+
+
+def test_inspect_names_a_nan_a_gap_and_a_clipped_sensor(tmp_path, stage):
+    from pneuid.daq.inspect import inspect_run
+
+    base = {c: stage.data[c].to_numpy().copy() for c in stage.data.columns}
+    cases = {"nan": ("p1_Pa", lambda v: np.where(np.arange(len(v)) == 100, np.nan, v)),
+             "gap": ("time_s", lambda v: v + np.where(np.arange(len(v)) >= 2000, 0.05, 0.0)),
+             "clip": ("p2_Pa", lambda v: np.minimum(v, 350000.0))}
+    found = {}
+    for name, (col, change) in cases.items():
+        scipy.io.savemat(tmp_path / f"{name}.mat", {**base, col: change(base[col])})
+        (tmp_path / f"{name}.toml").write_text((DATA / "stage_01.toml").read_text(encoding="utf-8"), encoding="utf-8")
+        found[name] = inspect_run(tmp_path / f"{name}.mat")
+    nan = {c.name: c for c in found["nan"].channels}
+    assert not found["nan"].usable and nan["p1_Pa"].nans == 1
+    assert found["nan"].error.endswith("nan.mat: channel 'p1_Pa' (p1_Pa), sample 101: NaN value (or not a number)")
+    assert nan["p1_Pa"].verdict == "error: NaN value (or not a number)" and nan["p2_Pa"].verdict == "ok"
+    gap = {c.name: c for c in found["gap"].channels}
+    assert not found["gap"].usable and "sample 2001, column time_s: non-uniform time step" in found["gap"].error
+    assert gap["time_s"].gaps == 1 and gap["time_s"].verdict.startswith("error: non-uniform time step")
+    assert all(c.verdict == "ok" for n, c in gap.items() if n != "time_s")  # one time base, named once
+    clip = {c.name: c for c in found["clip"].channels}
+    assert found["clip"].usable and clip["p2_Pa"].saturated == 68
+    assert clip["p2_Pa"].verdict == "warning: at its extreme for 68 samples in a row (clipped sensor or end stop?)"
+    assert found["clip"].to_dict()["fit_for"][1] == {"command": "fit-stage", "fit": True,
+                                                     "why": "at rest over the first 10 ms, then moves over 63.4 mm "
+                                                            "of the 100 mm stroke"}

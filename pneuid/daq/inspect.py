@@ -49,6 +49,8 @@ MOTION_FRACTION = 0.1
 """Smallest position span of a free-piston run for fit-stage, as a fraction of the stroke."""
 STAGE_MIN_SAMPLES = 500
 """Fewest samples fit-stage takes (two of its 250-sample chunks)."""
+VERDICT_WIDTH = 70
+"""Characters of a verdict the report's table shows (the whole error line follows the table)."""
 
 
 @dataclass(frozen=True)
@@ -166,15 +168,19 @@ class Inspection:
         if self.usable:
             lines.append(f"run: {self.samples} samples, uniform step {self.step_s * 1e3:.6g} ms "
                          f"({1.0 / self.step_s:.6g} Hz)")
-        frame = self.to_frame()
-        if not frame.empty:
-            shown = pd.DataFrame({
-                "channel": frame["name"], "column": frame["column"].fillna("-"), "unit": frame["unit"].fillna("-"),
-                "samples": frame["samples"],
-                "rate_Hz": [f"{r:.6g}" if r is not None and np.isfinite(r) else "-" for r in frame["rate_Hz"]],
-                "min": [f"{v:.6g}" for v in frame["minimum"]], "max": [f"{v:.6g}" for v in frame["maximum"]],
-                "NaN": frame["nans"], "gaps": frame["gaps"], "sat": frame["saturated"], "verdict": frame["verdict"]})
-            lines += ["", shown.to_string(index=False)]
+        if self.channels:
+            head = ("channel", "column", "unit", "samples", "rate_Hz", "min", "max", "NaN", "gaps", "sat", "verdict")
+            rows = [(c.name, c.column or "-", c.unit or "-", str(c.samples),
+                     f"{c.rate_Hz:.6g}" if c.rate_Hz is not None else "-", f"{c.minimum:.6g}", f"{c.maximum:.6g}",
+                     str(c.nans), str(c.gaps), str(c.saturated),
+                     c.verdict if len(c.verdict) <= VERDICT_WIDTH else c.verdict[:VERDICT_WIDTH - 3] + "...")
+                    for c in self.channels]
+            width = [max(len(r[j]) for r in (head, *rows)) for j in range(len(head))]
+            left = {0, 1, 2, 10}  # names and verdicts read left-aligned, numbers right-aligned
+            lines.append("")
+            for r in (head, *rows):
+                lines.append("  ".join(v.ljust(w) if j in left else v.rjust(w)
+                                       for j, (v, w) in enumerate(zip(r, width))).rstrip())
         if self.conversions:
             lines += ["", "read as:"] + [f"  {c}" for c in self.conversions]
         if self.warnings:
@@ -349,6 +355,16 @@ def inspect_run(path: str | Path, sidecar: str | Path | None = None) -> Inspecti
     mapped: channels.Mapped | None = None
     columns: dict[str, str] = {}  # channel name → column
     units_of: dict[str, str | None] = {c.name: c.unit for c in table.channels}
+    specs = cmap.specs if cmap is not None else {}
+    for col in (*run_data.CSV_COLUMNS, *channels.EXTRA_COLUMNS):  # which channel each column names, read or not
+        spec = specs.get(col)
+        try:
+            ch = table.find(spec.name if spec is not None else col)
+        except KeyError:
+            continue
+        columns[ch.name] = col
+        if spec is not None and spec.unit is not None:
+            units_of[ch.name] = spec.unit
     try:
         mapped = channels.apply_map(table, cmap, meta.p_ambient_Pa, run_data.REQUIRED_COLUMNS,
                                     run_data.OPTIONAL_COLUMNS, str(toml_path))
@@ -358,9 +374,7 @@ def inspect_run(path: str | Path, sidecar: str | Path | None = None) -> Inspecti
     except InputError as exc:
         error, problem = str(exc), exc.problem
     if mapped is None and data_path.suffix.lower() == ".csv" and cmap is None:
-        # a contract CSV: its columns are the contract's own
-        columns = {n: n for n in table.names() if n in run_data.CSV_COLUMNS}
-        error = None
+        error = None  # a contract CSV: the loader names its broken cell by row and line
 
     run = None
     caught: list[str] = []
@@ -390,17 +404,23 @@ def inspect_run(path: str | Path, sidecar: str | Path | None = None) -> Inspecti
             times[ch.name] = table.find("time_s").values
 
     reports = []
+    flagged: set[bytes] = set()  # time bases whose gaps a channel's verdict already names
     for ch in table.channels:
         col = columns.get(ch.name)
-        st = _stats(ch.values, times.get(ch.name))
+        t = times.get(ch.name)
+        st = _stats(ch.values, t)
         verdict = "ok" if col else "not used"
+        key = t.tobytes() if t is not None else b""
+        new_gaps = bool(st["gaps"]) and key not in flagged
+        if st["gaps"]:
+            flagged.add(key)
         if error and _mentions(error, col, ch.name):
             verdict = "error: " + problem
         elif any(_mentions(w, col, ch.name) for w in caught):
             verdict = "warning: " + next(w for w in caught if _mentions(w, col, ch.name)).rsplit(": ", 1)[-1]
         elif col and st["nans"]:
             verdict = f"error: {st['nans']} NaN samples"
-        elif col and col != "time_s" and st["gaps"]:
+        elif col and new_gaps:
             verdict = f"warning: {st['gaps']} gaps in its time base (steps over {GAP_FACTOR:g} x the median)"
         elif col in (*run_data.PRESSURE_COLUMNS, "x_m") and \
                 st["saturated"] >= max(SATURATION_SAMPLES, 0.01 * st["samples"]):

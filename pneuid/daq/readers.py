@@ -49,6 +49,7 @@ TIME_NAMES = frozenset({"time", "t", "tout", "time_s", "timestamps"})
 """Names (any case) of a vector taken for the time base of the others of its length."""
 
 _MAT73_MAGIC = b"MATLAB 7.3"
+_HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _HEADER_UNIT = re.compile(r"^(.*?)\s*[\[(]\s*([^\])]*?)\s*[\])]\s*$")
 
 
@@ -180,6 +181,12 @@ def read_channels(path: str | Path) -> ChannelTable:
 
 
 # ---------------------------------------------------------------------------------------------- helpers
+def _one_line(exc: BaseException, limit: int = 200) -> str:
+    """A library's error text on one line (they may span several), shortened to ``limit`` characters."""
+    text = " ".join(str(exc).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _short(name: str) -> str:
     return re.split(r"[./]", name)[-1]
 
@@ -236,7 +243,7 @@ def _read_csv(path: Path) -> ChannelTable:
         raw = path.read_bytes()
         text = raw.decode("utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(path, None, f"unreadable CSV ({exc})") from None
+        raise InputError(path, None, f"unreadable CSV ({_one_line(exc)})") from None
     lines = text.splitlines()
     head_i = next((i for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")), None)
     if head_i is None:
@@ -253,7 +260,7 @@ def _read_csv(path: Path) -> ChannelTable:
         frame = pd.read_csv(io.StringIO(text), sep=sep, decimal=decimal, comment="#", skip_blank_lines=True,
                             skipinitialspace=True)
     except (ValueError, pd.errors.ParserError) as exc:
-        raise InputError(path, None, f"unreadable CSV ({exc})") from None
+        raise InputError(path, None, f"unreadable CSV ({_one_line(exc)})") from None
     chans = []
     for col in frame.columns:
         label = str(col).strip().strip('"')
@@ -267,17 +274,17 @@ def _read_csv(path: Path) -> ChannelTable:
 # ---------------------------------------------------------------------------------------------- MATLAB
 def _read_mat(path: Path) -> ChannelTable:
     with open(path, "rb") as fh:
-        head = fh.read(128)
-    if head.startswith(_MAT73_MAGIC):
+        head = fh.read(520)
+    if head.startswith(_MAT73_MAGIC) or head.startswith(_HDF5_MAGIC) or head[512:520] == _HDF5_MAGIC:
         return _read_mat73(path)
     import scipy.io
 
     try:
         tree = scipy.io.loadmat(str(path), simplify_cells=True)
-    except NotImplementedError:  # an HDF5-based file whose header does not say 7.3
+    except NotImplementedError:  # scipy's answer to an HDF5-based file whose header does not say 7.3
         return _read_mat73(path)
-    except (ValueError, TypeError, OSError) as exc:
-        raise InputError(path, None, f"unreadable MATLAB file ({exc})") from None
+    except Exception as exc:  # scipy raises MatReadError, ValueError, TypeError … on a broken file
+        raise InputError(path, None, f"unreadable MATLAB file ({_one_line(exc)})") from None
     tree = {k: v for k, v in tree.items() if not k.startswith("__")}
     return ChannelTable(path, "MATLAB v5", tuple(_mat_channels(tree, "")))
 
@@ -287,8 +294,8 @@ def _read_mat73(path: Path) -> ChannelTable:
     try:
         with h5py.File(path, "r") as f:
             tree = {k: _h5_value(f[k], f) for k in f if not k.startswith("#")}
-    except OSError as exc:
-        raise InputError(path, None, f"unreadable MATLAB v7.3 file ({exc})") from None
+    except Exception as exc:  # h5py raises OSError, KeyError, ValueError … on a broken file
+        raise InputError(path, None, f"unreadable MATLAB v7.3 file ({_one_line(exc)})") from None
     return ChannelTable(path, "MATLAB v7.3", tuple(_mat_channels(tree, "")))
 
 
@@ -352,7 +359,8 @@ def _mat_channels(tree: Mapping[str, Any], path: str) -> list[Channel]:
     if "time" in keys and "data" in keys and _numeric(tree[keys["data"]]) is not None:
         t = _time_vector(_numeric(tree[keys["time"]]))
         data = _numeric(tree[keys["data"]])
-        assert data is not None
+        if data is None:  # pragma: no cover - checked just above
+            return []
         name = _text(tree.get(keys.get("name", ""), None)) or path or "Data"
         unit = _text(tree.get(keys.get("units", ""), None))
         info = tree.get(keys.get("datainfo", ""), None)
@@ -408,7 +416,7 @@ def _read_tdms(path: Path) -> ChannelTable:
     try:
         f = nptdms.TdmsFile.read(str(path))
     except Exception as exc:  # npTDMS raises ValueError, KeyError, struct.error … on a broken file
-        raise InputError(path, None, f"unreadable TDMS file ({type(exc).__name__}: {exc})") from None
+        raise InputError(path, None, f"unreadable TDMS file ({type(exc).__name__}: {_one_line(exc)})") from None
     out: list[Channel] = []
     for g in f.groups():
         chans = []
@@ -449,7 +457,7 @@ def _read_mdf(path: Path) -> ChannelTable:
     try:
         mdf = asammdf.MDF(str(path))
     except Exception as exc:  # asammdf raises MdfException, ValueError … on a file it cannot read
-        raise InputError(path, None, f"unreadable MDF file ({type(exc).__name__}: {exc})") from None
+        raise InputError(path, None, f"unreadable MDF file ({type(exc).__name__}: {_one_line(exc)})") from None
     out: list[Channel] = []
     try:
         counts: dict[str, int] = {}
