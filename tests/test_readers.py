@@ -235,6 +235,18 @@ u2_out_V = "AO3"
     assert "time_s <- 'Zeit' in ms, x 0.001" in run.conversions[0]
     assert any("p1_Pa <- 'P_A' in bar (unit from the file), x 100000, gauge" in n for n in run.conversions)
     _same(load_run(tmp_path / "plc.csv", sidecar=tmp_path / "mm.toml"), stage)
+    # an encoder whose zero is the stroke's end: offset_m puts 0 at mid-stroke
+    (tmp_path / "end.csv").write_text("\n".join(
+        ["t [s],P_A,P_B," + ",".join(f"AO{i}" for i in range(4)) + ",enc"]
+        + [",".join(repr(float(v)) for v in row) for row in zip(
+            d["time_s"], d["p1_Pa"], d["p2_Pa"], *(d[c] for c in COMMANDS), _counts(d["x_m"].to_numpy() + 0.05))]),
+        encoding="utf-8")
+    (tmp_path / "end.toml").write_text(_meta_toml("stage_01", 'time_s = "t"\np1_Pa = "P_A"\np2_Pa = "P_B"\n'
+                                                  'x_m = { name = "enc", unit = "counts", resolution_m = 1e-7, '
+                                                  'offset_m = -0.05 }\n' + AO), encoding="utf-8")
+    run = load_run(tmp_path / "end.csv")
+    np.testing.assert_allclose(run.data["x_m"], d["x_m"], rtol=0, atol=1e-15)  # counts·1e-7 − 0.05: a few ulp of 0.05
+    assert any("x 1e-07 m per count, + -0.05 m" in n for n in run.conversions)
 
 
 def test_channels_at_different_rates_are_resampled_onto_the_fastest_or_the_stated_step(tmp_path):

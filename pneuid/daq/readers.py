@@ -53,7 +53,7 @@ _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _HEADER_UNIT = re.compile(r"^(.*?)\s*[\[(]\s*([^\])]*?)\s*[\])]\s*$")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # compared by identity: its fields hold arrays
 class Channel:
     """One channel of a logged file.
 
