@@ -580,11 +580,14 @@ def run_paths(path: str | Path) -> tuple[Path, Path]:
     Parameters
     ----------
     path : str or Path
-        ``bench_01.csv``, ``bench_01.toml`` or ``bench_01``.
+        ``bench_01.csv``, ``bench_01.toml`` or ``bench_01``; or a DAQ file (``bench_01.mat``, ``.tdms``,
+        ``.mf4``, ``.mdf``), which a sidecar or stem also names when no CSV of that stem exists and
+        exactly one such file does.
 
     Returns
     -------
     csv_path, toml_path : Path
+        The data file (CSV or DAQ file) and the sidecar.
     """
     from pneuid.daq.readers import SUFFIXES
 
@@ -596,7 +599,7 @@ def run_paths(path: str | Path) -> tuple[Path, Path]:
     if not csv_path.exists():  # a sidecar or stem of a DAQ file: the one such file beside it
         found = [q for s in SUFFIXES if s != ".csv" and (q := base.with_name(base.name + s)).is_file()]
         if len(found) == 1:
-            return found[0], p.with_suffix(".toml") if p.suffix.lower() == ".toml" else base.with_name(base.name + ".toml")
+            return found[0], base.with_name(base.name + ".toml")
     return csv_path, csv_path.with_suffix(".toml")
 
 
@@ -827,7 +830,10 @@ def load_run(path: str | Path, sidecar: str | Path | None = None) -> Run:
         missing/unknown/mistyped sidecar table or key, non-positive geometry, supply not above ambient,
         ``x_blocked_m`` contradicting an ``x_m`` column or the stroke, and the plausibility checks of
         :mod:`pneuid.plausibility` (values no pneumatic stage has, chambers above supply or below
-        ambient beyond sensor noise, a sample step too slow for the valves).
+        ambient beyond sensor noise, a sample step too slow for the valves); for a file read through
+        the channel map also its problems (:func:`pneuid.daq.channels.apply_map`: a unit not of its
+        column's quantity, a channel name not in the file, a missing required channel, no time base)
+        and an unreadable DAQ file or a missing optional reader (``pip install "pneuid[daq]"``).
 
     Warns
     -----
