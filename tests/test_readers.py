@@ -108,6 +108,15 @@ u2_in_V = "cmd2"
 u2_out_V = "cmd3"
 """), encoding="utf-8")
     _same(load_run(tmp_path / "s.mat"), stage)
+    # a Simulink.SimulationData.Dataset exported element by element as {Name, Values: {Time, Data}}
+    elements = np.empty(len(labels), dtype=object)
+    for i, c in enumerate(labels):
+        elements[i] = {"Name": labels[c], "Values": {"Time": d["time_s"].to_numpy(),
+                                                     "Data": d[c].to_numpy() * (1e3 if c == "x_m" else 1.0)}}
+    scipy.io.savemat(tmp_path / "s.mat", {"logsout": elements})
+    table = read_channels(tmp_path / "s.mat")
+    assert table.find("pA").name == "pA" and table.find("x").time_base == "logsout(3).Values.Time"
+    _same(load_run(tmp_path / "s.mat"), stage)
 
 
 def _mat73_header(path: Path) -> None:

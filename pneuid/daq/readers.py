@@ -351,17 +351,26 @@ def _columns(name: str, arr: np.ndarray, n_time: int | None) -> Iterator[tuple[s
         yield f"{name}({j + 1})", arr[:, j]
 
 
-def _mat_channels(tree: Mapping[str, Any], path: str) -> list[Channel]:
-    """The channels of a MATLAB struct (or the file's variables), walked depth first."""
+def _mat_channels(tree: Mapping[str, Any], path: str, name_hint: str | None = None) -> list[Channel]:
+    """The channels of a MATLAB struct (or the file's variables), walked depth first.
+
+    ``name_hint``: the name of the signal whose ``Values`` this struct is (a Dataset element exported as
+    ``{Name, Values: {Time, Data}}``).
+    """
     keys = _fields_ci(tree)
     here = f"struct {path!r}" if path else "the file's variables"
+    # a Dataset element exported as {Name, Values: {Time, Data}}: the signal is called by its Name
+    values = tree.get(keys.get("values", ""), None)
+    if isinstance(values, Mapping) and "data" in _fields_ci(values) and "signals" not in keys:
+        name = _text(tree.get(keys.get("name", ""), None))
+        return _mat_channels(values, f"{path}.{keys['values']}" if path else keys["values"], name or path or None)
     # a timeseries / Dataset element exported to arrays: Time and Data (optional Name, Units)
     if "time" in keys and "data" in keys and _numeric(tree[keys["data"]]) is not None:
         t = _time_vector(_numeric(tree[keys["time"]]))
         data = _numeric(tree[keys["data"]])
         if data is None:  # pragma: no cover - checked just above
             return []
-        name = _text(tree.get(keys.get("name", ""), None)) or path or "Data"
+        name = _text(tree.get(keys.get("name", ""), None)) or name_hint or path or "Data"
         unit = _text(tree.get(keys.get("units", ""), None))
         info = tree.get(keys.get("datainfo", ""), None)
         if unit is None and isinstance(info, Mapping):
