@@ -262,7 +262,10 @@ def test_channels_at_different_rates_are_resampled_onto_the_fastest_or_the_state
     n = 2001
     t_fast = np.arange(n) * 1e-3
     t_slow = np.arange((n - 1) // 2 + 1) * 2e-3
-    ramp = lambda t: 0.01 * t - 0.005  # linear signals: linear interpolation is exact on them  # noqa: E731
+
+    def ramp(t):  # linear signals: linear interpolation is exact on them
+        return 0.01 * t - 0.005
+
     fields = {"t_fast": t_fast, "t_slow": t_slow, "x": ramp(t_slow),
               "pA": 2.0 + 0.5 * t_fast, "pB": 2.5 - 0.25 * t_fast, **{f"u{i}": 1.0 + t_fast for i in range(4)}}
     # each signal a {Time, Data} struct (timeseries exported to arrays); the position at half the rate

@@ -12,7 +12,8 @@ Formats (docs/design.md §3.1):
 * ``.mat`` v5 (scipy.io) and v7.3 (an HDF5 file with MATLAB's 512-byte header, read with h5py):
   variables, or a struct of them, as vectors (a matrix gives its columns ``name(1)``, ``name(2)``, …);
   a struct with ``Time`` and ``Data`` fields (a ``timeseries`` or a
-  ``Simulink.SimulationData.Dataset`` element exported to arrays, optional ``Name`` and ``Units``); a
+  ``Simulink.SimulationData.Dataset`` element exported to arrays, optional ``Name`` and ``Units``; or
+  ``{Name, Values: {Time, Data}}``); a
   Simulink "structure with time" (``time`` and ``signals(i).values``, ``.label``).
 * ``.tdms`` (npTDMS): channels ``group/channel`` with their ``unit_string`` property; the waveform
   properties ``wf_increment``/``wf_start_offset`` are a channel's time base.
