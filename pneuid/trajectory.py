@@ -23,11 +23,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
-__all__ = ["SnapProfile", "Trajectory", "scan_trajectory", "snap_profile"]
+if TYPE_CHECKING:
+    from pneuid.config import PlantConfig
+
+__all__ = ["SnapProfile", "Trajectory", "TrajectoryWarning", "scan_trajectory", "snap_profile",
+           "trajectory_from_samples", "moves_trajectory", "load_trajectory", "check_trajectory"]
 
 
 def _positive(name: str, value: float) -> float:
@@ -354,3 +360,215 @@ def scan_trajectory(
         arr.setflags(write=False)
     return Trajectory(timepts, x, v, a, j, mask, snap=s, speed_m_s=speed, moves=tuple(moves),
                       end_time_s=t, start_m=x0)
+
+
+# ====================================================================== the user's trajectory
+DERIVATIVE_WINDOW_S = 0.021
+"""Window of the Savitzky–Golay differentiator of a sampled reference [s] (docs/design.md §10.3)."""
+DERIVATIVE_ORDER = 5
+"""Polynomial order of that differentiator (exact for a snap-limited profile's quartic pieces)."""
+STROKE_MARGIN = 0.05
+"""Part of the stroke kept free at each end: the reference stays within ±(½ − margin)·stroke."""
+
+
+class TrajectoryWarning(UserWarning):
+    """A trajectory was changed to be usable (resampled onto the controller's step)."""
+
+
+def trajectory_from_samples(timepts: np.ndarray, position: np.ndarray, ts: float) -> Trajectory:
+    """A reference given as samples, on the controller's step T_s, with its derivatives.
+
+    Velocity, acceleration, jerk and snap are the derivatives of a Savitzky–Golay fit (order
+    :data:`DERIVATIVE_ORDER`, window :data:`DERIVATIVE_WINDOW_S`, zero phase, the ends fitted by a
+    polynomial of the same order) — a smoothing differentiator with no delay, so the feedforward and
+    the learned table see the reference's own timing.
+
+    Parameters
+    ----------
+    timepts : array_like
+        Sample times [s], increasing; resampled (linear) onto k·ts when not already on it.
+    position : array_like
+        x_ref [m].
+    ts : float
+        T_s [s].
+    """
+    from scipy.signal import savgol_filter
+
+    step = _positive("ts", ts)
+    t = np.asarray(timepts, dtype=float)
+    x = np.asarray(position, dtype=float)
+    if t.ndim != 1 or t.shape != x.shape or t.size < 2:
+        raise ValueError("timepts and position must be 1-D arrays of the same length (at least 2)")
+    t = t - t[0]
+    n = int(round(t[-1] / step))
+    grid = np.arange(n + 1, dtype=float) * step
+    if t.size != grid.size or np.max(np.abs(t - grid)) > 1e-6 * step:
+        x = np.interp(grid, t, x)
+    window = max(DERIVATIVE_ORDER + 2, int(round(DERIVATIVE_WINDOW_S / step)) | 1)
+    if grid.size < window:
+        raise ValueError(f"a sampled trajectory needs at least {window} samples ({window * step:g} s)")
+    d = [savgol_filter(x, window, DERIVATIVE_ORDER, deriv=k, delta=step, mode="interp") for k in range(1, 5)]
+    v, a, j, s = d
+    vmax = float(np.max(np.abs(v)))
+    mask = (np.abs(np.abs(v) - vmax) <= 1e-3 * vmax) & (np.abs(a) <= 1e-3 * max(float(np.max(np.abs(a))), 1e-12)) \
+        if vmax > 0 else np.zeros(grid.shape, dtype=bool)
+    arrays = [grid, x, v, a, j, s, mask]
+    for arr in arrays:
+        arr.setflags(write=False)
+    return Trajectory(grid, x, v, a, j, mask, snap=s, speed_m_s=vmax, moves=(), end_time_s=float(grid[-1]),
+                      start_m=float(x[0]))
+
+
+def moves_trajectory(moves: list[dict[str, float]], *, start_m: float, speed_m_s: float, accel_m_s2: float,
+                     jerk_m_s3: float, snap_m_s4: float, dwell_s: float, ts: float) -> Trajectory:
+    """A sequence of snap-limited point-to-point moves (a raster, a step-and-settle sequence).
+
+    Parameters
+    ----------
+    moves : list of dict
+        Each ``{"to_m": x}`` with optional own ``speed_m_s``, ``accel_m_s2``, ``jerk_m_s3``,
+        ``snap_m_s4`` and ``dwell_s`` (the rest after it); the defaults are the keyword arguments.
+    start_m : float
+        Where the stage rests at t = 0 [m].
+    speed_m_s, accel_m_s2, jerk_m_s3, snap_m_s4, dwell_s, ts
+        Default limits, the rest before the first move and after each one, and the step (SI).
+    """
+    step = _positive("ts", ts)
+    x = float(start_m)
+    t = float(dwell_s)
+    built: list[_Move] = []
+    for m in moves:
+        target = float(m["to_m"])
+        limits = [_positive(k, m.get(k, dflt)) for k, dflt in (("speed_m_s", speed_m_s), ("accel_m_s2", accel_m_s2),
+                                                              ("jerk_m_s3", jerk_m_s3), ("snap_m_s4", snap_m_s4))]
+        rest = float(m.get("dwell_s", dwell_s))
+        if target != x:
+            prof = snap_profile(abs(target - x), *limits)
+            built.append(_Move(t, x, math.copysign(1.0, target - x), prof, scan=True))
+            t += prof.duration_s
+        t += rest
+        x = target
+    n = int(math.ceil(t / step))
+    timepts = np.arange(n + 1, dtype=float) * step
+    speed = max((mv.profile.peak_velocity_m_s for mv in built), default=float(speed_m_s))
+    xs, v, a, j, s, mask = _evaluate(tuple(built), float(start_m), timepts, speed)
+    for arr in (xs, v, a, j, s, mask, timepts):
+        arr.setflags(write=False)
+    return Trajectory(timepts, xs, v, a, j, mask, snap=s, speed_m_s=speed, moves=tuple(built), end_time_s=t,
+                      start_m=float(start_m))
+
+
+_PROFILE_KEYS = {"stroke_m", "speed_m_s", "accel_m_s2", "jerk_m_s3", "snap_m_s4", "dwell_s", "cycles", "start_m",
+                 "moves"}
+_MOVE_KEYS = {"to_m", "speed_m_s", "accel_m_s2", "jerk_m_s3", "snap_m_s4", "dwell_s"}
+
+
+def load_trajectory(path: str | Path, ts: float) -> Trajectory:
+    """Read the user's trajectory: a CSV ``time_s, x_ref_m`` or a TOML of the snap-limited profile.
+
+    The TOML takes the keys of :func:`scan_trajectory` (``stroke_m``, ``speed_m_s``, ``accel_m_s2``,
+    ``jerk_m_s3``, ``snap_m_s4``, ``dwell_s``, ``cycles``, ``start_m``), or a list ``[[moves]]`` of
+    ``to_m`` with optional limits and ``dwell_s`` of their own (a raster, a step-and-settle sequence;
+    then ``start_m`` is where the stage rests first, default 0).  A CSV whose step is not ``ts`` is
+    resampled onto it with a :class:`TrajectoryWarning`.
+
+    Raises
+    ------
+    InputError
+        One line naming the file, the key or column and the problem.
+    """
+    import warnings
+
+    from pneuid.errors import InputError
+    from pneuid.io import read_toml
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(p, None, "file not found")
+    if p.suffix.lower() == ".toml":
+        data = read_toml(p)
+        unknown = sorted(set(data) - _PROFILE_KEYS)
+        if unknown:
+            raise InputError(p, unknown[0], f"not a trajectory key (one of {', '.join(sorted(_PROFILE_KEYS))})")
+        try:
+            if "moves" in data:
+                moves = data["moves"]
+                if not isinstance(moves, list) or not moves or not all(isinstance(m, dict) for m in moves):
+                    raise InputError(p, "moves", "must be a list of tables ([[moves]] with to_m)")
+                for i, m in enumerate(moves):
+                    bad = sorted(set(m) - _MOVE_KEYS)
+                    if bad or "to_m" not in m:
+                        key = f"moves[{i}].{bad[0] if bad else 'to_m'}"
+                        raise InputError(p, key, "not a move key" if bad else "missing: the move's target [m]")
+                kw = {k: float(data.get(k, dflt)) for k, dflt in (("speed_m_s", 0.10), ("accel_m_s2", 1.5),
+                                                                   ("jerk_m_s3", 60.0), ("snap_m_s4", 3000.0),
+                                                                   ("dwell_s", 0.2))}
+                return moves_trajectory(moves, start_m=float(data.get("start_m", 0.0)), ts=ts, **kw)
+            return scan_trajectory(ts=ts, **{k: v for k, v in data.items() if k != "moves"})
+        except (TypeError, ValueError) as exc:
+            raise InputError(p, None, str(exc)) from None
+    if p.suffix.lower() != ".csv":
+        raise InputError(p, None, "a trajectory is a .csv (time_s, x_ref_m) or a .toml profile")
+    try:
+        frame = pd.read_csv(p)
+    except (OSError, ValueError, pd.errors.ParserError) as exc:
+        raise InputError(p, None, f"cannot be read as CSV ({exc})") from None
+    for col in ("time_s", "x_ref_m"):
+        if col not in frame.columns:
+            raise InputError(p, col, f"missing column (found: {', '.join(map(str, frame.columns))})")
+    t = pd.to_numeric(frame["time_s"], errors="coerce").to_numpy(dtype=float)
+    x = pd.to_numeric(frame["x_ref_m"], errors="coerce").to_numpy(dtype=float)
+    for col, arr in (("time_s", t), ("x_ref_m", x)):
+        bad = np.nonzero(~np.isfinite(arr))[0]
+        if bad.size:
+            raise InputError(p, col, f"row {int(bad[0]) + 2}: not a finite number")
+    dt = np.diff(t)
+    if t.size < 2 or np.any(dt <= 0):
+        row = int(np.nonzero(dt <= 0)[0][0]) + 3 if t.size >= 2 else 2
+        raise InputError(p, "time_s", f"must increase (row {row})")
+    if np.max(np.abs(dt - ts)) > 1e-6 * ts:
+        warnings.warn(f"{p}: time step {np.median(dt):g} s resampled onto the controller's {ts:g} s",
+                      TrajectoryWarning, stacklevel=2)
+    try:
+        return trajectory_from_samples(t, x, ts)
+    except ValueError as exc:
+        raise InputError(p, "x_ref_m", str(exc)) from None
+
+
+def check_trajectory(traj: Trajectory, plant: PlantConfig, source: str | Path = "trajectory") -> Trajectory:
+    """Refuse a reference the stage cannot follow; return it unchanged.
+
+    Inside the stroke with :data:`STROKE_MARGIN` at each end, finite derivatives, and the force it
+    needs, M·|a| + c·|v| (+ the Coulomb force when the plant has one), within what the actuator can
+    give: (P_s − P_a)·A, one chamber at supply and the other at ambient.
+
+    Raises
+    ------
+    InputError
+        One line naming the source, the time and the limit.
+    """
+    from pneuid.errors import InputError
+
+    g = plant.geometry
+    limit = (0.5 - STROKE_MARGIN) * g.stroke_m
+    for name, arr in (("x_ref_m", traj.position), ("v_ref_m_s", traj.velocity), ("a_ref_m_s2", traj.acceleration),
+                      ("j_ref_m_s3", traj.jerk)):
+        bad = np.nonzero(~np.isfinite(arr))[0]
+        if bad.size:
+            raise InputError(source, name, f"not finite at t = {traj.timepts[bad[0]]:.4f} s")
+    out = np.nonzero(np.abs(traj.position) > limit)[0]
+    if out.size:
+        k = int(out[0])
+        raise InputError(source, "x_ref_m", f"at t = {traj.timepts[k]:.4f} s the reference is "
+                         f"{traj.position[k] * 1e3:.2f} mm, beyond ±{limit * 1e3:.2f} mm (the stroke "
+                         f"{g.stroke_m * 1e3:.1f} mm less {STROKE_MARGIN:.0%} at each end)")
+    friction = plant.structure.viscous_N_s_m * np.abs(traj.velocity)
+    coulomb = float(getattr(getattr(plant, "friction", None), "coulomb_N", 0.0) or 0.0)
+    need = g.mass_kg * np.abs(traj.acceleration) + friction + coulomb * (np.abs(traj.velocity) > 0)
+    avail = (plant.p_supply - plant.p_ambient) * plant.area
+    over = np.nonzero(need > avail)[0]
+    if over.size:
+        k = int(over[np.argmax(need[over])])
+        raise InputError(source, "a_ref_m_s2", f"at t = {traj.timepts[k]:.4f} s it needs {need[k]:.1f} N "
+                         f"(M·a + friction), the actuator gives at most {avail:.1f} N ((P_s − P_a)·A)")
+    return traj

@@ -92,6 +92,7 @@ def tune_command(valve: str, plant_path: str | None, spec_path: str | None, pres
     finally:
         bar.close()
     click.echo(result.report())
+    click.echo(_hunting_report(result, plant))
     if result.feasible or allow_infeasible:
         try:
             path = result.save(out_path)
@@ -104,6 +105,19 @@ def tune_command(valve: str, plant_path: str | None, spec_path: str | None, pres
         hint = "" if allow_infeasible else " (nothing written; --allow-infeasible writes the best compromise)"
         click.echo(f"Error: targets not met: {why}{hint}", err=True)
         sys.exit(EXIT_INFEASIBLE)
+
+
+def _hunting_report(result: object, plant: object) -> str:
+    """The describing-function limit-cycle check of the tuned loops (docs/design.md §9.9), as text."""
+    from pneuid.tuning.hunting import hunting_check
+
+    check = hunting_check(result.model, result.spec, plant)  # type: ignore[attr-defined]
+    text = check.report()
+    if check.hunts:
+        text += ("\nwarning: the loops are predicted to hunt on a rig whose gas or valves do what this check "
+                 "assumes; tune --robust with a [valve_gain] range designs the pressure loops for the gain range "
+                 "(docs/design.md §9.9)")
+    return text
 
 
 def _robust_option(current: object, path: str | None, corners: str | None) -> object:
