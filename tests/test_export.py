@@ -151,7 +151,7 @@ def _compare(u_c: np.ndarray, log_c: np.ndarray, u_py: np.ndarray, log_py: np.nd
 def test_exported_c_reproduces_the_python_controller_on_a_logged_scan(name: str, tmp_path: Path) -> None:
     spec = SPECS[name]
     y, ext, u_logged = _logged_scan(name)
-    res = export_controller(spec, CFG, tmp_path / "export")
+    res = export_controller(spec, CFG, tmp_path / "export", vectors=False, fmu=False)
     assert {p.name for p in res.files} == {"controller.json", "pneuid_controller.c", "pneuid_controller.h",
                                            "README.md"}
     u_py, log_py = _python_replay(spec, y, ext)
@@ -168,7 +168,7 @@ def test_exported_c_reproduces_the_python_controller_on_a_logged_scan(name: str,
 @pytest.mark.parametrize("name", list(SPECS))
 def test_json_sections_reproduce_each_loop(name: str, tmp_path: Path) -> None:
     spec = SPECS[name]
-    res = export_controller(spec, CFG, tmp_path)
+    res = export_controller(spec, CFG, tmp_path, vectors=False, fmu=False)
     d = json.loads(res.json_path.read_text())
     assert d["sample_time_s"] == TS
     omega = 2 * np.pi * np.array([0.01, 0.1, 1.0, 7.0, 30.0, 80.0, 150.0, 400.0])
@@ -208,7 +208,7 @@ def test_json_sections_reproduce_each_loop(name: str, tmp_path: Path) -> None:
 def test_cli_exports_and_reports_what_it_wrote(tmp_path: Path) -> None:
     ctl = SPECS["proposed"].save(tmp_path / "ctl.toml")
     out = tmp_path / "target"
-    r = CliRunner().invoke(export_command, [str(ctl), "--out", str(out)])
+    r = CliRunner().invoke(export_command, [str(ctl), "--out", str(out), "--no-vectors", "--no-fmu"])
     assert r.exit_code == 0, r.output
     for name in ("controller.json", "pneuid_controller.c", "pneuid_controller.h", "README.md"):
         assert (out / name).is_file() and name in r.output
@@ -257,7 +257,7 @@ def test_fitted_valve_model_is_described_and_exported_exactly(tmp_path: Path) ->
     vm.ValveModel(maps, 0.008, 0.002).save(tmp_path / "valve.json")
     spec = replace(SPECS["proposed"], valve_model="valve.json")
     ctl = spec.save(tmp_path / "ctl.toml")
-    res = export_controller(spec, CFG, tmp_path / "export", source=ctl)
+    res = export_controller(spec, CFG, tmp_path / "export", source=ctl, vectors=False, fmu=False)
     inv = json.loads(res.json_path.read_text())["valve_inverse"]
     assert inv["model"] == "fitted" and inv["file"] == str(tmp_path / "valve.json")
     assert inv["polynomial"]["valves"][3]["coefficients_kg_s"] == (coef * 1.15).tolist()

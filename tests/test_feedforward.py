@@ -203,7 +203,7 @@ def test_exported_c_matches_python_with_the_model_feedforward(tmp_path: Path) ->
     f = run_scan(ctrl, CFG).sim.frame
     y = f[["p1_Pa", "p2_Pa", "x_m"]].to_numpy()
     ext = ctrl.complete_ext(f.assign(f_exc_N=0.0), CFG)[list(ctrl.ext_names)].to_numpy()
-    res = export_controller(spec, CFG, tmp_path / "export")
+    res = export_controller(spec, CFG, tmp_path / "export", vectors=False, fmu=False)
     d = json.loads(res.json_path.read_text())
     assert d["feedforward"]["model"] == "model" and d["feedforward"]["preview_samples"] == 11
     assert d["signals"]["ext"] == list(ctrl.ext_names)

@@ -162,7 +162,7 @@ def test_exported_c_plays_the_learned_table(tmp_path: Path) -> None:
     plain = ctrl.complete_ext(SHORT.to_frame().assign(f_exc_N=0.0, f_learn_N=0.0), CFG)
     ext_c = plain[list(ctrl.ext_names)].to_numpy()  # the C wrapper adds the table itself
     ext_py = ctrl.complete_ext(SHORT.to_frame(), CFG)[list(ctrl.ext_names)].to_numpy()
-    res = export_controller(spec, CFG, tmp_path / "export", source=ctl)
+    res = export_controller(spec, CFG, tmp_path / "export", source=ctl, vectors=False, fmu=False)
     assert json.loads(res.json_path.read_text())["learned_feedforward"]["samples"] == len(values)
     u_py, log_py = _python_replay(spec, y, ext_py, ctl)
     u_c, log_c = _c_replay(res.out_dir, tmp_path, y, ext_c)

@@ -11,15 +11,21 @@ from pneuid.cli.common import PLANT_HELP, out_dir_option, plant_option, reports_
 
 @click.command("export")
 @click.argument("controller_path", metavar="CONTROLLER.toml", type=click.Path(dir_okay=False))
-@out_dir_option("Folder for controller.json, pneuid_controller.c/.h and README.md.")
+@out_dir_option("Folder for controller.json, pneuid_controller.c/.h, README.md, vectors.csv, main.c and the FMU.")
 @plant_option(PLANT_HELP.rstrip(".") + "; gives M, A, P_set, V0 and, for valve_model = \"plant\", the valve law.")
+@click.option("--no-vectors", is_flag=True, help="Skip vectors.csv and main.c (they need a scan on the simulator).")
+@click.option("--no-fmu", is_flag=True, help="Skip the FMU (it compiles the step for this platform).")
 @reports_errors(output="out_dir")
-def export_command(controller_path: str, out_dir: str, plant_path: str | None) -> None:
-    """Export the tuned discrete controller for a real-time target (JSON coefficients and C).
+def export_command(controller_path: str, out_dir: str, plant_path: str | None, no_vectors: bool,
+                   no_fmu: bool) -> None:
+    """Export the tuned discrete controller for a real-time target (JSON coefficients, C, FMU).
 
     Writes controller.json (second-order sections of each C_fb, predictor, feedforward gains,
     the constants of (7) and (8), the valve inverse), pneuid_controller.c/.h (the whole step,
-    CasADi-generated, with the pneuid_ctrl_init / pneuid_ctrl_step wrapper) and README.md.
+    CasADi-generated, with the pneuid_ctrl_init / pneuid_ctrl_step wrapper), README.md, and what
+    proves it on the target: vectors.csv (a scan's inputs and the Python controller's outputs),
+    main.c (replays them against the C, exit 0 when bit for bit) and pneuid_controller.fmu
+    (FMI 2.0 co-simulation).
     """
     from pneuid.config import load_plant
     from pneuid.control.cascade import load_controller
@@ -28,11 +34,14 @@ def export_command(controller_path: str, out_dir: str, plant_path: str | None) -
 
     spec = load_controller(controller_path)
     check_outputs([controller_path, plant_path, valve_model_file(spec.valve_model, controller_path)],
-                  [Path(out_dir) / n for n in ("controller.json", f"{C_NAME}.c", f"{C_NAME}.h", "README.md")])
+                  [Path(out_dir) / n for n in ("controller.json", f"{C_NAME}.c", f"{C_NAME}.h", "README.md",
+                                               "vectors.csv", "main.c", f"{C_NAME}.fmu")])
     plant = load_plant(plant_path)
     warn_unstable(spec, plant, controller_path)  # a hand-edited file: say so before it ships
-    res = export_controller(spec, plant, out_dir, source=controller_path)
+    res = export_controller(spec, plant, out_dir, source=controller_path, vectors=not no_vectors, fmu=not no_fmu)
     click.echo(f"exported controller '{spec.name}' ({spec.structure}), T_s = {spec.ts_s} s, "
                f"{res.n_state} states")
     for path in res.files:
         click.echo(f"wrote {path}")
+    for note in res.notes:
+        click.echo(f"note: {note}")
