@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from pneuid.config import VALVE_NAMES, PlantConfig
-from pneuid.models.plant import N_RUNTIME, N_STATE, STATE_NAMES, Plant, build_plant, runtime_values
+from pneuid.models.plant import N_RUNTIME, STATE_NAMES, Plant, build_plant, runtime_values, state_names
 from pneuid.runtime.compile import compile_function
 from pneuid.sim.interface import MEASUREMENT_NAMES, CommandSequence, Controller
 
@@ -34,7 +34,10 @@ TAIL = 25
 
 COMMAND_COLUMNS = tuple(f"{n}_V" for n in VALVE_NAMES)
 TRUE_COLUMNS = ("true_p1_Pa", "true_p2_Pa", "true_xp_m", "true_vp_m_s", "true_xt_m", "true_vt_m_s")
-LOGGED_STATES = tuple(STATE_NAMES.index(n) for n in ("P1", "P2", "xp", "vp", "xt", "vt"))
+LOGGED_NAMES = ("P1", "P2", "xp", "vp", "xt", "vt")
+"""The plant states a run logs as :data:`TRUE_COLUMNS`."""
+LOGGED_STATES = tuple(STATE_NAMES.index(n) for n in LOGGED_NAMES)
+"""Their positions in the base layout (an option's states follow it, so these hold for every plant)."""
 
 
 def delay_split(plant: PlantConfig) -> tuple[int, int]:
@@ -61,12 +64,18 @@ def delay_weights(plant: PlantConfig, n_buf: int) -> np.ndarray:
 
 
 def measure(plant: PlantConfig, xs: Any, noise: Any) -> Any:
-    """Sensor model: lagged pressure + bias + noise, quantised encoder on the table position."""
+    """Sensor model: lagged pressure + bias + noise (quantised with ``pressure_quantization_Pa``),
+    quantised encoder on the table position."""
     s = plant.sensors
+    names = state_names(plant)
+    i1, i2, ix = names.index("pm1"), names.index("pm2"), names.index("xt")
     q = s.encoder_resolution_m
-    p1 = xs[10] + s.pressure_bias_Pa[0] + noise[0]
-    p2 = xs[11] + s.pressure_bias_Pa[1] + noise[1]
-    x = q * ca.floor((xs[4] + noise[2]) / q + 0.5) if q > 0 else xs[4] + noise[2]
+    p1 = xs[i1] + s.pressure_bias_Pa[0] + noise[0]
+    p2 = xs[i2] + s.pressure_bias_Pa[1] + noise[1]
+    qp = s.pressure_quantization_Pa
+    if qp > 0:
+        p1, p2 = qp * ca.floor(p1 / qp + 0.5), qp * ca.floor(p2 / qp + 0.5)
+    x = q * ca.floor((xs[ix] + noise[2]) / q + 0.5) if q > 0 else xs[ix] + noise[2]
     return ca.vertcat(p1, p2, x)
 
 
@@ -95,14 +104,15 @@ def build_step(plant_model: Plant, controller: Controller, max_delay_samples: in
     ctrl = controller.step_function(controller_plant if runtime else cfg)
     n_theta = ctrl.size1_in(3)
 
-    z = ca.MX.sym("z", N_STATE + 4 * n_buf + nxc)
+    n_state = plant_model.n_state
+    z = ca.MX.sym("z", n_state + 4 * n_buf + nxc)
     ext = ca.MX.sym("ext", controller.n_ext)
     noise = ca.MX.sym("noise", 3)
     theta = ca.MX.sym("theta", n_theta)
     q = ca.MX.sym("q", N_RUNTIME + (n_buf + 1) * n_sub if runtime else 0)
-    xs = z[:N_STATE]
-    buf = ca.reshape(z[N_STATE:N_STATE + 4 * n_buf], 4, n_buf)
-    xc = z[N_STATE + 4 * n_buf:]
+    xs = z[:n_state]
+    buf = ca.reshape(z[n_state:n_state + 4 * n_buf], 4, n_buf)
+    xc = z[n_state + 4 * n_buf:]
 
     y = measure(cfg, xs, noise)
     xc_next, u, log = ctrl(xc, y, ext, theta)
@@ -119,7 +129,7 @@ def build_step(plant_model: Plant, controller: Controller, max_delay_samples: in
         for j in range(n_sub):
             x = plant_model.substep(x, newer if j >= frac else older)
     z_next = ca.vertcat(x, ca.vec(hist[:, 1:]), xc_next)
-    out = ca.vertcat(y, u, xs[list(LOGGED_STATES)], log)
+    out = ca.vertcat(y, u, xs[[plant_model.index(n) for n in LOGGED_NAMES]], log)
     if runtime:
         return ca.Function("closed_loop_step", [z, ext, noise, theta, q], [z_next, out])
     return ca.Function("closed_loop_step", [z, ext, noise, theta], [z_next, out])
@@ -294,7 +304,7 @@ def simulate(
         q = (np.concatenate([runtime_values(cfg), delay_weights(cfg, n_max + 1).ravel(order="F")]),)
         n_full = n_max
     p0 = p0_Pa if p0_Pa is not None else (cfg.p_set, cfg.p_set)
-    xs0 = model.initial_state(p0[0], p0[1], x0_m, u0_V)
+    xs0 = model.initial_state(p0[0], p0[1], x0_m, u0_V, plant=cfg)
     buf0 = np.tile(np.asarray(u0_V, dtype=float), n_full + 1)
     theta = controller.parameters(cfg)
 
@@ -306,7 +316,10 @@ def simulate(
         nz[1] = rng.normal(0.0, s.pressure_noise_Pa, n)
         if s.encoder_noise_m > 0:
             nz[2] = rng.normal(0.0, s.encoder_noise_m, n)
-    y0 = np.array([xs0[10] + s.pressure_bias_Pa[0] + nz[0, 0], xs0[11] + s.pressure_bias_Pa[1] + nz[1, 0], x0_m])
+    y0 = np.array([xs0[model.index("pm1")] + s.pressure_bias_Pa[0] + nz[0, 0],
+                   xs0[model.index("pm2")] + s.pressure_bias_Pa[1] + nz[1, 0], x0_m])
+    if s.pressure_quantization_Pa > 0:
+        y0[:2] = s.pressure_quantization_Pa * np.floor(y0[:2] / s.pressure_quantization_Pa + 0.5)
     xc0 = np.asarray(controller.initial_state(cfg, y0), dtype=float).ravel()
     z = np.concatenate([xs0, buf0, xc0])
 
