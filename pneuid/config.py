@@ -202,7 +202,7 @@ class Friction:
     bristle_stiffness_N_m: float = 0.0
     """LuGre σ0 [N/m]; 0: F_c/z_c with z_c = 5×10⁻⁵ m (stable at h = 10⁻⁴ s up to 1.39 m/s)."""
     bristle_damping_N_s_m: float = 0.0
-    """LuGre σ1 [N·s/m]; 0: √(σ0·m) with m the mass the seal acts on (presliding mode damped at ζ = 0.5)."""
+    """LuGre σ1 [N·s/m]; 0: √(σ0·M) with M the moving mass (the presliding mode damped at ζ = 0.5)."""
     smoothing_velocity_m_s: float = 1.0e-3
     """Stribeck model only: v_ε [m/s] of the smoothed sign."""
 
@@ -279,7 +279,8 @@ class ValveModelRef:
     others are filled in when the file is read.
     """
 
-    file: str
+    file: str = field(compare=False)
+    """As written in the file (two references to the same file at the same checksum are equal)."""
     sha256: str
     path: str = ""
     """The resolved path of the valve model [not a key]."""

@@ -293,13 +293,13 @@ def plant_rhs(cfg: PlantConfig, x: Any, u: Any, ops: SimpleNamespace = NUMPY, bl
         else:  # a single rod: ambient acts on the rod's cross-section A1 − A2
             push = P1 * A1 - P2 * A2 - cfg.p_ambient * (A1 - A2)
         force = push - st.viscous_N_s_m * vp + stop
-        mp = g.mass_kg * st.piston_fraction if st.mode_enabled else g.mass_kg
         if fr.enabled:
             fs, fc = fr.breakaway_N, fr.coulomb_N
             gv = fc + (fs - fc) * ops.exp(-(vp * (1.0 / fr.stribeck_velocity_m_s)) ** 2)
             if fr.model == "lugre":
                 z, s0 = extra["z"], fr.sigma0
-                s1 = fr.bristle_damping_N_s_m if fr.bristle_damping_N_s_m > 0 else (s0 * mp) ** 0.5
+                # Default σ1: the presliding mode of the whole moving mass on σ0 damped at ζ = 0.5.
+                s1 = fr.bristle_damping_N_s_m if fr.bristle_damping_N_s_m > 0 else (s0 * g.mass_kg) ** 0.5
                 dz = vp - s0 * ops.fabs(vp) * z / gv
                 rates["z"] = dz
                 force = force - (s0 * z + s1 * dz)
