@@ -217,7 +217,7 @@ def plant_rhs(cfg: PlantConfig, x: Any, u: Any, ops: SimpleNamespace = NUMPY, bl
     play between sub-steps); its state w is constant here.
     """
     P1, P2, xp, vp, xt, vt, ue1, ue2, ue3, ue4, pm1, pm2 = (x[i] for i in range(N_STATE))
-    names = state_names(cfg)
+    names = state_names(cfg) if len(x) > N_STATE else STATE_NAMES  # only an option's state lengthens x
     extra = {name: x[i] for i, name in enumerate(names) if i >= N_STATE}
     rates: dict[str, Any] = {}
     g, st, c = cfg.geometry, cfg.structure, cfg.conditions
