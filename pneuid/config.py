@@ -446,6 +446,8 @@ class PlantConfig:
             ("friction.stiction_N", fr.stiction_N == 0 or fr.stiction_N >= fr.coulomb_N,
              "must be at least coulomb_N (or 0: equal to it)"),
             ("friction.stiction_N", fr.stiction_N <= 1e4, "must be at most 1e4 N"),
+            ("friction.coulomb_N", fr.coulomb_N > 0 or fr.stiction_N == 0,
+             "must be positive when stiction_N is given (coulomb_N = 0 switches friction off)"),
             ("friction.stribeck_velocity_m_s", fr.stribeck_velocity_m_s > 0, "must be positive"),
             ("friction.bristle_stiffness_N_m", fr.bristle_stiffness_N_m >= 0, "must not be negative (0: default)"),
             ("friction.bristle_damping_N_s_m", fr.bristle_damping_N_s_m >= 0, "must not be negative (0: default)"),
@@ -458,7 +460,7 @@ class PlantConfig:
                            f"σ0 = {fr.sigma0:g} N/m is too stiff for F_c = {fr.coulomb_N:g} N at the step "
                            f"h = {self.h_s:g} s (σ0·h·{FRICTION_CHECK_SPEED_M_S:g} m/s / F_c = {stiff:.3g} > "
                            f"{RK4_STABILITY}); lower it or raise timing.substeps"))
-        if fr.enabled and fr.model == "stribeck":
+        if fr.enabled and fr.model == "stribeck" and g.mass_kg > 0 and 0 < st.piston_fraction < 1:
             m_f = g.mass_kg * (st.piston_fraction if st.mode_enabled else 1.0)
             stiff = fr.breakaway_N / fr.smoothing_velocity_m_s / m_f * self.h_s
             checks.append(("friction.smoothing_velocity_m_s", stiff <= RK4_STABILITY,
@@ -490,7 +492,7 @@ class PlantConfig:
     @property
     def h_s(self) -> float:
         """Integration step h = T_s / substeps [s] of the plant's RK4."""
-        return self.timing.ts_s / self.timing.substeps
+        return self.timing.ts_s / max(self.timing.substeps, 1)  # (substeps < 1 is refused by validate)
 
     def to_dict(self) -> dict[str, Any]:
         """Nested plain dict (the TOML layout).

@@ -267,6 +267,7 @@ def test_the_fitted_valve_model_drives_the_plant(tmp_path: Path) -> None:
 @pytest.mark.parametrize("section, changes, key", [
     ("friction", {"coulomb_N": 10.0, "stiction_N": 5.0}, "friction.stiction_N"),
     ("friction", {"coulomb_N": 10.0, "model": "dahl"}, "friction.model"),
+    ("friction", {"stiction_N": 10.0}, "friction.coulomb_N"),
     ("friction", {"coulomb_N": 1.0, "bristle_stiffness_N_m": 1e6}, "friction.bristle_stiffness_N_m"),
     ("friction", {"coulomb_N": 1.0, "colomb_N": 2.0}, "friction.colomb_N"),
     ("heat", {"h_W_m2_K": -1.0}, "heat.h_W_m2_K"),
