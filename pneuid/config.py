@@ -288,6 +288,9 @@ class ValveModelRef:
     """The valve model's transport delay τ [s] [not a key]."""
     lag_s: float = 0.0
     """The valve model's lag T [s] [not a key]."""
+    c_max_ref: tuple[float, ...] = ()
+    """Each valve's ``c_max_m3_s_Pa`` when the file was read [not a key]: a changed C_max (a valve gain)
+    scales that valve's fitted map by C_max/C_max_ref."""
 
 
 def file_sha256(path: str | Path) -> str:
@@ -568,6 +571,7 @@ def with_valve_model(cfg: PlantConfig, ref: ValveModelRef) -> PlantConfig:
     in every valve's ``lag_s`` (a model without a lag gets one integration step, a lag the plant resolves as none)."""
     lag = ref.lag_s if ref.lag_s > 0 else cfg.h_s
     valves = tuple(replace(v, lag_s=lag) for v in cfg.valves)
+    ref = replace(ref, c_max_ref=tuple(v.c_max_m3_s_Pa for v in cfg.valves))
     return replace(cfg.with_changes(timing={"valve_delay_s": ref.transport_delay_s}), valves=valves,
                    valve_model=ref)
 

@@ -257,6 +257,17 @@ def test_the_fitted_valve_model_drives_the_plant(tmp_path: Path) -> None:
         a, b = iso[col].to_numpy(), fit[col].to_numpy()
         assert np.abs(b - a).max() < 0.03 * (a.max() - a.min())  # the maps are a close fit of the ISO valves
         assert not np.array_equal(a, b)  # and they, not the ISO valves, drive this plant
+    # a valve gain (C_max scaled after reading, as robustness does) scales the fitted maps
+    import dataclasses
+
+    strong = dataclasses.replace(cfg, valves=tuple(dataclasses.replace(v, c_max_m3_s_Pa=1.2 * v.c_max_m3_s_Pa)
+                                                   for v in cfg.valves))
+    u1 = np.full(4, 6.0)
+    p = (2.5e5, 2.5e5)
+    m0 = build_plant(cfg, blocked=True)
+    d0 = np.asarray(m0.rhs(m0.initial_state(*p, 0.0, u1), u1)).ravel()
+    d1 = np.asarray(build_plant(strong, blocked=True).rhs(m0.initial_state(*p, 0.0, u1), u1)).ravel()
+    assert d1[:2] == pytest.approx(1.2 * d0[:2], rel=1e-9)
     # a changed file is refused, naming it
     vj = tmp_path / "models" / "valve.json"
     vj.write_text(vj.read_text().replace('"park"', ' "park"', 1))

@@ -163,12 +163,15 @@ def valve_flows(cfg: PlantConfig, u: Any, p1: Any, p2: Any, ops: SimpleNamespace
     pa, T = cfg.p_ambient, c.temperature_K
     t1, t2 = (T, T) if temperatures is None else temperatures
     fitted = fitted_valve_model(cfg)
+    v = cfg.valves
     if fitted is not None:
         k = 1.0 / (cfg.heat.gamma if cfg.heat.enabled else c.polytropic_n)
+        ref = cfg.valve_model.c_max_ref  # type: ignore[union-attr]
+        # A valve's C_max changed since the file was read (a valve gain, as robustness varies it) scales its map.
+        gain = [v[j].c_max_m3_s_Pa * (k / ref[j]) if ref else k for j in range(4)]
         m = fitted.valves
-        return (m[0].flow(u[0], p1, ops) * k, m[1].flow(u[1], p1, ops) * k,
-                m[2].flow(u[2], p2, ops) * k, m[3].flow(u[3], p2, ops) * k)
-    v = cfg.valves
+        return (m[0].flow(u[0], p1, ops) * gain[0], m[1].flow(u[1], p1, ops) * gain[1],
+                m[2].flow(u[2], p2, ops) * gain[2], m[3].flow(u[3], p2, ops) * gain[3])
     return (valve_mass_flow(v[0], u[0], ps, p1, T, lam, ops), valve_mass_flow(v[1], u[1], p1, pa, t1, lam, ops),
             valve_mass_flow(v[2], u[2], ps, p2, T, lam, ops), valve_mass_flow(v[3], u[3], p2, pa, t2, lam, ops))
 
