@@ -445,7 +445,8 @@ class Plant:
         return s
 
     def equilibrium_state(self, p1: float, p2: float) -> np.ndarray:
-        """At rest with the structural mode relaxed: the piston force balance at x = 0 holds only for p1 = p2."""
+        """At rest with the structural mode relaxed: the piston force balance at x = 0 holds only for p1 = p2
+        (a through rod; a single rod balances at P1·A1 − P2·A2 = P_a·(A1 − A2), docs/design.md §4.7.6)."""
         return self.initial_state(p1, p2, 0.0)
 
 

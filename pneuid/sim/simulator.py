@@ -202,7 +202,11 @@ class SimResult:
         return self.frame.copy()
 
     def to_run(self, decimate: int = 1) -> Any:
-        """The measured signals as a logged :class:`pneuid.data.Run` (the file contract of docs/design.md §3.1)."""
+        """The measured signals as a logged :class:`pneuid.data.Run` (the file contract of docs/design.md §3.1).
+
+        The contract has one piston area and dead volume: a single-rod plant (docs/design.md §4.7.6)
+        writes the annulus π/4·(bore² − rod²) and chamber 1's dead volume.
+        """
         from pneuid.data import Run, RunMeta
 
         cols = ["time_s", *COMMAND_COLUMNS, "p1_Pa", "p2_Pa"] + ([] if self.blocked else ["x_m"])
