@@ -539,8 +539,9 @@ def check_trajectory(traj: Trajectory, plant: PlantConfig, source: str | Path = 
     """Refuse a reference the stage cannot follow; return it unchanged.
 
     Inside the stroke with :data:`STROKE_MARGIN` at each end, finite derivatives, and the force it
-    needs, M·|a| + c·|v| (+ the Coulomb force when the plant has one), within what the actuator can
-    give: (P_s − P_a)·A, one chamber at supply and the other at ambient.
+    needs, M·a + c·v (+ F_c·sign v when the plant has seal friction), within what the actuator can
+    give: (P_s − P_a)·A_1 towards +x and (P_s − P_a)·A_2 towards −x, one chamber at supply and the
+    other at ambient.
 
     Raises
     ------
@@ -562,13 +563,15 @@ def check_trajectory(traj: Trajectory, plant: PlantConfig, source: str | Path = 
         raise InputError(source, "x_ref_m", f"at t = {traj.timepts[k]:.4f} s the reference is "
                          f"{traj.position[k] * 1e3:.2f} mm, beyond ±{limit * 1e3:.2f} mm (the stroke "
                          f"{g.stroke_m * 1e3:.1f} mm less {STROKE_MARGIN:.0%} at each end)")
-    friction = plant.structure.viscous_N_s_m * np.abs(traj.velocity)
-    coulomb = float(getattr(getattr(plant, "friction", None), "coulomb_N", 0.0) or 0.0)
-    need = g.mass_kg * np.abs(traj.acceleration) + friction + coulomb * (np.abs(traj.velocity) > 0)
-    avail = (plant.p_supply - plant.p_ambient) * plant.area
-    over = np.nonzero(need > avail)[0]
+    # Signed force the reference asks for; chamber 1 pushes towards +x on A1, chamber 2 towards −x on A2.
+    fc = plant.friction.coulomb_N if plant.friction.enabled else 0.0
+    need = g.mass_kg * traj.acceleration + plant.structure.viscous_N_s_m * traj.velocity + fc * np.sign(traj.velocity)
+    a1, a2 = plant.areas
+    dp = plant.p_supply - plant.p_ambient
+    avail = np.where(need >= 0.0, dp * a1, dp * a2)
+    over = np.nonzero(np.abs(need) > avail)[0]
     if over.size:
-        k = int(over[np.argmax(need[over])])
-        raise InputError(source, "a_ref_m_s2", f"at t = {traj.timepts[k]:.4f} s it needs {need[k]:.1f} N "
-                         f"(M·a + friction), the actuator gives at most {avail:.1f} N ((P_s − P_a)·A)")
+        k = int(over[np.argmax(np.abs(need[over]) - avail[over])])
+        raise InputError(source, "a_ref_m_s2", f"at t = {traj.timepts[k]:.4f} s it needs {abs(need[k]):.1f} N "
+                         f"(M·a + friction), the actuator gives at most {avail[k]:.1f} N ((P_s − P_a)·A)")
     return traj

@@ -111,7 +111,12 @@ def _hunting_report(result: object, plant: object) -> str:
     """The describing-function limit-cycle check of the tuned loops (docs/design.md §9.9), as text."""
     from pneuid.tuning.hunting import hunting_check
 
-    check = hunting_check(result.model, result.spec, plant)  # type: ignore[attr-defined]
+    # The plant file's own effects, when it declares them: its valves' hysteresis per chamber, its seal friction.
+    bands = tuple(max(v.hysteresis_V for v in plant.valves[2 * i:2 * i + 2]) for i in (0, 1))  # type: ignore[attr-defined]
+    friction = plant.friction  # type: ignore[attr-defined]
+    check = hunting_check(result.model, result.spec, plant,  # type: ignore[attr-defined]
+                          hysteresis_V=bands if min(bands) > 0 else None,
+                          coulomb_N=friction.coulomb_N if friction.enabled else 0.0)
     text = check.report()
     if check.hunts:
         text += ("\nwarning: the loops are predicted to hunt on a rig whose gas or valves do what this check "
