@@ -32,11 +32,14 @@ from pneuid.cli.common import (
               help="One multisine run, or one sine run per line (slower cross-check).")
 @click.option("--amplitude", "amplitude_N", type=click.FloatRange(min=0.0, min_open=True), default=2.0,
               show_default=True, help="Peak excitation on the force command [N] (2 N: 5–10 kPa per chamber).")
+@click.option("--trajectory", "trajectory_path", type=click.Path(dir_okay=False), default=None,
+              help="The user's trajectory (CSV time_s, x_ref_m or a TOML profile, docs/design.md §10.3): "
+                   "the stage is measured where it starts (default mid-stroke).")
 @seed_option()
 @no_compile_option()
 @reports_errors
 def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str, quick: bool, method: str,
-                     amplitude_N: float, seed: int, no_compile: bool) -> None:
+                     amplitude_N: float, trajectory_path: str | None, seed: int, no_compile: bool) -> None:
     """Measure f̂/f_ref and the position loop L_x on the simulator; print bandwidths and margins."""
     from pneuid.config import load_plant
     from pneuid.control.cascade import controller_for, fitted_valve_model, load_controller
@@ -46,16 +49,23 @@ def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str,
     from pneuid.tuning.sampled import predicted_responses
 
     spec = load_controller(controller_path)
-    check_outputs([controller_path, plant_path, valve_model_file(spec.valve_model, controller_path)],
+    check_outputs([controller_path, plant_path, valve_model_file(spec.valve_model, controller_path), trajectory_path],
                   [Path(out_dir) / n for n in freqresp.OUTPUT_FILES])
     plant = load_plant(plant_path)
+    x_op = 0.0
+    if trajectory_path is not None:
+        from pneuid.trajectory import check_trajectory, load_trajectory
+
+        x_op = float(check_trajectory(load_trajectory(trajectory_path, plant.timing.ts_s), plant,
+                                      trajectory_path).position[0])
+        click.echo(f"operating point: x = {x_op * 1e3:.2f} mm (where {trajectory_path} starts)")
     controller = controller_for(spec, plant, controller_path)
     models = predicted_responses(DesignModel.from_plant(plant, fitted_valve_model(controller)), spec)
     bar = Progress("freqresp", 1)
     try:
         frf, paths = freqresp.run_freqresp(spec, plant, out_dir, quick=quick, method=method, amplitude_N=amplitude_N,
                                            seed=seed, compiled=not no_compile, controller=controller,
-                                           linear_models=models, progress=bar)
+                                           linear_models=models, progress=bar, x_op_m=x_op)
     finally:
         bar.close()
     click.echo(frf.report())

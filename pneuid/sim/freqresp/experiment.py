@@ -271,6 +271,7 @@ def run_freqresp(
     controller: Controller | None = None,
     linear_models: LinearModels | None = None,
     progress: Callable[[int, int], None] | None = None,
+    x_op_m: float = 0.0,
 ) -> tuple[MeasuredFRF, dict[str, Path]]:
     """Measure, save ``freqresp.csv``/``freqresp.json`` and plot ``bode_pressure.png``/``bode_position.png``.
 
@@ -297,6 +298,8 @@ def run_freqresp(
         Linear predictions to overlay (keys ``pressure_loop``, ``position_open_loop``,
         ``position_closed_loop``), e.g. :func:`pneuid.tuning.sampled.predicted_responses`.
     progress : callable(done, total), optional
+    x_op_m : float
+        Operating point: the position the stage is held at [m] (0: mid-stroke).
 
     Returns
     -------
@@ -314,7 +317,7 @@ def run_freqresp(
     settings = QUICK if quick else FULL
     try:
         frf = measure_frequency_response(controller, plant, amplitude_N=amplitude_N, method=method, seed=seed,
-                                         compiled=compiled, progress=progress, **settings)
+                                         compiled=compiled, progress=progress, x_op_m=x_op_m, **settings)
     except FloatingPointError as exc:
         raise InputError(spec.name, None, f"the closed loop diverged on the simulator ({exc})") from None
     out = Path(out_dir)
