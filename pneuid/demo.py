@@ -66,7 +66,7 @@ def versions() -> dict[str, str]:
 
 
 def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: bool = False, seed: int = 0,
-             say: Callable[[str], None] | None = None) -> dict[str, Any]:
+             say: Callable[[str], None] | None = None, trajectory: str | Path | None = None) -> dict[str, Any]:
     """Run the pipeline into ``out_dir``; returns the manifest.
 
     Parameters
@@ -82,6 +82,9 @@ def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: 
         Sensor-noise seed of the simulations.
     say : callable(str), optional
         Progress messages.
+    trajectory : path, optional
+        The user's trajectory (CSV or TOML, docs/design.md §10.3) for every scan and for learning;
+        checked against the plant before the fit.
     """
     from pneuid.config import load_plant
     from pneuid.data import load_run
@@ -97,7 +100,13 @@ def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: 
         raise InputError(data, None, "dataset folder not found (run `pneuid datasets generate --out DIR`)")
     # Before the fit: no output replaces a logged run, its sidecar or the true plant, and every
     # output folder can be written.
-    check_outputs(demo_inputs(data), demo_outputs(out))
+    check_outputs([*demo_inputs(data), trajectory], demo_outputs(out))
+    traj = None
+    if trajectory is not None:
+        from pneuid.trajectory import check_trajectory, load_trajectory
+
+        ts = PlantConfig().timing.ts_s
+        traj = check_trajectory(load_trajectory(trajectory, ts), PlantConfig(), trajectory)
     t_all = time.perf_counter()
     walls: dict[str, float] = {}
 
@@ -120,7 +129,7 @@ def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: 
     tell("[2/3] tuning cases 1–3 and beyond, proving each on the nonlinear simulator")
     plant = PlantConfig()
     res = reproduce_paper(plant, fit.model, out_dir=out, valve_path=valve_path.name, quick=quick, seed=seed,
-                          progress=lambda s: tell(f"      {s}"))
+                          progress=lambda s: tell(f"      {s}"), trajectory=traj)
     walls["tune_and_validate_s"] = time.perf_counter() - t0
 
     tell("[3/3] writing the report")

@@ -422,7 +422,7 @@ def _variant_comments(df: pd.DataFrame, variants: list[ScanVariant]) -> list[str
 
 
 def _scan_variants(case: str, tr: Any, cfg: PlantConfig, valve: Any, out: Path, *, quick: bool, seed: int,
-                   say: Callable[[str], None]) -> list[ScanVariant]:
+                   say: Callable[[str], None], trajectory: Any = None) -> list[ScanVariant]:
     """The rows of ``case``'s gains with the model feedforward and with a learned table.
 
     ``tr.spec`` is the controller as ``pneuid tune`` wrote it (with the ``[feedforward]`` table);
@@ -440,7 +440,7 @@ def _scan_variants(case: str, tr: Any, cfg: PlantConfig, valve: Any, out: Path, 
     name = f"{case}_model_ff"
     path = spec.save(out / f"controller_{name}.toml")
     say(f"{case} + model feedforward: scan on the nonlinear simulator")
-    scan = run_scan(controller_for(spec, cfg, path), cfg, seed=seed)
+    scan = run_scan(controller_for(spec, cfg, path), cfg, seed=seed, trajectory=trajectory)
     write_json(out / f"scan_{name}.json", dict(scan.metrics, controller=name))
     plot_scan(scan.sim.frame, out / f"scan_{name}.png", f"scan, {case} + model feedforward")
     rows.append(ScanVariant(name, f"{case} + model feedforward", case, "model", scan, path,
@@ -452,7 +452,7 @@ def _scan_variants(case: str, tr: Any, cfg: PlantConfig, valve: Any, out: Path, 
     opts = LearnOptions(iterations=n_it, seed=seed)
 
     def trial(sp: Any, trial_seed: int) -> Any:
-        return run_scan(controller_for(sp, cfg, path), cfg, seed=trial_seed).sim.frame
+        return run_scan(controller_for(sp, cfg, path), cfg, seed=trial_seed, trajectory=trajectory).sim.frame
 
     res = learn(spec, cfg, trial, model, opts, progress=lambda s: say(f"      {s}"))
     learn_dir = out / f"learn_{case}"
@@ -464,7 +464,7 @@ def _scan_variants(case: str, tr: Any, cfg: PlantConfig, valve: Any, out: Path, 
     paths = write_outputs(res, replace(spec, valve_model=vm), learn_dir)
     spec_l = load_controller(paths["toml"])
     # Proven like every other row: one scan with the rows' seed (the learning trials ran with seed + k).
-    scan_l = run_scan(controller_for(spec_l, cfg, paths["toml"]), cfg, seed=seed)
+    scan_l = run_scan(controller_for(spec_l, cfg, paths["toml"]), cfg, seed=seed, trajectory=trajectory)
     name_l = f"{case}_learned_ff"
     write_json(out / f"scan_{name_l}.json", dict(scan_l.metrics, controller=name_l,
                                                  learn={"status": res.status, "iterations": res.iterations}))
@@ -476,7 +476,7 @@ def _scan_variants(case: str, tr: Any, cfg: PlantConfig, valve: Any, out: Path, 
 
 def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_dir: str | Path,
                     valve_path: str | None = None, cases: tuple[str, ...] = CASES, quick: bool = False, seed: int = 0,
-                    progress: Callable[[str], None] | None = None) -> PaperResult:
+                    progress: Callable[[str], None] | None = None, trajectory: Any = None) -> PaperResult:
     """Tune, simulate and measure each case; write controllers, metrics, plots and the tables.
 
     Parameters
@@ -503,6 +503,9 @@ def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_
         Sensor-noise seed of every simulation.
     progress : callable(str), optional
         Told what is being done.
+    trajectory : Trajectory, optional
+        The scan of every simulation and of learning (default docs/design.md §10.1; the paper's
+        Table III figures are of that one).
     """
     from dataclasses import replace
 
@@ -525,12 +528,13 @@ def reproduce_paper(plant: PlantConfig | None = None, valve: Any = None, *, out_
         if tr.spec.model_feedforward is not None:
             # beyond: the case's row keeps the paper's (9) so that Table III compares gains with
             # gains; the controller as tuned (model feedforward) and a learned table get rows of their own
-            variants += _scan_variants(case, tr, cfg, valve, out, quick=quick, seed=seed, say=say)
+            variants += _scan_variants(case, tr, cfg, valve, out, quick=quick, seed=seed, say=say,
+                                       trajectory=trajectory)
             tr.spec = replace(tr.spec, feedforward=True, model_feedforward=None, learned=None)
         ctl_path = tr.save(out / f"controller_{case}.toml")
         ctrl = controller_for(tr.spec, cfg, ctl_path)
         say(f"{case}: scan on the nonlinear simulator")
-        scan = run_scan(ctrl, cfg, seed=seed)
+        scan = run_scan(ctrl, cfg, seed=seed, trajectory=trajectory)
         write_json(out / f"scan_{case}.json", dict(scan.metrics, controller=case))
         plot_scan(scan.sim.frame, out / f"scan_{case}.png", f"scan, {case}")
         say(f"{case}: frequency response on the nonlinear simulator")
