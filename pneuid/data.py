@@ -955,3 +955,72 @@ def save_run(run_or_frame: Run | pd.DataFrame, meta: RunMeta | None, path: str |
                     ft.write(old_toml)
         raise
     return csv_path
+
+
+# --------------------------------------------------------------------------------------------------
+# the runs of a fit
+# --------------------------------------------------------------------------------------------------
+def _fit_run_list(runs: Any, what: str) -> list[Run]:
+    """Runs given as a Run, a path, or a sequence of them, loaded; anything else is one InputError line."""
+    if runs is None:
+        return []
+    if isinstance(runs, (str, os.PathLike, Run)):
+        runs = [runs]
+    elif isinstance(runs, (pd.DataFrame, Mapping)) or not isinstance(runs, Sequence):
+        raise InputError(what, None, f"expected a Run, a path to a run, or a list of them; got {type(runs).__name__}")
+    out: list[Run] = []
+    for i, r in enumerate(runs):
+        if isinstance(r, (str, os.PathLike)):
+            out.append(load_run(r))
+        elif isinstance(r, Run):
+            out.append(r)
+        else:
+            raise InputError(what, f"[{i}]", f"expected a Run or a path to a run; got {type(r).__name__}")
+    return out
+
+
+def check_fit_runs(runs: Any, validate: Any = None, *, fit: str, plant: Any = None) -> tuple[list[Run], list[Run]]:
+    """Load the runs of a fit and check what their data show before any work (docs/design.md §3.1).
+
+    Parameters
+    ----------
+    runs, validate : Run, path, or a sequence of them
+        The training and held-out runs (``validate`` may be ``None``).
+    fit : str
+        ``"valve"`` (``fit_valve``: :func:`pneuid.plausibility.bench_run_findings` of each run) or ``"stage"``
+        (``fit_stage``: :func:`pneuid.plausibility.free_run_findings` of each free-piston run, its sample
+        step against the plant's T_s).
+    plant : PlantConfig, optional
+        The stage fit's start plant (its ``timing.ts_s``; default 1 ms).
+
+    Returns
+    -------
+    runs, validate : list of Run
+
+    Raises
+    ------
+    InputError
+        A run that is not a Run or a path, and the first data finding of
+        :func:`pneuid.plausibility.fit_set_findings` and the per-run checks that the run's sidecar does
+        not accept (one line naming the file, the column and the problem).
+
+    Warns
+    -----
+    PlausibilityWarning
+        A borderline finding.
+    """
+    train = _fit_run_list(runs, "runs")
+    held = _fit_run_list(validate, "validate")
+    every = [*train, *held]
+    names = [plausibility._name(r, f"run{i + 1}") for i, r in enumerate(every)]
+    for r, f in plausibility.fit_set_findings(every, names, fit, len(train)):
+        plausibility.report([f], names[every.index(r)], r.meta.accept)
+    ts = getattr(getattr(plant, "timing", None), "ts_s", None) or 1.0e-3
+    for r, name in zip(every, names):
+        if fit == "stage" and r.blocked:
+            continue  # fit-stage refuses a blocked run with its own message
+        found = plausibility.bench_run_findings(r) if fit == "valve" else plausibility.free_run_findings(r, ts)
+        if fit == "valve" and plausibility.swapped_labels_explain(r, found):
+            found = [f for f in found if f.key not in ("offset", "blocked_motion")]  # fit-valve names the swap
+        plausibility.report(found, name, r.meta.accept)
+    return train, held

@@ -25,6 +25,7 @@ does not silently accept nothing.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -377,7 +378,8 @@ def run_findings(arrays: Mapping[str, Any], p_supply: float, p_ambient: float, f
         hi = float(p[k])
         if hi > p_supply + NOISE_MARGIN_PA:
             level = "error" if hi > (1 + above) * p_supply else "warning"
-            hint = (f"; p_supply_Pa looks like gauge (absolute would be {p_supply + p_ambient:.6g} Pa)"
+            hint = (f"; p_supply_Pa looks like gauge (absolute would be {p_supply + p_ambient:.6g} Pa), or the "
+                    "sensor reads offset"
                     if hi <= (1 + above) * (p_supply + p_ambient) else "; check the unit of the column and of p_supply_Pa")
             out.append(Finding(level, col, cell(k, col),
                                f"chamber pressure {hi:.6g} Pa is {hi - p_supply:.4g} Pa above p_supply_Pa "
@@ -528,3 +530,438 @@ def valve_model_findings(model: Any) -> list[Finding]:
                                f"[{lo:g}, {hi:g}] Pa lies outside ambient..supply ({pa:g}..{ps:g} Pa abs): a chamber "
                                "pressure range in another unit (bar, kPa) or gauge, or conditions of another run"))
     return [x for x in out if x is not None]
+
+
+# -- the data themselves: what the samples of a run can show ------------------------------------------
+# The checks above look at units and ranges; these look at what a pneumatic stage's samples can do
+# (docs/design.md §3.1): a pressure sensor that clips, one that reads offset, a free run that does not
+# start at rest, gauge and absolute logs in one fit, a valve never opened, a "blocked" piston that
+# moves, a sample step the fit cannot use, and a log tiled from copies of itself. Each returns
+# Findings (key = the accept name below); the fits call :func:`check_fit_runs` (in pneuid.data,
+# which loads the runs) before any work.
+DATA_KEYS: tuple[str, ...] = ("saturation", "offset", "rest", "gauge", "valve_open", "blocked_motion",
+                              "sample_step", "seams")
+"""Accept names of the data checks (``[plausibility] accept = ["offset"]`` in the sidecar waives one)."""
+
+RUN_KEYS = (*RUN_KEYS, *DATA_KEYS)
+
+OPEN_V = 3.0
+"""A valve counts as clearly open above this command [V] (cracking is about 1.5 V)."""
+CLOSED_V = 1.0
+"""... and as closed below this one [V]."""
+CRACK_LEVEL_V = 2.0
+"""A valve whose command never exceeds this [V] in any run of a valve fit is never seen open: its map,
+cracking and saturation voltages are not identifiable (proportional valves crack near 1.5 V)."""
+SATURATION_SAMPLES = 10
+"""This many consecutive samples exactly at a pressure column's largest (smallest) value, while the
+valve that drives it further is open, are a sensor that clips (noise never repeats a value so long)."""
+OFFSET_HOLD_S = 0.08
+"""A chamber held vented (or on supply) this long [s] is settled: it must read ambient (supply)."""
+OFFSET_SETTLE_S = 0.01
+OFFSET_SETTLED_PA = 500.0
+"""... settled meaning the means of its last two 10 ms differ by less than this [Pa] (a fill still
+approaching supply at that rate is within about 1.5 kPa of it)."""
+OFFSET_ERROR_PA = 1.0e4
+"""A settled chamber off its reference by more than this [Pa] is refused (a sensor bias is typically
+below 5 kPa: RANGES["pressure_bias_Pa"]); between NOISE_MARGIN_PA and this, a warning."""
+REST_WINDOW_S = 0.02
+"""A free run must start at rest: over its first 20 ms (at least 5 samples) the piston ..."""
+REST_MOTION_M = 1.0e-5
+"""... moves less than this [m] (an encoder's noise is a fraction of a µm) ..."""
+REST_PRESSURE_PA = 1.0e4
+"""... and neither chamber's pressure changes by more than this [Pa] (the fit starts its pressures,
+position and velocity from rest there)."""
+MOTION_WINDOW_S = 0.01
+"""Blocked-motion check: the pressure change of a chamber over this window [s] ..."""
+MOTION_HISTORY_S = 0.025
+"""... whose supply valve has been open (above CRACK_LEVEL_V) and exhaust closed (or the reverse) for this
+long before and throughout (longer than the valves' delay and lag, about 10 ms, so the valve state is what
+the chamber sees; a valve with a much longer delay needs 'blocked_motion' accepted) ..."""
+MOTION_PA = 3.0e3
+"""... must not go the wrong way by more than this [Pa]: a held piston's chamber can only fill through an
+open supply valve and empty through an open exhaust; against that, its volume changes."""
+MOTION_EVENTS = 2
+"""This many separate wrong-way changes are refused (one could be a glitch)."""
+VALVE_STEP_MAX_S = 2.0e-3
+"""Largest sample step [s] of a valve fit: the valves' delay and lag (about 10 ms) need five samples or more."""
+STAGE_STEP_FACTOR = 4.0
+"""A stage fit refuses runs sampled more than this many times slower than the controller's T_s ..."""
+STAGE_STEP_FAST = 50.0
+"""... and warns about runs sampled this many times faster (every sample is integrated: slow, no gain)."""
+SEAM_ROWS = 20
+"""A repeat offset shared by at least this many changing rows is one seam of a tiled log."""
+GAUGE_SHIFT = (0.75, 1.25)
+"""Mixed gauge/absolute: one run's chamber pressures lower than another's by this multiple of ambient."""
+
+
+def _name(run: Any, name: str | None = None) -> str:
+    path = getattr(run, "path", None)
+    return str(path) if path is not None else (name or "run")
+
+
+def _stretches(mask: Any) -> list[tuple[int, int]]:
+    """(start, stop) of each run of True in a boolean array."""
+    import numpy as np
+
+    m = np.concatenate(([False], np.asarray(mask, dtype=bool), [False]))
+    edges = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+def _rows(a: int, b: int) -> str:
+    return f"rows {a + 1}–{b}"
+
+
+def saturation_findings(run: Any) -> list[Finding]:
+    """Flat tops: a pressure column that sits exactly at its extreme for many samples while the valve pushing
+    it further is open (a sensor that clips, e.g. at 451 kPa below a 501 kPa supply).
+
+    A flat top within sensor noise of p_supply_Pa (a flat bottom near p_ambient_Pa) is what a noise-free
+    log of a full (vented) chamber shows and is not flagged.
+    """
+    import numpy as np
+
+    d, meta = run.data, run.meta
+    ps, pa = float(meta.p_supply_Pa), float(meta.p_ambient_Pa)
+    out: list[Finding] = []
+    for c in (1, 2):
+        col = f"p{c}_Pa"
+        p = d[col].to_numpy(dtype=float)
+        for top in (True, False):
+            v = float(p.max() if top else p.min())
+            if (top and v >= ps - NOISE_MARGIN_PA) or (not top and v <= pa + NOISE_MARGIN_PA):
+                continue
+            drive = d[f"u{c}_{'in' if top else 'out'}_V"].to_numpy(dtype=float) > OPEN_V
+            flat = [(a, b) for a, b in _stretches(p == v) if b - a >= SATURATION_SAMPLES and drive[a:b].any()]
+            if not flat:
+                continue
+            n = sum(b - a for a, b in flat)
+            ref = (f"{ps - v:.4g} Pa below p_supply_Pa ({ps:.6g} Pa)" if top
+                   else f"{v - pa:.4g} Pa above p_ambient_Pa ({pa:.6g} Pa)")
+            out.append(Finding("error", "saturation", f"column {col}", (
+                f"{n} samples ({_rows(*flat[0])}{' and more' if len(flat) > 1 else ''}) sit exactly at its "
+                f"{'largest' if top else 'smallest'} value {v:.6g} Pa, {ref}, while u{c}_{'in' if top else 'out'}_V "
+                f"holds the valve open: the pressure sensor saturates (clips) there; use a sensor whose range covers "
+                "ambient..supply or drop those rows (or add 'saturation' to [plausibility] accept)")))
+    return out
+
+
+def _settled_levels(run: Any, c: int) -> list[tuple[str, float, float, int, int]]:
+    """(reference, reference pressure, settled pressure, start, stop) of each long hold of chamber ``c``:
+    vented (exhaust open, supply closed) reads ambient, supplied (the reverse) reads supply."""
+    import numpy as np
+
+    d, meta = run.data, run.meta
+    t = d["time_s"].to_numpy(dtype=float)
+    dt = float((t[-1] - t[0]) / (len(t) - 1))
+    hold = max(8, int(math.ceil(OFFSET_HOLD_S / dt)))
+    p = d[f"p{c}_Pa"].to_numpy(dtype=float)
+    u_in = d[f"u{c}_in_V"].to_numpy(dtype=float)
+    u_out = d[f"u{c}_out_V"].to_numpy(dtype=float)
+    out = []
+    for ref, ref_p, mask in (("p_ambient_Pa", float(meta.p_ambient_Pa), (u_out > OPEN_V) & (u_in < CLOSED_V)),
+                             ("p_supply_Pa", float(meta.p_supply_Pa), (u_in > OPEN_V) & (u_out < CLOSED_V))):
+        for a, b in _stretches(mask):
+            if b - a < hold:
+                continue
+            q = max(4, int(round(OFFSET_SETTLE_S / dt)))
+            before, last = float(np.mean(p[b - 2 * q:b - q])), float(np.mean(p[b - q:b]))
+            if abs(last - before) < OFFSET_SETTLED_PA:
+                out.append((ref, ref_p, last, a, b))
+    return out
+
+
+def pressure_offsets(run: Any) -> dict[int, float]:
+    """Each chamber's pressure offset [Pa] seen where the run holds it vented or on supply (median over the
+    settled holds; a chamber without one is left out)."""
+    import numpy as np
+
+    out = {}
+    for c in (1, 2):
+        lv = _settled_levels(run, c)
+        if lv:
+            out[c] = float(np.median([v - r for _, r, v, _, _ in lv]))
+    return out
+
+
+def offset_findings(run: Any) -> list[Finding]:
+    """Pressure offsets of a blocked-piston run: a chamber held vented must settle at ambient, one held on its
+    open supply valve at supply (a +20 kPa offset reads ambient + 20 kPa and supply + 20 kPa)."""
+    import numpy as np
+
+    if not getattr(run, "blocked", False):
+        return []
+    pa = float(run.meta.p_ambient_Pa)
+    out: list[Finding] = []
+    for c in (1, 2):
+        lv = _settled_levels(run, c)
+        if not lv:
+            continue
+        off = float(np.median([v - r for _, r, v, _, _ in lv]))
+        if abs(off) <= NOISE_MARGIN_PA:
+            continue
+        ref, rp, v, a, b = max(lv, key=lambda x: x[4] - x[3])  # the longest hold as the example
+        seen = " and ".join(sorted({"vented" if r == "p_ambient_Pa" else "on its supply" for r, *_ in lv}, reverse=True))
+        hint = (" (looks like gauge pressure: the contract wants absolute Pa)" if abs(off + pa) < 0.25 * pa
+                else f"; subtract {off:.4g} Pa from the column if the sensor reads offset")
+        level = "error" if abs(off) > OFFSET_ERROR_PA else "warning"
+        out.append(Finding(level, "offset", f"column p{c}_Pa", (
+            f"the chamber held {seen} settles {off:+.4g} Pa off its reference (e.g. {v:.6g} Pa in {_rows(a, b)} "
+            f"against {ref} {rp:.6g} Pa): a pressure-sensor offset{hint}; a fit on it gives a wrong valve map "
+            "(or add 'offset' to [plausibility] accept)")))
+    return out
+
+
+def blocked_motion_findings(run: Any) -> list[Finding]:
+    """Motion in a blocked-piston run: a chamber whose pressure falls while only its supply valve is open
+    (or rises while only its exhaust is), which only a changing volume does."""
+    import numpy as np
+
+    if not getattr(run, "blocked", False):
+        return []
+    d, meta = run.data, run.meta
+    ps, pa = float(meta.p_supply_Pa), float(meta.p_ambient_Pa)
+    t = d["time_s"].to_numpy(dtype=float)
+    n = len(t)
+    dt = float((t[-1] - t[0]) / (n - 1))
+    w = max(2, int(round(MOTION_WINDOW_S / dt)))
+    h = max(1, int(round(MOTION_HISTORY_S / dt)))
+    s = min(5, w // 2)
+    if n < h + w + 2 * s + 1:
+        return []
+    events: list[tuple[int, float, str, int]] = []
+    for c in (1, 2):
+        p = d[f"p{c}_Pa"].to_numpy(dtype=float)
+        # averages over s samples at each end of the window: noise does not make a wrong-way change
+        ps_ = np.convolve(p, np.ones(s) / s, mode="valid")
+        dp = ps_[w:] - ps_[:-w]
+        k0 = np.arange(len(dp))
+        u_in = d[f"u{c}_in_V"].to_numpy(dtype=float)
+        u_out = d[f"u{c}_out_V"].to_numpy(dtype=float)
+        for state, rising in (((u_in > CRACK_LEVEL_V) & (u_out < CLOSED_V), True),
+                              ((u_out > CRACK_LEVEL_V) & (u_in < CLOSED_V), False)):
+            cs = np.concatenate(([0], np.cumsum(state)))
+            # state held over [k - h, k + w + s)
+            lo = np.clip(k0 - h, 0, n)
+            hi = np.clip(k0 + w + s, 0, n)
+            held = (cs[hi] - cs[lo]) == (hi - lo)
+            held &= k0 >= h
+            p0 = ps_[:-w]
+            if rising:  # filling: room to rise, yet it falls
+                bad = held & (p0 < ps - 0.05 * (ps - pa)) & (dp < -MOTION_PA)
+            else:
+                bad = held & (p0 > pa + 0.05 * (ps - pa)) & (dp > MOTION_PA)
+            for a, b in _stretches(bad):
+                k = a + int(np.argmax(np.abs(dp[a:b])))
+                events.append((k, float(dp[k]), "falls" if rising else "rises", c))
+    if len(events) < MOTION_EVENTS:
+        return []
+    k, v, how, c = max(events, key=lambda e: abs(e[1]))
+    valve = f"u{c}_in_V" if how == "falls" else f"u{c}_out_V"
+    return [Finding("error", "blocked_motion", f"column p{c}_Pa", (
+        f"in {len(events)} places a chamber's pressure goes against its open valve (e.g. it {how} by "
+        f"{abs(v) / 1e3:.1f} kPa in {MOTION_WINDOW_S * 1e3:.0f} ms from row {k + 1} while only {valve} is open): a held "
+        "piston's chamber cannot, its volume changes; the sidecar gives [geometry].x_blocked_m but the piston "
+        "moves (log x_m and drop x_blocked_m, or add 'blocked_motion' to [plausibility] accept)"))]
+
+
+def rest_findings(run: Any) -> list[Finding]:
+    """A free run must start at rest: no motion and settled pressures over its first :data:`REST_WINDOW_S`
+    (a log cut mid-motion is otherwise fitted as if from rest)."""
+    import numpy as np
+
+    d = run.data
+    if "x_m" not in d.columns:
+        return []
+    t = d["time_s"].to_numpy(dtype=float)
+    dt = float((t[-1] - t[0]) / (len(t) - 1))
+    k = min(len(t), max(5, int(math.ceil(REST_WINDOW_S / dt)) + 1))
+    x = d["x_m"].to_numpy(dtype=float)[:k]
+    out: list[Finding] = []
+    moved = float(np.ptp(x))
+    if moved > REST_MOTION_M:
+        out.append(Finding("error", "rest", "column x_m", (
+            f"the piston moves {moved * 1e3:.3g} mm in the first {k} samples ({(k - 1) * dt * 1e3:.0f} ms): the run "
+            "does not start at rest (cut mid-motion?) and fit-stage starts each run from rest; start the log "
+            "before the motion (or add 'rest' to [plausibility] accept)")))
+        return out
+    m = min(5, k // 4)
+    for c in (1, 2):
+        p = d[f"p{c}_Pa"].to_numpy(dtype=float)[:k]
+        change = float(np.mean(p[-m:]) - np.mean(p[:m]))
+        if abs(change) > REST_PRESSURE_PA:
+            out.append(Finding("error", "rest", f"column p{c}_Pa", (
+                f"the chamber pressure changes by {change / 1e3:+.1f} kPa in the first {k} samples "
+                f"({(k - 1) * dt * 1e3:.0f} ms): the run does not start in equilibrium and fit-stage starts each run "
+                "from rest; start the log earlier (or add 'rest' to [plausibility] accept)")))
+    return out
+
+
+def sample_step_findings(run: Any, fit: str, ts_s: float | None = None) -> list[Finding]:
+    """A sample step the fit cannot use: a valve fit needs steps of at most :data:`VALVE_STEP_MAX_S`; a stage
+    fit steps within a factor of the controller's sample time T_s (``ts_s``)."""
+    t = run.data["time_s"].to_numpy(dtype=float)
+    dt = float((t[-1] - t[0]) / (len(t) - 1))
+    if fit == "valve" and dt > VALVE_STEP_MAX_S:
+        return [Finding("error", "sample_step", "column time_s", (
+            f"sample step {dt * 1e3:.4g} ms ({1 / dt:.4g} Hz): a valve fit needs {VALVE_STEP_MAX_S * 1e3:g} ms or "
+            "less (the valves' delay and lag, about 10 ms, need five samples or more); time in other units? "
+            "(or add 'sample_step' to [plausibility] accept)"))]
+    if fit == "stage" and ts_s:
+        if dt > STAGE_STEP_FACTOR * ts_s:
+            return [Finding("error", "sample_step", "column time_s", (
+                f"sample step {dt * 1e3:.4g} ms is {dt / ts_s:.3g} × the controller's T_s ({ts_s * 1e3:g} ms): the "
+                f"stage fit needs the run sampled at most {STAGE_STEP_FACTOR:g} × slower than T_s; time in other "
+                "units, or a decimated log? (or add 'sample_step' to [plausibility] accept)"))]
+        if dt * STAGE_STEP_FAST < ts_s:
+            return [Finding("warning", "sample_step", "column time_s", (
+                f"sample step {dt * 1e6:.4g} µs is {ts_s / dt:.3g} × faster than the controller's T_s "
+                f"({ts_s * 1e3:g} ms): every sample is integrated (slow); decimate the log to about T_s"))]
+    return []
+
+
+def seam_count(run: Any) -> tuple[int, float]:
+    """Seams of a log tiled from copies of one stretch, and the fraction of its changing rows that are copies.
+
+    Rows (all columns but time) repeated exactly elsewhere in the log: sensor noise never repeats a row
+    of six or seven readings; each distinct offset between a row and its first copy that is shared by
+    :data:`SEAM_ROWS` rows or more is one seam. Rows equal to the row before (a held, noise-free state)
+    are left out.
+    """
+    import numpy as np
+
+    d = run.data
+    cols = [c for c in d.columns if c != "time_s"]
+    a = np.ascontiguousarray(d[cols].to_numpy(dtype=np.float64))
+    n = len(a)
+    if n < 2 * SEAM_ROWS:
+        return 0, 0.0
+    a = a + 0.0  # -0.0 and 0.0 as one value
+    rows = a.view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
+    _, first, inverse, counts = np.unique(rows, return_index=True, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    changing = np.concatenate(([True], np.any(a[1:] != a[:-1], axis=1)))
+    dup = changing & (counts[inverse] > 1)
+    idx = np.flatnonzero(dup)
+    offset = idx - first[inverse[idx]]
+    offset = offset[offset > 0]
+    if not offset.size:
+        return 0, 0.0
+    _, support = np.unique(offset, return_counts=True)
+    seams = int(np.sum(support >= SEAM_ROWS))
+    return seams, float(dup.sum() / max(1, changing.sum()))
+
+
+def seam_findings(run: Any) -> list[Finding]:
+    """A log tiled from copies of one stretch (repeated segments): refused with the count of seams."""
+    seams, frac = seam_count(run)
+    if not seams:
+        return []
+    return [Finding("error", "seams", "rows", (
+        f"{frac:.0%} of the rows repeat other rows exactly ({seams} seam{'s' if seams > 1 else ''}: the log is "
+        f"tiled from copies of one stretch); copies add no information and only make the fit slow: give the "
+        "stretch once (or add 'seams' to [plausibility] accept)"))]
+
+
+def bench_run_findings(run: Any) -> list[Finding]:
+    """The data checks of a run given to a valve fit: saturation, offsets and piston motion (blocked runs),
+    the sample step, seams."""
+    return [*sample_step_findings(run, "valve"), *saturation_findings(run), *blocked_motion_findings(run),
+            *offset_findings(run), *seam_findings(run)]
+
+
+def free_run_findings(run: Any, ts_s: float | None = None) -> list[Finding]:
+    """The data checks of a free-piston run given to a stage fit: saturation, start at rest, the sample step
+    against the controller's T_s [s], seams."""
+    return [*sample_step_findings(run, "stage", ts_s), *saturation_findings(run), *rest_findings(run),
+            *seam_findings(run)]
+
+
+def _level(run: Any) -> tuple[float, float]:
+    import numpy as np
+
+    return (float(np.median(run.data["p1_Pa"].to_numpy(dtype=float))),
+            float(np.median(run.data["p2_Pa"].to_numpy(dtype=float))))
+
+
+def fit_set_findings(runs: Sequence[Any], names: Sequence[str] | None = None, fit: str = "valve",
+                     train: int | None = None) -> list[tuple[Any, Finding]]:
+    """Checks across the runs of one fit: mixed gauge/absolute runs, and (valve fit) a valve no training run
+    opens.
+
+    Parameters
+    ----------
+    runs : sequence of Run
+        The training runs, then the held-out ones.
+    names : sequence of str, optional
+        Their names in messages (default: their paths).
+    fit : str
+        ``"valve"`` or ``"stage"``.
+    train : int, optional
+        How many of ``runs`` are training runs (default all).
+
+    Returns
+    -------
+    list of (run, Finding)
+        Each finding with the run it names (whose sidecar's ``accept`` applies).
+    """
+    out: list[tuple[Any, Finding]] = []
+    names = list(names) if names is not None else [_name(r) for r in runs]
+    pa = [float(r.meta.p_ambient_Pa) for r in runs]
+    offsets = [pressure_offsets(r) for r in runs]
+    levels = [_level(r) for r in runs]
+    lo, hi = GAUGE_SHIFT
+    for i, r in enumerate(runs):
+        for j, s in enumerate(runs):
+            if i == j or abs(pa[i] - pa[j]) > 0.05 * pa[j]:
+                continue
+            # held vented/on supply: one run reads ambient low by ~ambient where the other reads right
+            gauge = [c for c in offsets[i] if c in offsets[j] and abs(offsets[j][c]) <= OFFSET_ERROR_PA
+                     and lo * pa[i] <= -offsets[i][c] <= hi * pa[i]]
+            # or both chambers' medians lower by ~ambient than in another run
+            shift = [levels[j][k] - levels[i][k] for k in (0, 1)]
+            if gauge or all(lo * pa[i] <= x <= hi * pa[i] for x in shift):
+                what = (f"held vented or on supply it reads {offsets[i][gauge[0]] / 1e3:+.0f} kPa off where "
+                        f"{names[j]} reads right" if gauge else
+                        f"its chamber pressures (medians {levels[i][0] / 1e3:.0f}, {levels[i][1] / 1e3:.0f} kPa) lie "
+                        f"{shift[0] / 1e3:.0f}, {shift[1] / 1e3:.0f} kPa below those of {names[j]} "
+                        f"({levels[j][0] / 1e3:.0f}, {levels[j][1] / 1e3:.0f} kPa)")
+                out.append((r, Finding("error", "gauge", "columns p1_Pa, p2_Pa", (
+                    f"{what}, about one ambient pressure ({pa[i] / 1e3:.1f} kPa): gauge and absolute runs mixed in "
+                    "one fit? the contract wants absolute Pa (add p_ambient_Pa to a gauge log; or add 'gauge' to "
+                    "[plausibility] accept)"))))
+                break
+    if fit == "valve":
+        n_train = len(runs) if train is None else train
+        tr = list(runs[:n_train])
+        for col in ("u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"):
+            top = max(float(r.data[col].max()) for r in tr) if tr else 0.0
+            span = top - min(float(r.data[col].min()) for r in tr) if tr else 0.0
+            # a command that never varies is fit-valve's own refusal ("its command never varies")
+            if tr and top <= CRACK_LEVEL_V and span >= 0.5:
+                out.append((tr[0], Finding("error", "valve_open", f"column {col}", (
+                    f"valve {col[:-2]} is never opened: its command stays at or below {top:.3g} V in "
+                    f"{'every run' if len(tr) > 1 else 'the run'} ({', '.join(names[:n_train])}), below the "
+                    f"{CRACK_LEVEL_V:g} V a proportional valve needs to open (it cracks near 1.5 V): its map, cracking "
+                    "and saturation voltages are not identifiable; drive it open (steps or ramps to 10 V), or add "
+                    "'valve_open' to [plausibility] accept"))))
+    return out
+
+
+_LABEL_SWAPS = ({"p1_Pa": "p2_Pa", "p2_Pa": "p1_Pa"}, {"u1_in_V": "u1_out_V", "u1_out_V": "u1_in_V"},
+                {"u2_in_V": "u2_out_V", "u2_out_V": "u2_in_V"})
+_LABEL_KEYS = ("offset", "blocked_motion")
+
+
+def swapped_labels_explain(run: Any, found: Sequence[Finding]) -> bool:
+    """True when offsets or "motion" of a blocked run vanish with two of its columns' labels swapped: the fit's
+    label check then names the swap, which is the better message."""
+    from types import SimpleNamespace
+
+    if not any(f.level == "error" and f.key in _LABEL_KEYS for f in found):
+        return False
+    for swap in _LABEL_SWAPS:
+        other = SimpleNamespace(data=run.data.rename(columns=swap), meta=run.meta, blocked=run.blocked, path=None)
+        if not [f for f in (*offset_findings(other), *blocked_motion_findings(other)) if f.level == "error"]:
+            return True
+    return False

@@ -739,6 +739,8 @@ def fit_valve(
     SolverError
         IPOPT fails or the result is not finite.
     """
+    from pneuid.data import check_fit_runs  # the data's plausibility before any work (docs/design.md §3.1)
+    runs, validate = check_fit_runs(runs, validate, fit="valve")
     t_start = time.perf_counter()
     run_list = _as_runs(runs)
     val_list = _as_runs(validate)
