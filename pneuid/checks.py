@@ -128,11 +128,11 @@ def simulation_state(frame: Any, plant: Any) -> None:
     lo, hi = PRESSURE_LIMITS
     limits = {"true_p1_Pa": (lo * pa, hi * ps, "Pa"), "true_p2_Pa": (lo * pa, hi * ps, "Pa"),
               "true_xp_m": (-POSITION_LIMIT * half, POSITION_LIMIT * half, "m")}
-    t = frame["time_s"].to_numpy(dtype=float) if "time_s" in frame else None
+    t = np.asarray(frame["time_s"], dtype=float) if "time_s" in frame else None
     for col, (a, b, unit) in limits.items():
         if col not in frame:
             continue
-        v = frame[col].to_numpy(dtype=float)
+        v = np.asarray(frame[col], dtype=float)
         bad = np.flatnonzero(~np.isfinite(v) | (v < a) | (v > b))
         if bad.size:
             k = int(bad[0])

@@ -828,6 +828,8 @@ def load_run(path: str | Path) -> Run:
     UTF-8 byte-order mark and carry ``#`` comment lines; it is parsed by pyarrow, and a file that
     pyarrow does not read cleanly is read again cell by cell to name its first broken cell.
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.path(path)
     csv_path, toml_path = run_paths(path)
     if not csv_path.is_file():
         raise InputError(csv_path, None, "file not found" if not csv_path.exists() else "not a file")

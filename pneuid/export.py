@@ -788,6 +788,8 @@ def export_controller(spec: CascadeSpec, plant: PlantConfig, out_dir: str | Path
     InputError
         Sample times differ, a block cannot be discretised at T_s, or the valve model is missing or bad.
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.instance(spec, CascadeSpec, "spec", "a CascadeSpec"), checks.instance(plant, PlantConfig, "plant")
     src = str(source) if source is not None else "controller"
     try:
         ctrl = controller_for(spec, plant, source)

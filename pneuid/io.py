@@ -111,6 +111,13 @@ def _json_default(obj: Any) -> Any:
 
 def write_json(path: str | Path, data: Any) -> Path:
     """Write ``data`` as indented JSON, atomically. numpy values become plain numbers."""
+    from pneuid import checks
+    from pneuid.errors import InputError
+
+    bad = checks.json_nonfinite(data)
+    if bad:  # json would say only "Out of range float values"
+        raise InputError(path, bad, "is not finite (NaN or infinite), which JSON cannot store: the result of a "
+                                    "computation that failed; nothing written")
     with atomic_open(path) as fh:
         json.dump(data, fh, indent=2, default=_json_default, allow_nan=False)
         fh.write("\n")

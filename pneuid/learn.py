@@ -407,6 +407,8 @@ def learn(spec: CascadeSpec, plant: PlantConfig, run_trial: Callable[[CascadeSpe
     InputError
         When |Q(1 − L·P·S)| ≥ 1 somewhere on the design model (the law would not converge).
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.instance(spec, CascadeSpec, "spec", "a CascadeSpec"), checks.instance(plant, PlantConfig, "plant")
     opts = opts or LearnOptions()
     conv = convergence(model, opts)
     if conv.peak() >= 1.0:

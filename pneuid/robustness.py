@@ -960,6 +960,8 @@ def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: 
     InputError
         A bad tolerance file, or a controller that does not fit the plant (sample time, valve model).
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.instance(plant, (PlantConfig, type(None)), "plant")
     from pneuid.runtime.threads import one_blas_thread
 
     with one_blas_thread():  # here and in the workers, which fork from here

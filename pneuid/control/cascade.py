@@ -558,6 +558,8 @@ def _check_realisable(spec: CascadeSpec, source: str) -> None:
 
 def load_controller(path: str | Path) -> CascadeSpec:
     """Read a controller file; every problem is an :class:`InputError` naming the key."""
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.path(path)
     return controller_from_dict(read_toml(path), str(path))
 
 
@@ -974,6 +976,8 @@ def controller_for(spec: CascadeSpec, plant: PlantConfig, source: str | Path | N
     source : path, optional
         The controller file; a relative ``valve_model`` path is taken from its folder.
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.instance(spec, CascadeSpec, "spec", "a CascadeSpec (pneuid.load_controller)"), checks.instance(plant, PlantConfig, "plant")
     if abs(spec.ts_s - plant.timing.ts_s) > 1e-12:
         raise InputError(source or spec.name, "controller.ts_s",
                          f"{spec.ts_s} s differs from the plant's sample time {plant.timing.ts_s} s")

@@ -481,6 +481,8 @@ def load_valve(path: str | Path) -> ValveModel:
         Missing file, invalid JSON, or a layout that breaks the model's guarantees (wrong
         shapes, flow at cracking, a map that is not monotone in the command).
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.path(path)
     path = Path(path)
     if not path.is_file():
         raise InputError(path, None, "file not found")

@@ -105,6 +105,11 @@ def run_scan(controller: Controller, plant: PlantConfig | None = None, *, trajec
     cycles, seed, compiled, progress
         As in :func:`pneuid.sim.simulator.simulate`.
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.instance(controller, Controller, "controller", "a Controller (pneuid.controller_for(spec, plant))")
+    checks.instance(plant, (PlantConfig, type(None)), "plant"), checks.instance(trajectory, (Trajectory, type(None)), "trajectory")
+    if hasattr(getattr(controller, "valve_inverse", None), "transport_delay_s"):
+        checks.valve_model(controller.valve_inverse, "controller valve model")
     cfg = plant or PlantConfig()
     traj = trajectory or scan_trajectory(cycles=cycles, ts=cfg.timing.ts_s)
     sim = simulate(controller, traj.to_frame(), cfg, x0_m=float(traj.position[0]), seed=seed,

@@ -264,6 +264,9 @@ def simulate(
     -------
     SimResult
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.instance(controller, Controller, "controller"), checks.instance(plant, (PlantConfig, type(None)), "plant")
+    checks.finite(x0_m, "x0_m"), checks.finite(p0_Pa, "p0_Pa", positive=True), checks.finite(u0_V, "u0_V")
     cfg = plant or PlantConfig()
     if isinstance(ext, pd.DataFrame):
         ext = controller.complete_ext(ext, cfg)
@@ -351,6 +354,7 @@ def simulate(
     for i, name in enumerate(controller.log_names):
         cols[name] = out[:, 7 + len(TRUE_COLUMNS) + i]
     meta = {"seed": seed, "x0_m": x0_m, "p0_Pa": list(p0), "controller": type(controller).__name__}
+    checks.simulation_state(cols, cfg)  # a diverged loop is an error, not a result
     return SimResult(pd.DataFrame(cols), cfg, blocked, native, meta)
 
 

@@ -204,6 +204,9 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
         the controller carries the model feedforward with the valve delay as preview
         (:func:`pneuid.control.cascade.with_model_feedforward`); case 1–3 keep the paper's (9).
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.instance(plant, (PlantConfig, DesignModel), "plant", "a PlantConfig or a DesignModel")
+    checks.valve_timing(valve_timing), checks.instance(spec, (TuneSpec, str, type(None)), "spec", "a TuneSpec or a preset name")
     model = _as_model(plant, valve_timing)
     if spec is None:
         spec = preset("case3")
