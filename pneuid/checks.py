@@ -17,7 +17,7 @@ import numpy as np
 
 from pneuid.errors import InputError, SolverError
 
-__all__ = ["finite", "instance", "json_nonfinite", "path", "simulation_state", "valve_model", "valve_timing"]
+__all__ = ["controller", "finite", "instance", "json_nonfinite", "path", "simulation_state", "valve_model", "valve_timing"]
 
 
 def _names(types: type | tuple[type, ...]) -> str:
@@ -35,6 +35,16 @@ def instance(value: Any, types: type | tuple[type, ...], name: str, what: str | 
 def _short(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 40 else text[:37] + "..."
+
+
+def controller(value: Any, name: str = "controller") -> Any:
+    """Anything the simulator can close the loop with (it has ``ext_names``, ``step_function``,
+    ``initial_state`` and ``parameters``, as a :class:`~pneuid.control.interface.Controller` does)."""
+    need = ("ext_names", "step_function", "initial_state", "parameters")
+    if isinstance(value, (str, os.PathLike)) or not all(hasattr(value, a) for a in need):
+        raise InputError(name, None, f"expected a Controller (pneuid.controller_for(spec, plant)), got "
+                                     f"{type(value).__name__} {_short(value)}")
+    return value
 
 
 def path(value: Any, name: str = "path") -> Any:

@@ -106,7 +106,7 @@ def run_scan(controller: Controller, plant: PlantConfig | None = None, *, trajec
         As in :func:`pneuid.sim.simulator.simulate`.
     """
     from pneuid import checks  # the API refuses what the command line refuses
-    checks.instance(controller, Controller, "controller", "a Controller (pneuid.controller_for(spec, plant))")
+    checks.controller(controller)
     checks.instance(plant, (PlantConfig, type(None)), "plant"), checks.instance(trajectory, (Trajectory, type(None)), "trajectory")
     if hasattr(getattr(controller, "valve_inverse", None), "transport_delay_s"):
         checks.valve_model(controller.valve_inverse, "controller valve model")

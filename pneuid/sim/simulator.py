@@ -265,7 +265,7 @@ def simulate(
     SimResult
     """
     from pneuid import checks  # the API refuses what the command line refuses
-    checks.instance(controller, Controller, "controller"), checks.instance(plant, (PlantConfig, type(None)), "plant")
+    checks.controller(controller), checks.instance(plant, (PlantConfig, type(None)), "plant")
     checks.finite(x0_m, "x0_m"), checks.finite(p0_Pa, "p0_Pa", positive=True), checks.finite(u0_V, "u0_V")
     cfg = plant or PlantConfig()
     if isinstance(ext, pd.DataFrame):
