@@ -67,7 +67,7 @@ def finite(value: Any, name: str, *, positive: bool = False, nonnegative: bool =
     bad = np.flatnonzero(~np.isfinite(a.ravel()))
     if bad.size:
         where = f" (element {int(bad[0])})" if a.ndim else ""
-        raise InputError(name, None, f"must be finite, got {a.ravel()[bad[0]]!r}{where}")
+        raise InputError(name, None, f"must be finite, got {float(a.ravel()[bad[0]])!r}{where}")
     if positive and np.any(a <= 0):
         raise InputError(name, None, f"must be > 0, got {_short(value)}")
     if nonnegative and np.any(a < 0):

@@ -320,6 +320,9 @@ def scan_trajectory(
         For a non-positive limit, stroke or step, a negative dwell, ``cycles < 1`` or a non-finite
         ``start_m``.
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    for _n, _v in (("stroke_m", stroke_m), ("speed_m_s", speed_m_s), ("accel_m_s2", accel_m_s2), ("jerk_m_s3", jerk_m_s3), ("snap_m_s4", snap_m_s4), ("dwell_s", dwell_s), ("ts", ts), ("start_m", start_m)):
+        checks.finite(_v, _n)
     stroke = _positive("stroke_m", stroke_m)
     speed = _positive("speed_m_s", speed_m_s)
     limits = (speed, _positive("accel_m_s2", accel_m_s2), _positive("jerk_m_s3", jerk_m_s3),

@@ -43,6 +43,7 @@ def nan_model():
     (lambda: pneuid.controller_for("controller.toml", PlantConfig()), "spec"),
     (lambda: pneuid.robustness(None, plant="plant.toml"), "plant"),
     (lambda: pneuid.learn("spec", PlantConfig(), lambda s, k: None, None), "spec"),
+    (lambda: pneuid.measure_frequency_response(PlantConfig()), "controller"),
 ])
 def test_a_wrong_type_is_one_line_naming_the_argument(call, source: str) -> None:
     with pytest.raises(InputError) as err:
@@ -98,3 +99,10 @@ def test_save_of_a_non_finite_value_names_the_field(tmp_path: Path) -> None:
     assert err.value.field == "model.valves[0].c[1]" and "not finite" in err.value.problem
     assert not (tmp_path / "r.json").exists()
     write_json(tmp_path / "r.json", {"a": [1.0, 2.0], "b": np.arange(3.0)})
+
+
+def test_nan_trajectory_limits_are_refused() -> None:
+    with pytest.raises(InputError, match="^speed_m_s: must be finite, got nan$"):
+        pneuid.scan_trajectory(speed_m_s=math.nan)
+    with pytest.raises(InputError, match="^stroke_m: expected a number, got str"):
+        pneuid.scan_trajectory(stroke_m="60 mm")

@@ -146,6 +146,10 @@ def measure_frequency_response(
     FloatingPointError
         If the simulation diverges (an unstable loop).
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.controller(controller), checks.instance(plant, (PlantConfig, type(None)), "plant")
+    for _n, _v in (("f_min_hz", f_min_hz), ("f_max_hz", f_max_hz), ("amplitude_N", amplitude_N), ("settle_s", settle_s), ("x_op_m", x_op_m)):
+        checks.finite(_v, _n)
     from pneuid.sim.simulator import COMMAND_COLUMNS, U_MAX_V, simulate
 
     cfg = plant or PlantConfig()
