@@ -17,7 +17,13 @@ import numpy as np
 
 from pneuid.errors import InputError, SolverError
 
-__all__ = ["controller", "finite", "instance", "json_nonfinite", "path", "simulation_state", "valve_model", "valve_timing"]
+__all__ = ["ArgumentError", "SimulationDiverged", "controller", "finite", "instance", "json_nonfinite", "path",
+           "simulation_state", "valve_model", "valve_timing"]
+
+
+class ArgumentError(InputError, ValueError, TypeError):
+    """A bad argument of a public function: an :class:`~pneuid.errors.InputError` (one line, what the command
+    line prints), and a ``ValueError``/``TypeError`` as Python code expects of a bad argument."""
 
 
 def _names(types: type | tuple[type, ...]) -> str:
@@ -28,7 +34,7 @@ def _names(types: type | tuple[type, ...]) -> str:
 def instance(value: Any, types: type | tuple[type, ...], name: str, what: str | None = None) -> Any:
     """``value`` if it is one of ``types`` (``type(None)`` allowed among them), else InputError naming ``name``."""
     if not isinstance(value, types) or isinstance(value, bool) and bool not in (types if isinstance(types, tuple) else (types,)):
-        raise InputError(name, None, f"expected {what or _names(types)}, got {type(value).__name__} {_short(value)}")
+        raise ArgumentError(name, None, f"expected {what or _names(types)}, got {type(value).__name__} {_short(value)}")
     return value
 
 
@@ -42,7 +48,7 @@ def controller(value: Any, name: str = "controller") -> Any:
     ``initial_state`` and ``parameters``, as a :class:`~pneuid.control.interface.Controller` does)."""
     need = ("ext_names", "step_function", "initial_state", "parameters")
     if isinstance(value, (str, os.PathLike)) or not all(hasattr(value, a) for a in need):
-        raise InputError(name, None, f"expected a Controller (pneuid.controller_for(spec, plant)), got "
+        raise ArgumentError(name, None, f"expected a Controller (pneuid.controller_for(spec, plant)), got "
                                      f"{type(value).__name__} {_short(value)}")
     return value
 
@@ -50,7 +56,7 @@ def controller(value: Any, name: str = "controller") -> Any:
 def path(value: Any, name: str = "path") -> Any:
     """A file path: a str or an ``os.PathLike`` (not a Run, a dict, a number ...)."""
     if not isinstance(value, (str, os.PathLike)):
-        raise InputError(name, None, f"expected a path (str or pathlib.Path), got {type(value).__name__} {_short(value)}")
+        raise ArgumentError(name, None, f"expected a path (str or pathlib.Path), got {type(value).__name__} {_short(value)}")
     return value
 
 
@@ -61,17 +67,17 @@ def finite(value: Any, name: str, *, positive: bool = False, nonnegative: bool =
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise InputError(name, None, f"expected a number, got {type(value).__name__} {_short(value)}") from None
+        raise ArgumentError(name, None, f"expected a number, got {type(value).__name__} {_short(value)}") from None
     if isinstance(value, bool) or a.dtype == object:
-        raise InputError(name, None, f"expected a number, got {type(value).__name__} {_short(value)}")
+        raise ArgumentError(name, None, f"expected a number, got {type(value).__name__} {_short(value)}")
     bad = np.flatnonzero(~np.isfinite(a.ravel()))
     if bad.size:
         where = f" (element {int(bad[0])})" if a.ndim else ""
-        raise InputError(name, None, f"must be finite, got {float(a.ravel()[bad[0]])!r}{where}")
+        raise ArgumentError(name, None, f"must be finite, got {float(a.ravel()[bad[0]])!r}{where}")
     if positive and np.any(a <= 0):
-        raise InputError(name, None, f"must be > 0, got {_short(value)}")
+        raise ArgumentError(name, None, f"must be > 0, got {_short(value)}")
     if nonnegative and np.any(a < 0):
-        raise InputError(name, None, f"must be ≥ 0, got {_short(value)}")
+        raise ArgumentError(name, None, f"must be ≥ 0, got {_short(value)}")
     return value
 
 
@@ -81,16 +87,16 @@ def valve_model(model: Any, name: str = "valve model") -> Any:
     for field in ("p_supply_Pa", "p_ambient_Pa", "temperature_K", "transport_delay_s", "lag_s"):
         v = getattr(model, field, None)
         if v is not None and not (isinstance(v, (int, float, np.floating)) and math.isfinite(float(v))):
-            raise InputError(name, field, f"{v!r} is not finite: a failed fit's model? fit the valves again")
+            raise ArgumentError(name, field, f"{v!r} is not finite: a failed fit's model? fit the valves again")
     for i, vm in enumerate(getattr(model, "valves", ()) or ()):
         for field in ("u_crack_V", "u_sat_V", "p_lo_Pa", "p_hi_Pa"):
             v = getattr(vm, field, None)
             if v is not None and not math.isfinite(float(v)):
-                raise InputError(name, f"valves[{i}].{field}", f"{v!r} is not finite: a failed fit's model? fit the "
+                raise ArgumentError(name, f"valves[{i}].{field}", f"{v!r} is not finite: a failed fit's model? fit the "
                                                                "valves again")
         c = np.asarray(getattr(vm, "coefficients", np.zeros(0)), dtype=float)
         if not np.all(np.isfinite(c)):
-            raise InputError(name, f"valves[{i}].coefficients_kg_s",
+            raise ArgumentError(name, f"valves[{i}].coefficients_kg_s",
                              f"{int(np.sum(~np.isfinite(c)))} of {c.size} coefficients are not finite (NaN or "
                              "infinite): a failed fit's model (the fit diverged); fit the valves again")
     return model
@@ -110,20 +116,26 @@ def valve_timing(timing: Any, name: str = "valve_timing") -> Any:
             continue
         for field in ("delay_s", "lag_s"):
             if not hasattr(t, field):
-                raise InputError(where, None, f"expected a valve model or an object with delay_s and lag_s, got "
+                raise ArgumentError(where, None, f"expected a valve model or an object with delay_s and lag_s, got "
                                               f"{type(t).__name__} {_short(t)}")
             finite(getattr(t, field), f"{where}.{field}", nonnegative=True)
     return timing
 
 
-PRESSURE_LIMITS = (0.2, 1.5)
-"""A simulated chamber below this fraction of ambient or above this multiple of the supply has diverged."""
+class SimulationDiverged(SolverError, FloatingPointError):
+    """A simulated state left the physical range: a :class:`~pneuid.errors.SolverError` (one line) and a
+    ``FloatingPointError`` (what the simulator raised for a NaN state, which callers catch)."""
+
+
+PRESSURE_LIMITS = (0.05, 3.0)
+"""A simulated chamber below this fraction of ambient or above this multiple of the supply has diverged (a free
+piston can compress a closed chamber well above the supply in a saturating experiment: 1.5 × is reached)."""
 POSITION_LIMIT = 1.5
 """... and so has a piston beyond this multiple of half the stroke."""
 
 
 def simulation_state(frame: Any, plant: Any) -> None:
-    """Raise :class:`~pneuid.errors.SolverError` naming the signal, the sample and the limit when a simulated
+    """Raise :class:`SimulationDiverged` naming the signal, the sample and the limit when a simulated
     state left the physical range (a diverged plant or controller), instead of returning it as a result.
 
     Parameters
@@ -147,7 +159,7 @@ def simulation_state(frame: Any, plant: Any) -> None:
         if bad.size:
             k = int(bad[0])
             when = f" at t = {t[k]:.4g} s" if t is not None else ""
-            raise SolverError(f"the simulation diverged: {col[5:]} reached {v[k]:.4g} {unit}{when} (sample {k}), "
+            raise SimulationDiverged(f"the simulation diverged: {col[5:]} reached {v[k]:.4g} {unit}{when} (sample {k}), "
                               f"outside the physical range {a:.4g}..{b:.4g} {unit}: the closed loop is unstable on "
                               "this plant, or the controller's valve model or gains are broken")
 

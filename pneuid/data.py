@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pneuid import plausibility, tables
+from pneuid import checks, plausibility, tables
 from pneuid.errors import InputError
 from pneuid.io import atomic_open, read_toml, to_toml_plain
 
@@ -828,8 +828,7 @@ def load_run(path: str | Path) -> Run:
     UTF-8 byte-order mark and carry ``#`` comment lines; it is parsed by pyarrow, and a file that
     pyarrow does not read cleanly is read again cell by cell to name its first broken cell.
     """
-    from pneuid import checks  # the API refuses what the command line refuses
-    checks.path(path)
+    checks.path(path)  # the API refuses what the command line refuses
     csv_path, toml_path = run_paths(path)
     if not csv_path.is_file():
         raise InputError(csv_path, None, "file not found" if not csv_path.exists() else "not a file")
@@ -969,7 +968,7 @@ def _fit_run_list(runs: Any, what: str) -> list[Run]:
     if isinstance(runs, (str, os.PathLike, Run)):
         runs = [runs]
     elif isinstance(runs, (pd.DataFrame, Mapping)) or not isinstance(runs, Sequence):
-        raise InputError(what, None, f"expected a Run, a path to a run, or a list of them; got {type(runs).__name__}")
+        raise checks.ArgumentError(what, None, f"expected a Run, a path to a run, or a list of them; got {type(runs).__name__}")
     out: list[Run] = []
     for i, r in enumerate(runs):
         if isinstance(r, (str, os.PathLike)):
@@ -977,7 +976,7 @@ def _fit_run_list(runs: Any, what: str) -> list[Run]:
         elif isinstance(r, Run):
             out.append(r)
         else:
-            raise InputError(what, f"[{i}]", f"expected a Run or a path to a run; got {type(r).__name__}")
+            raise checks.ArgumentError(what, f"[{i}]", f"expected a Run or a path to a run; got {type(r).__name__}")
     return out
 
 

@@ -702,12 +702,12 @@ def offset_findings(run: Any) -> list[Finding]:
             continue
         ref, rp, v, a, b = max(lv, key=lambda x: x[4] - x[3])  # the longest hold as the example
         seen = " and ".join(sorted({"vented" if r == "p_ambient_Pa" else "on its supply" for r, *_ in lv}, reverse=True))
-        hint = (" (looks like gauge pressure: the contract wants absolute Pa)" if abs(off + pa) < 0.25 * pa
-                else f"; subtract {off:.4g} Pa from the column if the sensor reads offset")
+        what = ("looks like gauge pressure (the contract wants absolute Pa)" if abs(off + pa) < 0.25 * pa
+                else f"a pressure-sensor offset of {off / 1e3:+.1f} kPa: subtract it from the column")
         level = "error" if abs(off) > OFFSET_ERROR_PA else "warning"
         out.append(Finding(level, "offset", f"column p{c}_Pa", (
-            f"the chamber held {seen} settles {off:+.4g} Pa off its reference (e.g. {v:.6g} Pa in {_rows(a, b)} "
-            f"against {ref} {rp:.6g} Pa): a pressure-sensor offset{hint}; a fit on it gives a wrong valve map "
+            f"held {seen}, the chamber settles {off / 1e3:+.1f} kPa off its reference (e.g. {v:.6g} Pa in "
+            f"{_rows(a, b)} against {ref} {rp:.6g} Pa): {what}; a fit on it gives a wrong valve map "
             "(or add 'offset' to [plausibility] accept)")))
     return out
 
@@ -836,8 +836,11 @@ def seam_count(run: Any) -> tuple[int, float]:
     n = len(a)
     if n < 2 * SEAM_ROWS:
         return 0, 0.0
+    import pandas as pd
+
     a = a + 0.0  # -0.0 and 0.0 as one value
-    rows = a.view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
+    # one 64-bit hash per row, then a sort of integers (a sort of whole rows is ten times slower)
+    rows = pd.util.hash_pandas_object(pd.DataFrame(a), index=False).to_numpy()
     _, first, inverse, counts = np.unique(rows, return_index=True, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
     changing = np.concatenate(([True], np.any(a[1:] != a[:-1], axis=1)))

@@ -48,6 +48,7 @@ def nan_model():
 def test_a_wrong_type_is_one_line_naming_the_argument(call, source: str) -> None:
     with pytest.raises(InputError) as err:
         call()
+    assert isinstance(err.value, (ValueError, TypeError))  # as Python code expects of a bad argument
     assert err.value.source == source and "expected" in err.value.problem and "\n" not in str(err.value)
 
 
@@ -83,9 +84,11 @@ def test_a_diverged_simulation_is_an_error() -> None:
     t = np.arange(50) * 1e-3
     ok = {"time_s": t, "true_p1_Pa": np.full(50, 3e5), "true_p2_Pa": np.full(50, 3e5), "true_xp_m": np.zeros(50)}
     checks.simulation_state(ok, plant)
+    checks.simulation_state(dict(ok, true_p1_Pa=np.full(50, 7.6e5)), plant)  # a free piston compresses above supply
     bad = dict(ok, true_p2_Pa=np.linspace(3e5, 1.86e6, 50))
-    with pytest.raises(SolverError, match="diverged: p2_Pa reached"):
+    with pytest.raises(SolverError, match="diverged: p2_Pa reached") as err:
         checks.simulation_state(bad, plant)
+    assert isinstance(err.value, FloatingPointError)  # what robustness and freqresp catch as "diverged"
     bad = dict(ok, true_xp_m=np.r_[np.zeros(49), math.nan])
     with pytest.raises(SolverError, match="diverged: xp_m reached nan"):
         checks.simulation_state(bad, plant)

@@ -54,7 +54,7 @@ def test_a_pressure_offset_is_refused_with_its_size(bundled: dict[str, Run]) -> 
         return d
     err = refused([modified(bundled["bench_01"], offset, "offset")])
     assert err.source.endswith("bench_01_offset.csv") and err.field == "column p1_Pa"
-    assert "+2.0" in err.problem and "offset" in err.problem
+    assert "+20.2 kPa" in err.problem and "sensor offset" in err.problem
     # the bundled run's own offsets are the sensor biases (+150 / -100 Pa): well below
     assert all(abs(v) < 500 for v in plausibility.pressure_offsets(bundled["bench_01"]).values())
     assert abs(plausibility.pressure_offsets(modified(bundled["bench_01"], offset, "o"))[1] - 2.0e4) < 1e3

@@ -338,6 +338,8 @@ def simulate(
         if progress is not None and (length == CHUNK or stop == n):
             progress(stop, n)
     out = np.hstack(outs).T
+    # a diverged loop is an error naming the state, not a result (a FloatingPointError, as below)
+    checks.simulation_state({"time_s": np.arange(n) * ts, **{c: out[:, 7 + i] for i, c in enumerate(TRUE_COLUMNS)}}, cfg)
     if not np.all(np.isfinite(out)):
         raise FloatingPointError("the simulation diverged (NaN or infinite values); check the plant and controller")
 
@@ -354,7 +356,6 @@ def simulate(
     for i, name in enumerate(controller.log_names):
         cols[name] = out[:, 7 + len(TRUE_COLUMNS) + i]
     meta = {"seed": seed, "x0_m": x0_m, "p0_Pa": list(p0), "controller": type(controller).__name__}
-    checks.simulation_state(cols, cfg)  # a diverged loop is an error, not a result
     return SimResult(pd.DataFrame(cols), cfg, blocked, native, meta)
 
 
