@@ -33,8 +33,11 @@ def _names(types: type | tuple[type, ...]) -> str:
 
 def instance(value: Any, types: type | tuple[type, ...], name: str, what: str | None = None) -> Any:
     """``value`` if it is one of ``types`` (``type(None)`` allowed among them), else InputError naming ``name``."""
-    if not isinstance(value, types) or isinstance(value, bool) and bool not in (types if isinstance(types, tuple) else (types,)):
-        raise ArgumentError(name, None, f"expected {what or _names(types)}, got {type(value).__name__} {_short(value)}")
+    allowed = types if isinstance(types, tuple) else (types,)
+    # a bool is an int to isinstance, never a number to a user
+    if not isinstance(value, allowed) or (isinstance(value, bool) and bool not in allowed):
+        raise ArgumentError(name, None, f"expected {what or _names(types)}, got {type(value).__name__} "
+                                        f"{_short(value)}")
     return value
 
 
@@ -56,7 +59,8 @@ def controller(value: Any, name: str = "controller") -> Any:
 def path(value: Any, name: str = "path") -> Any:
     """A file path: a str or an ``os.PathLike`` (not a Run, a dict, a number ...)."""
     if not isinstance(value, (str, os.PathLike)):
-        raise ArgumentError(name, None, f"expected a path (str or pathlib.Path), got {type(value).__name__} {_short(value)}")
+        raise ArgumentError(name, None, f"expected a path (str or pathlib.Path), got {type(value).__name__} "
+                                        f"{_short(value)}")
     return value
 
 
@@ -159,9 +163,10 @@ def simulation_state(frame: Any, plant: Any) -> None:
         if bad.size:
             k = int(bad[0])
             when = f" at t = {t[k]:.4g} s" if t is not None else ""
-            raise SimulationDiverged(f"the simulation diverged: {col[5:]} reached {v[k]:.4g} {unit}{when} (sample {k}), "
-                              f"outside the physical range {a:.4g}..{b:.4g} {unit}: the closed loop is unstable on "
-                              "this plant, or the controller's valve model or gains are broken")
+            raise SimulationDiverged(
+                f"the simulation diverged: {col[5:]} reached {v[k]:.4g} {unit}{when} (sample {k}), outside the "
+                f"physical range {a:.4g}..{b:.4g} {unit}: the closed loop is unstable on this plant, or the "
+                "controller's valve model or gains are broken")
 
 
 def json_nonfinite(data: Any, where: str = "") -> str | None:

@@ -968,7 +968,8 @@ def _fit_run_list(runs: Any, what: str) -> list[Run]:
     if isinstance(runs, (str, os.PathLike, Run)):
         runs = [runs]
     elif isinstance(runs, (pd.DataFrame, Mapping)) or not isinstance(runs, Sequence):
-        raise checks.ArgumentError(what, None, f"expected a Run, a path to a run, or a list of them; got {type(runs).__name__}")
+        raise checks.ArgumentError(what, None, "expected a Run, a path to a run, or a list of them; got "
+                                               f"{type(runs).__name__}")
     out: list[Run] = []
     for i, r in enumerate(runs):
         if isinstance(r, (str, os.PathLike)):

@@ -16,6 +16,11 @@ Two levels:
   :class:`PlausibilityWarning` (a ``UserWarning``) is issued, printed on the command line as one
   ``warning: <file>: <key>: <problem>`` line on stderr.
 
+The data checks (:func:`bench_run_findings`, :func:`free_run_findings`, :func:`fit_set_findings`) look at
+what a run's samples show (a sensor that clips, an offset, a free run not at rest, gauge among absolute
+runs, a valve never opened, a "blocked" piston that moves, the sample step, a tiled log);
+:func:`pneuid.data.check_fit_runs` reports them at the start of ``fit_valve`` and ``fit_stage``.
+
 An intended oddity is stated in the file itself: ``[plausibility] accept = ["area_m2"]`` in a TOML
 file (``"plausibility": {"accept": [...]}`` in a valve-model JSON) skips the range and consistency
 checks of the named keys. A name matches the bare key (``lag_s`` matches every valve's lag) or
@@ -36,11 +41,15 @@ from pneuid.errors import InputError
 
 __all__ = [
     "ACCEPT_TABLE",
+    "DATA_KEYS",
     "Finding",
     "PlausibilityWarning",
     "RANGES",
     "Range",
+    "bench_run_findings",
     "check_value",
+    "fit_set_findings",
+    "free_run_findings",
     "parse_accept",
     "report",
 ]
@@ -316,8 +325,14 @@ SIDECAR_KEYS: dict[str, str] = {
 }
 """Sidecar keys with a band, and their field in messages."""
 
-RUN_KEYS = ("time_s", "p1_Pa", "p2_Pa")
-"""Accept names of the checks across a run's columns (time step; chamber pressures against supply and ambient)."""
+DATA_KEYS: tuple[str, ...] = ("saturation", "offset", "rest", "gauge", "valve_open", "blocked_motion",
+                              "sample_step", "seams")
+"""Accept names of the data checks of a fit (``[plausibility] accept = ["offset"]`` in the sidecar waives one;
+see the data checks below)."""
+
+RUN_KEYS = ("time_s", "p1_Pa", "p2_Pa", *DATA_KEYS)
+"""Accept names of the checks across a run's columns (time step; chamber pressures against supply and ambient)
+and of the data checks."""
 
 BLOCKED_ABOVE_SUPPLY = 0.05
 """A blocked chamber above p_supply by more than this fraction of it is refused: with the piston held it can
@@ -539,11 +554,6 @@ def valve_model_findings(model: Any) -> list[Finding]:
 # moves, a sample step the fit cannot use, and a log tiled from copies of itself. Each returns
 # Findings (key = the accept name below); the fits call :func:`check_fit_runs` (in pneuid.data,
 # which loads the runs) before any work.
-DATA_KEYS: tuple[str, ...] = ("saturation", "offset", "rest", "gauge", "valve_open", "blocked_motion",
-                              "sample_step", "seams")
-"""Accept names of the data checks (``[plausibility] accept = ["offset"]`` in the sidecar waives one)."""
-
-RUN_KEYS = (*RUN_KEYS, *DATA_KEYS)
 
 OPEN_V = 3.0
 """A valve counts as clearly open above this command [V] (cracking is about 1.5 V)."""
