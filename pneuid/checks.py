@@ -107,7 +107,8 @@ def valve_model(model: Any, name: str = "valve model") -> Any:
 
 
 def valve_timing(timing: Any, name: str = "valve_timing") -> Any:
-    """``None``, a valve model (checked whole), or one or two objects with finite ``delay_s``/``lag_s`` ≥ 0."""
+    """``None``, a valve model (checked whole), or one or two objects with a finite ``delay_s`` (or
+    ``transport_delay_s``) and ``lag_s`` ≥ 0 (what :func:`pneuid.tuning.model.as_valve_timing` reads)."""
     if timing is None:
         return timing
     if hasattr(timing, "valves") and hasattr(timing, "transport_delay_s"):
@@ -118,11 +119,12 @@ def valve_timing(timing: Any, name: str = "valve_timing") -> Any:
         if hasattr(t, "valves") and hasattr(t, "transport_delay_s"):
             valve_model(t, where)
             continue
-        for field in ("delay_s", "lag_s"):
-            if not hasattr(t, field):
-                raise ArgumentError(where, None, f"expected a valve model or an object with delay_s and lag_s, got "
-                                              f"{type(t).__name__} {_short(t)}")
-            finite(getattr(t, field), f"{where}.{field}", nonnegative=True)
+        if not (hasattr(t, "transport_delay_s") or hasattr(t, "delay_s")):
+            raise ArgumentError(where, None, f"expected a valve model or an object with delay_s (and lag_s), got "
+                                             f"{type(t).__name__} {_short(t)}")
+        for field in ("transport_delay_s", "delay_s", "lag_s"):
+            if getattr(t, field, None) is not None:
+                finite(getattr(t, field), f"{where}.{field}", nonnegative=True)
     return timing
 
 

@@ -108,3 +108,19 @@ def test_nan_trajectory_limits_are_refused() -> None:
         pneuid.scan_trajectory(speed_m_s=math.nan)
     with pytest.raises(InputError, match="^stroke_m: expected a number, got str"):
         pneuid.scan_trajectory(stroke_m="60 mm")
+
+
+def test_a_failed_fits_valve_model_does_not_pass_fit_stage() -> None:
+    with pytest.raises(InputError) as err:
+        pneuid.fit_stage([DATASETS / "stage_01.csv"], nan_model())
+    assert err.value.source == "valve" and err.value.field == "valves[0].coefficients_kg_s"
+
+
+def test_valve_timing_takes_what_the_tuner_reads() -> None:
+    class Delay:
+        delay_s = 0.01  # lag_s is optional to the tuner
+
+    checks.valve_timing(Delay())
+    checks.valve_timing([Delay(), Delay()])
+    with pytest.raises(InputError, match=r"^valve_timing\[1\]: expected a valve model or an object with delay_s"):
+        checks.valve_timing([Delay(), 0.01])

@@ -945,7 +945,9 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
         The data cannot determine a parameter (the message names it and the missing excitation).
     """
     from pneuid import checks  # the API refuses what the command line refuses
-    checks.instance(valve, (ValveModel, str, Path), "valve", "a ValveModel or a path"), checks.instance(start, (PlantConfig, type(None)), "start")
+    if isinstance(checks.instance(valve, (ValveModel, str, Path), "valve", "a ValveModel or a path"), ValveModel):
+        checks.valve_model(valve, "valve")
+    checks.instance(start, (PlantConfig, type(None)), "start")
     from pneuid.data import check_fit_runs  # the data's plausibility before any work (docs/design.md §3.1)
     runs, validate = check_fit_runs(runs, validate, fit="stage", plant=start)
     import time
