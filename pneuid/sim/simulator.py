@@ -278,6 +278,9 @@ def simulate(
     -------
     SimResult
     """
+    from pneuid import checks  # the API refuses what the command line refuses
+    checks.controller(controller), checks.instance(plant, (PlantConfig, type(None)), "plant")
+    checks.finite(x0_m, "x0_m"), checks.finite(p0_Pa, "p0_Pa", positive=True), checks.finite(u0_V, "u0_V")
     cfg = plant or PlantConfig()
     if isinstance(ext, pd.DataFrame):
         ext = controller.complete_ext(ext, cfg)
@@ -352,6 +355,8 @@ def simulate(
         if progress is not None and (length == CHUNK or stop == n):
             progress(stop, n)
     out = np.hstack(outs).T
+    # a diverged loop is an error naming the state, not a result (a FloatingPointError, as below)
+    checks.simulation_state({"time_s": np.arange(n) * ts, **{c: out[:, 7 + i] for i, c in enumerate(TRUE_COLUMNS)}}, cfg)
     if not np.all(np.isfinite(out)):
         raise FloatingPointError("the simulation diverged (NaN or infinite values); check the plant and controller")
 
