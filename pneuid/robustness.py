@@ -996,12 +996,15 @@ def _robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path:
     n_jobs = jobs if jobs is not None else default_jobs()
     own = None
     if executor is None and n_jobs > 1 and len(tasks) > 1:
-        import multiprocessing
+        from pneuid.runtime.workers import can_fork, fork_pool
 
-        # fork: the workers inherit the imported modules (CasADi, the controller) instead of re-importing.
-        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
-        own = executor = concurrent.futures.ProcessPoolExecutor(
-            min(n_jobs, len(tasks)), mp_context=multiprocessing.get_context(method))
+        if can_fork():
+            # fork: the workers inherit the imported modules (CasADi, the controller) instead of re-importing;
+            # they end with this process (pneuid.runtime.workers)
+            own = executor = fork_pool(min(n_jobs, len(tasks)))
+        else:  # pragma: no cover - no fork: the platform's default start method
+            own = executor = concurrent.futures.ProcessPoolExecutor(min(n_jobs, len(tasks)))
+    finished = False
     try:
         if executor is None:
             for t in tasks:
@@ -1016,9 +1019,15 @@ def _robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path:
                 done += 1
                 if progress:
                     progress(done, len(rows))
+        finished = True
     finally:
         if own is not None:
-            own.shutdown(cancel_futures=True)
+            if finished:
+                own.shutdown(cancel_futures=True)
+            else:  # interrupted or failed: the running plants are not waited for
+                from pneuid.runtime.workers import stop_pool
+
+                stop_pool(own)
     options = {"controller": ctx.controller_path, "tolerances": None if tolerances is None else str(tolerances),
                "samples": samples, "seed": seed, "valve_model": spec.valve_model}
     return RobustnessResult(f"{spec.name} ({spec.structure})", pset, tuple(r for r in rows if r is not None), options)

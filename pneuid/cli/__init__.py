@@ -55,9 +55,13 @@ class LazyGroup(click.Group):
 
     def invoke(self, ctx: click.Context) -> Any:
         # The error policy for every command: Ctrl-C anywhere (inside IPOPT too, see
-        # pneuid.errors.interruptible), even outside a command's own wrapper, is one line and exit 130.
+        # pneuid.errors.interruptible), even outside a command's own wrapper, is one line and exit 130;
+        # SIGTERM and SIGHUP stop the worker processes and unwind the same way (exit 143, 129).
+        from pneuid.runtime.workers import signals_stop_workers
+
         try:
-            return super().invoke(ctx)
+            with signals_stop_workers():
+                return super().invoke(ctx)
         except KeyboardInterrupt:
             raise interrupted() from None
 

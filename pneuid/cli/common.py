@@ -3,8 +3,10 @@
 The error policy (:func:`reports_errors`): a :class:`~pneuid.errors.PneuidError` (bad input, a solver
 that did not converge) is one line ``Error: <file>: <field>: <problem>`` on stderr and exit status 1;
 a file that cannot be written is one line naming it and exit status 1; Ctrl-C is ``interrupted`` and
-exit status 130.  This module imports only click and :mod:`pneuid.errors`, so that ``pneuid --help``
-stays fast.
+exit status 130, SIGTERM ``terminated`` and 143, SIGHUP ``hangup`` and 129, each after every worker
+process has been stopped (:mod:`pneuid.runtime.workers`).  This module imports only click,
+:mod:`pneuid.errors` and (standard library only) :mod:`pneuid.runtime.workers`, so that
+``pneuid --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from typing import Any, TypeVar, overload
 
 import click
 
-from pneuid.errors import EXIT_INTERRUPTED, PneuidError
+from pneuid.errors import PneuidError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -26,13 +28,23 @@ PLANT_HELP = "Plant configuration TOML (default: the built-in plant of docs/desi
 
 
 def interrupted() -> click.exceptions.Exit:
-    """Print the one line of a Ctrl-C and return the exit (status 130) to raise.
+    """Stop the workers, print the one line of an interrupt and return the exit to raise.
 
-    Click's own answer to a KeyboardInterrupt is "Aborted!" and status 1, which a script cannot tell
-    from bad input; 130 (128 + SIGINT) is what a shell reports for a command stopped by Ctrl-C.
+    Ctrl-C is ``interrupted`` and status 130, SIGTERM ``terminated`` and 143, SIGHUP ``hangup`` and
+    129 (:data:`pneuid.runtime.workers.ENDINGS`): 128 + the signal, as a shell reports a command a
+    signal ended.  Click's own answer to a KeyboardInterrupt is "Aborted!" and status 1, which a
+    script cannot tell from bad input.
     """
-    click.echo("interrupted", err=True)
-    return click.exceptions.Exit(EXIT_INTERRUPTED)
+    import time
+
+    from pneuid.runtime.workers import claim_ending, ending, received_signal, stop_children
+
+    stop_children()
+    line, code = ending(received_signal())
+    if not claim_ending():  # the watchdog is printing the line and ending the process
+        time.sleep(5.0)
+    click.echo(line, err=True)
+    return click.exceptions.Exit(code)
 
 
 @overload

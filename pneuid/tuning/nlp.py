@@ -10,7 +10,6 @@ import concurrent.futures
 import math
 import multiprocessing
 import os
-import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -21,6 +20,7 @@ import scipy.stats
 
 from pneuid.errors import SolverError
 from pneuid.control.blocks import CX
+from pneuid.runtime.workers import can_fork, fork_pool, start_process, stop_pool, stop_process
 from pneuid.tuning.model import DesignModel
 
 if TYPE_CHECKING:
@@ -422,7 +422,7 @@ def _map_starts(task: Callable[[int], Any], n: int, progress: Callable[[int, int
     global _FORK_TASK
     jobs = _jobs(n)
     out: list[Any] = [None] * n
-    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+    if jobs <= 1 or not can_fork():
         for i in range(n):
             out[i] = task(i)
             if progress:
@@ -431,7 +431,7 @@ def _map_starts(task: Callable[[int], Any], n: int, progress: Callable[[int, int
     _FORK_TASK = task
     # A SIGINT seen here (or a worker's) ends as KeyboardInterrupt, whatever the pool made of it.
     with interruptible():
-        pool = concurrent.futures.ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"))
+        pool = fork_pool(jobs)
         try:
             futures = {pool.submit(_fork_call, i): i for i in range(n)}
             for done, fut in enumerate(concurrent.futures.as_completed(futures), 1):
@@ -440,9 +440,7 @@ def _map_starts(task: Callable[[int], Any], n: int, progress: Callable[[int, int
                     progress(done, n)
         except BaseException:
             # Do not wait for the other workers' solves (up to max_cpu_time each): stop them now.
-            for proc in list((getattr(pool, "_processes", None) or {}).values()):
-                proc.terminate()
-            pool.shutdown(wait=True, cancel_futures=True)
+            stop_pool(pool)
             raise
         else:
             pool.shutdown(wait=True)
@@ -457,11 +455,9 @@ class _Background:
     def __init__(self, task: Callable[[], Any]) -> None:
         self.task: Callable[[], Any] | None = task
         self.proc: Any = None
-        if _jobs(2) > 1 and "fork" in multiprocessing.get_all_start_methods():
-            ctx = multiprocessing.get_context("fork")
-            self.conn, there = ctx.Pipe(duplex=False)
-            self.proc = ctx.Process(target=_background_main, args=(task, there), daemon=False)
-            self.proc.start()
+        if _jobs(2) > 1 and can_fork():
+            self.conn, there = multiprocessing.get_context("fork").Pipe(duplex=False)
+            self.proc = start_process(_background_main, (task, there))
             there.close()
             self.task = None
 
@@ -487,9 +483,8 @@ class _Background:
         """Stop the process (if it still runs) and release it."""
         if self.proc is None:
             return
-        if self.proc.is_alive():
-            self.proc.terminate()
-        self.proc.join()
+        # terminated, then killed after a second: a solve inside IPOPT is not waited for
+        stop_process(self.proc)
         self.conn.close()
         self.proc = None
         self.task = _taken
@@ -510,13 +505,9 @@ def _in_background(task: Callable[[], Any]) -> _Background:
     return _Background(task)
 
 
-def _stop(_signum: int, _frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def _background_main(task: Callable[[], Any], conn: Any) -> None:
-    # cancel() sends SIGTERM: unwind like Ctrl-C, so that the task's own worker pools stop their workers
-    signal.signal(signal.SIGTERM, _stop)
+    # cancel() sends SIGTERM, which ends this process at once (pneuid.runtime.workers); the task's own
+    # pool workers end with it (they die with their parent)
     try:
         try:
             out: tuple[str, Any] = ("ok", task())
