@@ -10,7 +10,9 @@ and its sidecar ``NAME_KEY.json`` (size and SHA-256 of the library), written aft
 and each moved into place atomically, under a lock file when the platform has one. An entry whose
 sidecar is missing, does not match the library, or whose library does not load is rebuilt. The
 cache keeps the :func:`max_entries` most recently used entries; :func:`clear_cache` empties it
-(``pneuid cache clear``).
+(``pneuid cache clear``).  A manifest (``.pneuid-manifest``) names every entry pneuid made, written
+before the entry's files appear: eviction, ``cache clear`` and ``cache info`` see only those, so a
+cache folder shared with other files (``$PNEUID_CACHE``) loses none of them.
 """
 
 from __future__ import annotations
@@ -46,7 +48,11 @@ MAX_ENTRIES = 64
 """Default bound on the number of cached libraries (``$PNEUID_CACHE_MAX_ENTRIES`` overrides it)."""
 SIDECAR_FORMAT = "pneuid.compiled"
 """Value of the ``format`` key of a sidecar."""
+MANIFEST_FORMAT = "pneuid.cache-manifest"
+"""Value of the ``format`` key of the cache's manifest."""
+_MANIFEST = ".pneuid-manifest"
 _BUILD_PREFIX = ".build-"
+_BUILD_FILES = frozenset({"f.c", "f.o", "f.so", "f.json"})
 _LOCK_NAME = ".lock"
 
 
@@ -108,6 +114,47 @@ def _cache_lock(d: Path) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+def _read_manifest(d: Path) -> list[str]:
+    """The names of the libraries pneuid put in ``d`` (its manifest); [] when there is none or it is unreadable."""
+    try:
+        meta = json.loads((d / _MANIFEST).read_text())
+    except (OSError, ValueError):
+        return []
+    if not isinstance(meta, dict) or meta.get("format") != MANIFEST_FORMAT or not isinstance(meta.get("entries"), list):
+        return []
+    return [n for n in meta["entries"] if isinstance(n, str) and n.endswith(".so") and os.sep not in n]
+
+
+def _write_manifest(d: Path, names: list[str]) -> None:
+    """Replace the manifest atomically (under the cache lock); no entries: no manifest."""
+    path = d / _MANIFEST
+    if not names:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+        return
+    fd, tmp = tempfile.mkstemp(prefix=f"{_MANIFEST}.", suffix=".tmp", dir=d)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump({"format": MANIFEST_FORMAT, "entries": sorted(set(names))}, fh, indent=1)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _owned(d: Path) -> list[Path]:
+    """The libraries in ``d`` that are pneuid's: named in the manifest, or vouched for by a pneuid sidecar
+    (an entry an earlier pneuid wrote before the manifest).  Any other file is the user's and is never
+    counted, evicted or removed."""
+    names = set(_read_manifest(d))
+    libs = [d / n for n in sorted(names)]
+    for lib in sorted(d.glob("*.so")):
+        if lib.name not in names and entry_is_valid(lib):
+            libs.append(lib)
+    return libs
+
+
 def _remove_entry(lib: Path) -> None:
     # Sidecar first: a library without one is never trusted, so a crash in between is harmless.
     for p in (_sidecar(lib), lib):
@@ -115,8 +162,21 @@ def _remove_entry(lib: Path) -> None:
             p.unlink()
 
 
+def _forget(d: Path, libs: list[Path]) -> None:
+    """Drop ``libs`` (removed) from the manifest."""
+    gone = {lib.name for lib in libs}
+    names = _read_manifest(d)
+    if gone & set(names):
+        _write_manifest(d, [n for n in names if n not in gone])
+
+
 def _build(d: Path, src: str, cc: str, lib: Path) -> None:
-    """Compile ``src`` into ``lib`` and write its sidecar, each by temporary file and rename."""
+    """Compile ``src`` into ``lib`` and write its sidecar, each by temporary file and rename.
+
+    The manifest names the entry before its files appear, and an interrupt (Ctrl-C, the SIGTERM the
+    command line turns into one) while they are moved into place removes them again: no half-built
+    entry stays behind, and nothing pneuid wrote is left unlisted.
+    """
     with tempfile.TemporaryDirectory(dir=d, prefix=_BUILD_PREFIX) as build:
         c_file = Path(build, "f.c")
         c_file.write_text(src)
@@ -129,37 +189,53 @@ def _build(d: Path, src: str, cc: str, lib: Path) -> None:
                 "compiler": cc, "casadi": ca.__version__}
         side = Path(build, "f.json")
         side.write_text(json.dumps(meta))
-        os.replace(out, lib)  # atomic: a concurrent reader never sees half a library
-        os.replace(side, _sidecar(lib))  # after the library: the sidecar vouches for a whole one
+        _write_manifest(d, [*_read_manifest(d), lib.name])  # claimed before it appears
+        try:
+            os.replace(out, lib)  # atomic: a concurrent reader never sees half a library
+            os.replace(side, _sidecar(lib))  # after the library: the sidecar vouches for a whole one
+        except BaseException:
+            _remove_entry(lib)
+            _forget(d, [lib])
+            raise
 
 
 def _evict(d: Path, keep: Path) -> None:
-    """Drop the least recently used entries beyond :func:`max_entries` (never ``keep``)."""
+    """Drop the least recently used of pneuid's entries beyond :func:`max_entries` (never ``keep``)."""
     libs = []
-    for lib in d.glob("*.so"):
+    for lib in _owned(d):
         try:
             libs.append((_sidecar(lib).stat().st_mtime if _sidecar(lib).exists() else lib.stat().st_mtime, lib))
         except FileNotFoundError:
             continue
     libs.sort(reverse=True)
-    for _, lib in libs[max_entries():]:
-        if lib != keep:
-            _remove_entry(lib)
+    dropped = [lib for _, lib in libs[max_entries():] if lib != keep]
+    for lib in dropped:
+        _remove_entry(lib)
+    _forget(d, dropped)
 
 
 def cache_entries(directory: str | Path | None = None) -> list[Path]:
-    """The cached libraries, newest first."""
+    """pneuid's cached libraries (see :func:`clear_cache`), newest first."""
     d = Path(directory) if directory is not None else cache_dir()
     if not d.is_dir():
         return []
-    return sorted(d.glob("*.so"), key=lambda p: p.stat().st_mtime, reverse=True)
+    return sorted((p for p in _owned(d) if p.is_file()), key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def _own_build_folder(p: Path) -> bool:
+    """A left-over build folder of :func:`_build` (only the files it makes)."""
+    try:
+        return p.is_dir() and not p.is_symlink() and {c.name for c in p.iterdir()} <= _BUILD_FILES
+    except OSError:
+        return False
 
 
 def clear_cache(directory: str | Path | None = None) -> int:
-    """Remove every cached library, sidecar and left-over build folder; return how many entries went.
+    """Remove pneuid's cached libraries, their sidecars and left-over build folders; return how many entries went.
 
-    Only pneuid's own files are removed (``*.so``, their ``*.json`` sidecars, ``.build-*``
-    folders), so a ``$PNEUID_CACHE`` that points at a shared folder loses nothing else.
+    Only what pneuid wrote is removed: the libraries its manifest names (or a pneuid sidecar vouches
+    for), their ``*.json`` sidecars and its own ``.build-*`` folders; a ``$PNEUID_CACHE`` that points at
+    a shared folder loses nothing else, not even a ``*.so`` of its own.
     """
     d = Path(directory) if directory is not None else cache_dir()
     with _LOCK:
@@ -168,15 +244,13 @@ def clear_cache(directory: str | Path | None = None) -> int:
             return 0
         with _cache_lock(d):
             n = 0
-            for lib in d.glob("*.so"):
+            for lib in _owned(d):
+                n += lib.is_file()
                 _remove_entry(lib)
-                n += 1
-            for side in d.glob("*.json"):
-                with contextlib.suppress(OSError, ValueError):
-                    if json.loads(side.read_text()).get("format") == SIDECAR_FORMAT:
-                        side.unlink()
+            _write_manifest(d, [])
             for build in d.glob(f"{_BUILD_PREFIX}*"):
-                shutil.rmtree(build, ignore_errors=True)
+                if _own_build_folder(build):
+                    shutil.rmtree(build, ignore_errors=True)
         return n
 
 
@@ -220,6 +294,7 @@ def compile_function(fun: ca.Function, enabled: bool = True) -> tuple[ca.Functio
                     native = _load(fun.name(), lib)
                     if native is None:
                         _remove_entry(lib)
+                        _forget(d, [lib])
                         return fun, False
                     _evict(d, keep=lib)
                 else:
