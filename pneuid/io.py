@@ -13,6 +13,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from pneuid.errors import InputError
+
 
 @contextmanager
 def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8") -> Iterator[IO[Any]]:
@@ -30,11 +32,15 @@ def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(exc, OSError) and exc.errno is not None and exc.filename in (None, tmp):
+            # a failed write (ENOSPC, EFBIG, EIO) names no file, a failed rename the temporary one:
+            # the error names the file being written
+            raise OSError(exc.errno, exc.strerror or os.strerror(exc.errno), str(path)) from None
         raise
 
 
@@ -140,7 +146,6 @@ def to_toml_plain(data: Any) -> Any:
 
 def read_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file; a syntax error becomes an :class:`~pneuid.errors.InputError`."""
-    from pneuid.errors import InputError
 
     try:
         import tomllib
@@ -165,6 +170,10 @@ def write_with(path: str | Path, writer: Callable[[IO[Any]], None], binary: bool
     with atomic_open(path, "wb" if binary else "w", encoding=None if binary else "utf-8") as fh:
         writer(fh)
     return Path(path)
+
+
+MIN_FREE_BYTES = 1.0e6
+"""Free space every output folder must have before a command starts its work [bytes]."""
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -198,8 +207,6 @@ def check_writable(folder: str | Path) -> Path:
     InputError
         The folder cannot be created or written.
     """
-    from pneuid.errors import InputError
-
     folder = Path(folder)
     # The folders made for the test are removed again: a command refused later (bad input) leaves none.
     made = [p for p in (folder, *folder.parents) if not p.exists()]
@@ -222,7 +229,7 @@ def check_writable(folder: str | Path) -> Path:
 
 
 def check_outputs(inputs: Iterable[str | Path | None], outputs: Iterable[str | Path],
-                  folders: Iterable[str | Path] = ()) -> None:
+                  folders: Iterable[str | Path] = (), space: float = MIN_FREE_BYTES) -> None:
     """Refuse outputs that would overwrite an input, and output folders that cannot be written.
 
     Called by every command before it reads its data or starts a solver, so that a user's file is
@@ -237,16 +244,18 @@ def check_outputs(inputs: Iterable[str | Path | None], outputs: Iterable[str | P
         Every file the command will write (for an ``--out`` folder: each file it writes there).
     folders : iterable of path
         Output folders to check even if no file in ``outputs`` lies in them (e.g. a plot folder).
+    space : float
+        Bytes the outputs need: each output folder's file system must have that much free
+        (default :data:`MIN_FREE_BYTES`).
 
     Raises
     ------
     InputError
         An output is the same file as an input (same path, hard link or symlink; compared by
-        device and inode), an output is an existing folder, or an output folder cannot be
-        created or written.  The file is not touched.
+        device and inode, so also through a symlinked folder), an output is an existing folder, an
+        output folder cannot be created or written, or has less than ``space`` free.  The file is
+        not touched.
     """
-    from pneuid.errors import InputError
-
     ins = [Path(p) for p in inputs if p is not None]
     outs = [Path(p) for p in outputs]
     for out in outs:
@@ -262,6 +271,101 @@ def check_outputs(inputs: Iterable[str | Path | None], outputs: Iterable[str | P
         if folder not in seen:
             seen.add(folder)
             check_writable(folder)
+            if space > 0:
+                check_free_space(folder, space)
+
+
+class OutputError(InputError):
+    """An output file cannot be written (no space, no permission, a read-only file system).
+
+    The message names the file and the reason in one line: ``<file>: cannot be written (<reason>)``.
+    """
+
+
+def _why(exc: OSError) -> str:
+    return exc.strerror or os.strerror(exc.errno) if exc.errno else str(exc)
+
+
+class OutputSet:
+    """Files written as one set into ``folder``: staged in a temporary folder, then moved into place together.
+
+    Use :func:`output_set`; :meth:`path` gives the staged path of a file to write.
+    """
+
+    def __init__(self, folder: Path, staging: Path) -> None:
+        self.folder, self.staging = folder, staging
+
+    def path(self, name: str | Path) -> Path:
+        """Where to write the set's file ``name`` (relative to the folder) now."""
+        return self.staging / name
+
+    def final(self, path: str | Path) -> Path:
+        """The place in the folder of a staged ``path`` (other paths are returned as they are)."""
+        p = Path(path)
+        try:
+            return self.folder / p.relative_to(self.staging)
+        except ValueError:
+            return p
+
+
+@contextmanager
+def output_set(folder: str | Path) -> Iterator[OutputSet]:
+    """Write a set of outputs so that a failure leaves the previous set (or none), never a mixture.
+
+    Every file of the set is written into a temporary folder inside ``folder`` (the same file system,
+    so the final moves are renames); only when the block has written all of them are they moved
+    into place, one ``os.replace`` each (a rename cannot run out of space).  If anything fails (a
+    full disk, a permission, an interrupt) the temporary folder is removed and ``folder`` holds what
+    it held before.  Files of ``folder`` that the set does not write are left alone.
+
+    Raises
+    ------
+    OutputError
+        A file could not be written; the message names it (its final path) and the reason.
+    """
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=".pneuid-new-", dir=folder))
+    except OSError as exc:
+        raise OutputError(folder, None, f"output folder cannot be written ({_why(exc)})") from None
+    out = OutputSet(folder, staging)
+    try:
+        try:
+            yield out
+            staged = sorted(p for p in staging.rglob("*") if p.is_file())
+            for p in staged:
+                out.final(p).parent.mkdir(parents=True, exist_ok=True)
+            for p in staged:
+                os.replace(p, out.final(p))
+        except OSError as exc:
+            where = out.final(exc.filename) if exc.filename else folder
+            raise OutputError(where, None, f"cannot be written ({_why(exc)}); "
+                                           f"the files in {folder} are as they were") from None
+    finally:
+        import shutil
+
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def check_free_space(folder: str | Path, need_bytes: float) -> None:
+    """Refuse to start when the file system of ``folder`` has less than ``need_bytes`` free.
+
+    Raises
+    ------
+    OutputError
+        Too little space; the message names the folder, what is free and what the outputs need.
+    """
+    folder = Path(folder)
+    probe = next((p for p in (folder, *folder.parents) if p.exists()), Path("."))
+    try:
+        st = os.statvfs(probe)
+    except (OSError, AttributeError):  # no statvfs (Windows): the writes themselves will tell
+        return
+    free = st.f_bavail * st.f_frsize
+    if free < need_bytes:
+        raise OutputError(folder, None, f"only {free / 1e6:.1f} MB free on its file system, the outputs need "
+                                        f"about {need_bytes / 1e6:.1f} MB")
 
 
 def valve_model_file(valve_model: str, controller_path: str | Path | None) -> Path | None:

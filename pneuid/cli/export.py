@@ -23,12 +23,13 @@ def export_command(controller_path: str, out_dir: str, plant_path: str | None) -
     """
     from pneuid.config import load_plant
     from pneuid.control.cascade import load_controller
-    from pneuid.export import C_NAME, export_controller
+    from pneuid.export import EXPORT_FILES, check_export_folder, export_controller
     from pneuid.io import check_outputs, valve_model_file
 
     spec = load_controller(controller_path)
     check_outputs([controller_path, plant_path, valve_model_file(spec.valve_model, controller_path)],
-                  [Path(out_dir) / n for n in ("controller.json", f"{C_NAME}.c", f"{C_NAME}.h", "README.md")])
+                  [Path(out_dir) / n for n in EXPORT_FILES], space=5e6)
+    check_export_folder(out_dir)  # a README.md (or any file) the user keeps there is not replaced
     plant = load_plant(plant_path)
     warn_unstable(spec, plant, controller_path)  # a hand-edited file: say so before it ships
     res = export_controller(spec, plant, out_dir, source=controller_path)

@@ -9,6 +9,11 @@ import click
 
 from pneuid.cli.common import controller_option, out_dir_option, plant_option, reports_errors
 
+OUTPUTS = ("learn.json", "feedforward.csv", "controller_learned.toml", "learn.png")
+"""The files ``--out`` receives."""
+OUTPUT_SPACE = 20e6
+"""Free space asked of ``--out`` before the trials [bytes] (the four files take well under 5 MB)."""
+
 
 @click.command("learn")
 @controller_option("Controller file (TOML); a [learned] table it has is the first table.")
@@ -38,8 +43,16 @@ def learn_command(controller_path: str, plant_path: str | None, iterations: int,
     from pneuid.learn import LearnOptions, design_model, learn, learn_from_log, write_outputs
     from pneuid.sim.scan import run_scan
 
-    plant = load_plant(plant_path)
+    from pneuid.io import check_outputs, valve_model_file
+
     spec = load_controller(controller_path)
+    # Before the trials: no output may replace an input (a second round in place, or through a
+    # symlink), and --out must take the files.
+    learned_csv = Path(controller_path).parent / spec.learned.file if spec.learned is not None else None
+    check_outputs([controller_path, plant_path, log_path, learned_csv,
+                   valve_model_file(spec.valve_model, controller_path)],
+                  [Path(out_dir) / n for n in OUTPUTS], space=OUTPUT_SPACE)
+    plant = load_plant(plant_path)
     ctrl = controller_for(spec, plant, controller_path)  # checks the sample time and the valve model
     model = design_model(spec, plant, fitted_valve_model(ctrl))
     opts = LearnOptions(gain=gain, q_cutoff_hz=q_cutoff_hz, iterations=iterations, seed=seed)
@@ -50,7 +63,11 @@ def learn_command(controller_path: str, plant_path: str | None, iterations: int,
             return run_scan(controller_for(sp, plant, controller_path), plant, seed=trial_seed).sim.frame
 
         result = learn(spec, plant, trial, model, opts, progress=click.echo)
-    paths = write_outputs(result, spec, out_dir, controller_path)
+    from pneuid.io import output_set
+
+    with output_set(out_dir) as outs:  # the four files together, or the previous ones untouched
+        staged = write_outputs(result, spec, outs.staging, controller_path)
+    paths = {k: outs.final(p) for k, p in staged.items()}
     click.echo(result.report())
     for p in paths.values():
         click.echo(f"wrote {p}")

@@ -19,6 +19,8 @@ from pneuid.cli.common import (
 
 OUTPUTS = ("timeseries.csv", "scan_metrics.json", "scan.png", "run.csv", "run.toml")
 """The files ``--out`` receives."""
+SPACE_PER_CYCLE = 4e6
+"""Free space asked of ``--out`` per scan cycle before the run [bytes] (a cycle's files take about 0.8 MB)."""
 
 
 @click.command("simulate")
@@ -45,7 +47,7 @@ def simulate_command(controller_path: str | None, plant_path: str | None, out_di
     if out_dir:
         check_outputs([controller_path, plant_path,
                        valve_model_file(spec.valve_model, controller_path) if spec is not None else None],
-                      [Path(out_dir) / n for n in OUTPUTS])
+                      [Path(out_dir) / n for n in OUTPUTS], space=SPACE_PER_CYCLE * cycles)
     plant = load_plant(plant_path)
     if spec is not None and controller_path:
         warn_unstable(spec, plant, controller_path)  # a hand-edited file: say so before it runs
@@ -64,10 +66,14 @@ def simulate_command(controller_path: str | None, plant_path: str | None, out_di
     if out_dir:
         from pneuid.report.plots import plot_scan
 
+        from pneuid.io import output_set
+
         out = Path(out_dir)
-        scan.sim.save(out / "timeseries.csv")
-        write_json(out / "scan_metrics.json", metrics)
-        plot_scan(scan.sim.frame, out / "scan.png", f"scan, {label}")
-        run_csv = save_run(as_logged_run(scan, label, seed), None, out / "run.csv")
+        # the five files together: a failure (a full disk) leaves the previous run's set as it was
+        with output_set(out) as new:
+            scan.sim.save(new.path("timeseries.csv"))
+            write_json(new.path("scan_metrics.json"), metrics)
+            plot_scan(scan.sim.frame, new.path("scan.png"), f"scan, {label}")
+            save_run(as_logged_run(scan, label, seed), None, new.path("run.csv"))
         click.echo(f"wrote {out / 'timeseries.csv'}, {out / 'scan_metrics.json'}, {out / 'scan.png'}, "
-                   f"{run_csv}, {run_csv.with_suffix('.toml')}")
+                   f"{out / 'run.csv'}, {out / 'run.toml'}")

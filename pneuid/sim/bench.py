@@ -119,15 +119,89 @@ def _round_frame(run):  # noqa: ANN001, ANN202
     return run
 
 
-def generate_datasets(target: str | Path, seed: int = 2026, plant: PlantConfig | None = None) -> list[tuple[Path, int]]:
-    """Simulate and write the bundled runs into ``target``; returns (csv path, samples) per run."""
+RUNS = ("bench_01", "bench_02", "step_01", "free_01", "stage_01", "stage_02")
+"""The runs :func:`generate_datasets` writes (each ``NAME.csv`` with its sidecar ``NAME.toml``)."""
+GENERATED_BY = "pneuid datasets generate"
+"""The ``[notes] generated_by`` of every generated run's sidecar: what marks a run as generated."""
+_README_HEAD = "# Bundled logged runs\n\nMade by `pneuid datasets generate`"
+
+
+def dataset_files(target: str | Path) -> list[Path]:
+    """Every file :func:`generate_datasets` writes into ``target``."""
+    target = Path(target)
+    return [target / f"{n}.{ext}" for n in RUNS for ext in ("csv", "toml")] + [target / "true_plant.toml",
+                                                                                 target / "README.md"]
+
+
+def _generated(path: Path, plant: PlantConfig) -> bool:
+    """``path`` (one of :func:`dataset_files`) was written by :func:`generate_datasets` (or equals what it writes)."""
+    from pneuid.io import read_toml
+
+    def run_sidecar(p: Path) -> bool:
+        try:
+            return read_toml(p).get("notes", {}).get("generated_by") == GENERATED_BY
+        except Exception:  # noqa: BLE001 - unreadable or not TOML: not ours
+            return False
+
+    if path.name == "README.md":
+        try:
+            return path.read_text(encoding="utf-8").startswith(_README_HEAD)
+        except (OSError, UnicodeDecodeError):
+            return False
+    if path.name == "true_plant.toml":
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            mine = plant.save(Path(tmp) / "true_plant.toml").read_bytes()
+        try:
+            return path.read_bytes() == mine or _generated(path.with_name("README.md"), plant)
+        except OSError:
+            return False
+    return run_sidecar(path.with_suffix(".toml"))  # a run's CSV is ours when its sidecar is
+
+
+def foreign_files(target: str | Path, plant: PlantConfig | None = None) -> list[Path]:
+    """The files in ``target`` that :func:`generate_datasets` would replace but did not write."""
+    base = plant or PlantConfig()
+    return [p for p in dataset_files(target) if (p.exists() or p.is_symlink()) and not _generated(p, base)]
+
+
+def generate_datasets(target: str | Path, seed: int = 2026, plant: PlantConfig | None = None,
+                      force: bool = False) -> list[tuple[Path, int]]:
+    """Simulate and write the bundled runs into ``target``; returns (csv path, samples) per run.
+
+    Parameters
+    ----------
+    target : str or Path
+        The folder; created if missing.
+    seed : int
+        Seed of the excitation and of the sensor noise.
+    plant : PlantConfig, optional
+        The simulation plant (default: the built-in one).
+    force : bool
+        Replace files of the same names that this function did not write (a user's own runs).
+
+    Raises
+    ------
+    InputError
+        ``target`` holds a file of one of the runs' names that was not generated (unless ``force``);
+        checked before any run is simulated.  The set is written together
+        (:func:`pneuid.io.output_set`): a failure leaves the previous files as they were.
+    """
     from pneuid.data import save_run
+    from pneuid.errors import InputError
+    from pneuid.io import output_set
     from pneuid.sim.excite import ExcitedCascade, stage_excitation
     from pneuid.sim.controllers import SimpleCascade
     from pneuid.trajectory import scan_trajectory
 
     target = Path(target)
     base = plant or PlantConfig()
+    foreign = [] if force else foreign_files(target, base)
+    if foreign:
+        names = ", ".join(p.name for p in foreign[:4]) + (", …" if len(foreign) > 4 else "")
+        raise InputError(target, None, f"holds files that pneuid datasets generate did not write ({names}); "
+                                       "refusing to replace them (choose another folder, or --force)")
     bp = bench_plant(base)
     written = []
     runs = {
@@ -140,17 +214,18 @@ def generate_datasets(target: str | Path, seed: int = 2026, plant: PlantConfig |
     for k, (name, kind) in enumerate((("stage_01", "train"), ("stage_02", "validate"))):
         ext = stage_excitation(kind, seed=seed + 5 + k, ts=base.timing.ts_s)
         runs[name] = simulate(ExcitedCascade(), ext, base, seed=seed + 5 + k, x0_m=float(ext["x_ref_m"].iloc[0]))
-    for name, res in runs.items():
-        run = _round_frame(res.to_run())
-        run = dataclasses.replace(run, meta=dataclasses.replace(run.meta, notes={
-            "generated_by": "pneuid datasets generate", "seed": seed, "run": name,
-            "plant": "pneuid default simulation plant (datasets/README.md lists its parameters)"}))
-        path = target / f"{name}.csv"
-        save_run(run, None, path)
-        written.append((path, len(run.data)))
-    base.save(target / "true_plant.toml")
-    write_text(target / "README.md", datasets_readme(base, seed, written))
-    return written
+    with output_set(target) as new:  # the whole set together, or the previous files untouched
+        for name, res in runs.items():
+            run = _round_frame(res.to_run())
+            run = dataclasses.replace(run, meta=dataclasses.replace(run.meta, notes={
+                "generated_by": GENERATED_BY, "seed": seed, "run": name,
+                "plant": "pneuid default simulation plant (datasets/README.md lists its parameters)"}))
+            path = new.path(f"{name}.csv")
+            save_run(run, None, path)
+            written.append((path, len(run.data)))
+        base.save(new.path("true_plant.toml"))
+        write_text(new.path("README.md"), datasets_readme(base, seed, written))
+    return [(new.final(p), n) for p, n in written]
 
 
 def datasets_readme(cfg: PlantConfig, seed: int, written: list[tuple[Path, int]]) -> str:
