@@ -217,23 +217,42 @@ def test_datasets_generate_with_force_replaces_a_foreign_run(tmp_path: Path) -> 
 
 # ---------------------------------------------------------------- export: a user's README stays
 
+def _user_readme(folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "README.md").write_text("# my notes on the rig\n")
+    return folder / "README.md"
+
+
 def test_export_keeps_a_readme_it_did_not_write(tmp_path: Path) -> None:
     from pneuid.control.cascade import proposed
 
     ctl = proposed().save(tmp_path / "controller.toml")
-    out = tmp_path / "export"
-    r = CliRunner().invoke(main, ["export", str(ctl), "--out", str(out)])
-    assert r.exit_code == 0, r.output
-    r = CliRunner().invoke(main, ["export", str(ctl), "--out", str(out)])  # its own files: replaced
-    assert r.exit_code == 0, r.output
     user = tmp_path / "user"
-    user.mkdir()
-    (user / "README.md").write_text("# my notes on the rig\n")
+    readme = _user_readme(user)
     r = CliRunner().invoke(main, ["export", str(ctl), "--out", str(user)])
     assert r.exit_code == 1, r.output
-    assert f"{user / 'README.md'}: exists and was not written by pneuid export" in r.output
-    assert (user / "README.md").read_text() == "# my notes on the rig\n"
+    assert f"{readme}: exists and was not written by pneuid export" in r.output
+    assert readme.read_text() == "# my notes on the rig\n"
     assert sorted(p.name for p in user.iterdir()) == ["README.md"]
+
+
+@pytest.mark.slow
+def test_export_replaces_its_own_files_and_the_api_keeps_a_user_readme(tmp_path: Path) -> None:
+    from pneuid.config import PlantConfig
+    from pneuid.control.cascade import proposed
+    from pneuid.errors import InputError
+    from pneuid.export import EXPORT_FILES, export_controller
+
+    ctl = proposed().save(tmp_path / "controller.toml")
+    out = tmp_path / "export"
+    for _ in range(2):  # the second time over its own files
+        r = CliRunner().invoke(main, ["export", str(ctl), "--out", str(out)])
+        assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in out.iterdir()) == sorted(EXPORT_FILES)
+    readme = _user_readme(tmp_path / "api")
+    with pytest.raises(InputError, match="was not written by pneuid export"):
+        export_controller(proposed(), PlantConfig(), readme.parent)
+    assert sorted(p.name for p in readme.parent.iterdir()) == ["README.md"]
 
 
 # ---------------------------------------------------------------- a full disk: the previous set, and the file named

@@ -1,6 +1,7 @@
 """SIGTERM, SIGHUP, SIGINT and SIGKILL end a command's worker processes with it (issue 21, item 2).
 
-Each test starts a command in a session of its own, waits until its workers run (read from /proc:
+Each test starts a command in a session of its own (a small command through pneuid's command line
+that starts workers as ``tune`` does; the real ``robustness`` and ``tune``, slow), waits until its workers run (read from /proc:
 every descendant of the command), sends the signal to the command's PID (or its process group) and
 checks that every descendant is gone within 2 s, that the command ended with 128 + the signal and
 one line on stderr, and that nothing was written.
@@ -43,6 +44,42 @@ main()
 """
 
 
+SPIN_LAUNCHER = r"""
+import signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
+import click
+from pneuid.cli import main
+from pneuid.cli.common import reports_errors
+from pneuid.runtime.workers import fork_pool, start_process
+
+
+def spin(seconds):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:  # busy, like a solve
+        pass
+    return seconds
+
+
+@main.command("spin")
+@reports_errors
+def spin_command():
+    # the tuner's shapes: a process beside the command, and a pool of forked workers
+    start_process(spin, (600.0,))
+    pool = fork_pool(2)
+    futures = [pool.submit(spin, 600.0) for _ in range(4)]
+    print("started", flush=True)
+    futures[0].result()
+
+
+main(["spin"])
+"""
+"""A command through pneuid's command line (its handlers and error policy) that starts workers as ``tune``
+does, with nothing else to import: the policy tested in a second rather than after a real tune's set-up."""
+
+
+ENDINGS = {signal.SIGTERM: (143, "terminated"), signal.SIGHUP: (129, "hangup"), signal.SIGINT: (130, "interrupted")}
+
+
 def _stat(pid: int) -> tuple[str, int] | None:
     try:
         tail = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -56,7 +93,15 @@ def _alive(pid: int) -> bool:
     return st is not None and st[0] not in ("Z", "X")
 
 
+def _python(pid: int) -> bool:
+    try:
+        return os.path.realpath(f"/proc/{pid}/exe") == os.path.realpath(sys.executable)
+    except OSError:
+        return False
+
+
 def _descendants(pid: int) -> set[int]:
+    """The live Python processes below ``pid`` (a compiler it runs meanwhile is not a worker)."""
     parents: dict[int, int] = {}
     for p in Path("/proc").iterdir():
         if p.name.isdigit():
@@ -68,7 +113,7 @@ def _descendants(pid: int) -> set[int]:
     while frontier:
         frontier = {c for c, par in parents.items() if par in frontier} - out
         out |= frontier
-    return out
+    return {p for p in out if _python(p)}
 
 
 def _start(tmp: Path, launcher: str, args: list[str], jobs: int) -> subprocess.Popen[str]:
@@ -110,18 +155,56 @@ def _kill_leftovers(pids: set[int]) -> None:
             pass
 
 
+def _spin(tmp: Path) -> tuple[subprocess.Popen[str], set[int]]:
+    proc = _start(tmp, SPIN_LAUNCHER, [], jobs=2)
+    return proc, _wait_for_workers(proc, 3, timeout=30.0)
+
+
+@pytest.mark.parametrize(("sig", "to"), [(signal.SIGTERM, "process"), (signal.SIGHUP, "process"),
+                                         (signal.SIGINT, "group"), (signal.SIGTERM, "group")])
+def test_workers_end_within_a_second_of_a_signal_to_the_command(tmp_path: Path, sig: signal.Signals,
+                                                                 to: str) -> None:
+    proc, workers = _spin(tmp_path)
+    (os.kill if to == "process" else os.killpg)(proc.pid, sig)
+    left = _gone_within(workers, 2.0)
+    _kill_leftovers(workers)
+    try:
+        _, se = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail("the command did not end")
+    assert not left, f"workers {left} still alive 2 s after {sig.name}"
+    code, line = ENDINGS[sig]
+    assert proc.returncode == code, (proc.returncode, se)
+    assert [ln for ln in se.splitlines() if ln.strip()] == [line], se
+
+
+def _killed(proc: subprocess.Popen[str], workers: set[int]) -> list[int]:
+    """SIGKILL the command; the workers left 2 s later (then killed, so that none outlives the test)."""
+    try:
+        os.kill(proc.pid, signal.SIGKILL)  # no handler runs: the workers must notice by themselves
+        proc.wait(timeout=10)  # not communicate(): a worker left behind would hold its pipes open
+        return _gone_within(workers, 2.0)
+    finally:
+        _kill_leftovers(workers)
+        proc.communicate(timeout=10)
+
+
+def test_workers_end_when_the_command_is_killed(tmp_path: Path) -> None:
+    proc, workers = _spin(tmp_path)
+    left = _killed(proc, workers)
+    assert not left, f"workers {left} outlived the killed command"
+
+
 def _controller(tmp: Path) -> Path:
     from pneuid.control.cascade import proposed
 
     return proposed().save(tmp / "controller.toml")
 
 
-ENDINGS = {signal.SIGTERM: (143, "terminated"), signal.SIGHUP: (129, "hangup"), signal.SIGINT: (130, "interrupted")}
-
-
-@pytest.mark.parametrize(("sig", "to"), [(signal.SIGTERM, "process"),
-                                         pytest.param(signal.SIGHUP, "process", marks=pytest.mark.slow),
-                                         pytest.param(signal.SIGINT, "group", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize(("sig", "to"), [(signal.SIGTERM, "process"), (signal.SIGHUP, "process"),
+                                         (signal.SIGINT, "group")])
 def test_robustness_workers_end_within_a_second_of_the_signal(tmp_path: Path, sig: signal.Signals, to: str) -> None:
     out = tmp_path / "rob"
     proc = _start(tmp_path, CLI_LAUNCHER, ["robustness", "--controller", str(_controller(tmp_path)),
@@ -145,14 +228,12 @@ def test_robustness_workers_end_within_a_second_of_the_signal(tmp_path: Path, si
     assert took < 2.0
 
 
+@pytest.mark.slow
 def test_robustness_workers_end_when_the_command_is_killed(tmp_path: Path) -> None:
     proc = _start(tmp_path, CLI_LAUNCHER, ["robustness", "--controller", str(_controller(tmp_path)),
                                            "--samples", "400", "--jobs", "2", "--out", str(tmp_path / "rob")], jobs=2)
     workers = _wait_for_workers(proc, 2)
-    os.kill(proc.pid, signal.SIGKILL)  # no handler runs: the workers must notice by themselves
-    proc.communicate(timeout=10)
-    left = _gone_within(workers, 2.0)
-    _kill_leftovers(workers)
+    left = _killed(proc, workers)
     assert not left, f"workers {left} outlived the killed command"
 
 
@@ -167,6 +248,11 @@ def test_tune_background_tuner_and_pools_end_with_the_command(tmp_path: Path, si
     proc = _start(tmp_path, TUNE_LAUNCHER, ["tune", "--valve", "plant", "--preset", "case2", "--starts", "4",
                                             "--out", str(out)], jobs=2)
     workers = _wait_for_workers(proc, 3)  # the background tuner and at least two pool workers
+    if sig == signal.SIGKILL:
+        left = _killed(proc, workers)
+        assert not left, f"workers {left} outlived the killed command"
+        assert out.read_bytes() == before
+        return
     os.kill(proc.pid, sig)
     left = _gone_within(workers, 2.0)
     _kill_leftovers(workers)
