@@ -1,4 +1,5 @@
-"""Ctrl-C stops a command with exit status 130 and one line, and writes nothing (issue 11, item 4).
+"""Ctrl-C stops a command with exit status 130 and one line, and writes nothing (issue 11, item 4);
+SIGTERM and SIGHUP inside a solve likewise, with 143 and 129 (issue 21).
 
 CasADi 3.8 answers a SIGINT inside ``nlpsol`` with a normal return (``return_status =
 "NonIpopt_Exception_Thrown"``) and a warning; without :func:`pneuid.errors.interruptible` the tuner
@@ -137,6 +138,26 @@ def test_tune_interrupt_ends_the_forked_workers(tmp_path: Path, to: str) -> None
     while any(_alive(w) for w in workers) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not [w for w in workers if _alive(w)], "orphaned worker processes"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("sig", "code", "line"), [(signal.SIGTERM, 143, "terminated"), (signal.SIGHUP, 129, "hangup")])
+def test_tune_terminated_inside_ipopt(tmp_path: Path, sig: signal.Signals, code: int, line: str) -> None:
+    # one process: CasADi turns the handler's KeyboardInterrupt into a failed solve, and the tuner
+    # must still stop (issue 21: SIGTERM is what timeout, a CI cancel or the OOM killer send)
+    out = tmp_path / "controller.toml"
+    out.write_text("# the user's controller, must survive\n")
+    before = out.read_bytes()
+    proc, marks = _start(tmp_path, "tune", ["tune", "--valve", "plant", "--preset", "case3", "--starts", "2",
+                                            "--out", str(out)])
+    _wait_for_solves(proc, marks)
+    os.kill(proc.pid, sig)
+    rc, so, se, took = _finish(proc)
+    assert rc == code, (rc, so, se)
+    assert [ln for ln in se.splitlines() if ln.strip()] == [line], se
+    assert "wrote" not in so and out.read_bytes() == before
+    assert took < 5.0, f"{took:.1f} s to stop"
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
 
 
 def test_fit_valve_interrupted_inside_ipopt(tmp_path: Path) -> None:
