@@ -15,7 +15,7 @@ def cache_group() -> None:
 @cache_group.command("clear")
 @reports_errors
 def cache_clear_command() -> None:
-    """Remove every compiled library from the cache (they are rebuilt when next needed)."""
+    """Remove pneuid's compiled libraries from the cache (rebuilt when next needed); other files there stay."""
     from pneuid.runtime.compile import cache_dir, clear_cache
 
     try:
@@ -28,7 +28,7 @@ def cache_clear_command() -> None:
 @cache_group.command("info")
 @reports_errors
 def cache_info_command() -> None:
-    """Print the cache folder, its number of entries, their size and the bound on their number."""
+    """Print the cache folder, the number of pneuid's entries, their size and the bound on their number."""
     from pneuid.runtime.compile import cache_dir, cache_entries, max_entries
 
     libs = cache_entries()
