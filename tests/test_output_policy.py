@@ -71,19 +71,30 @@ def test_eviction_keeps_foreign_files(cache: Path, monkeypatch: pytest.MonkeyPat
 
 
 @needs_cc
-def test_an_interrupted_build_leaves_no_entry(cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    real = os.replace
+@pytest.mark.parametrize("when", ["compiling", "moving into place"])
+def test_an_interrupted_build_leaves_no_entry(cache: Path, monkeypatch: pytest.MonkeyPatch, when: str) -> None:
+    # the command line turns SIGTERM into this KeyboardInterrupt (pneuid.runtime.workers)
+    real_replace, real_run = os.replace, subprocess.run
 
     def interrupted_replace(src: str, dst: str) -> None:
-        real(src, dst)
+        real_replace(src, dst)
         if str(dst).endswith(".so"):  # the library is in place, its sidecar not yet
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(comp.os, "replace", interrupted_replace)
+    def interrupted_run(*a: object, **k: object) -> None:
+        raise KeyboardInterrupt
+
+    if when == "compiling":
+        monkeypatch.setattr(comp.subprocess, "run", interrupted_run)
+    else:
+        monkeypatch.setattr(comp.os, "replace", interrupted_replace)
     with pytest.raises(KeyboardInterrupt):
         comp.compile_function(_tiny(4.0))
-    monkeypatch.setattr(comp.os, "replace", real)
+    monkeypatch.setattr(comp.os, "replace", real_replace)
+    monkeypatch.setattr(comp.subprocess, "run", real_run)
     assert [p.name for p in cache.iterdir() if p.name != ".lock"] == []
+    f, native = comp.compile_function(_tiny(4.0))  # and the next build is whole
+    assert native and float(f(1.0)) == 7.0
 
 
 # ---------------------------------------------------------------- learn: no output replaces an input
