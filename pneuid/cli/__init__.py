@@ -25,7 +25,7 @@ LAZY_COMMANDS: dict[str, tuple[str, str, str]] = {
     "demo": ("pneuid.cli.demo", "demo_command",
              "Fit the valves, tune cases 1–3 and beyond, prove them on the simulator, write the report."),
     "export": ("pneuid.cli.export", "export_command",
-               "Export the tuned discrete controller for a real-time target (JSON coefficients and C)."),
+               "Export the tuned discrete controller for a real-time target (JSON coefficients, C, FMU)."),
     "fit-valve": ("pneuid.cli.fit_valve", "fit_valve_command",
                   "Fit the valve polynomial NL, cracking voltages and delay to logged RUNS (CSV + TOML sidecar)."),
     "fit-stage": ("pneuid.cli.fit_stage", "fit_stage_command",
