@@ -1,4 +1,6 @@
-"""A hand-edited controller whose loops are unstable on the design model is named before it is simulated or exported."""
+"""A hand-edited controller whose loops are unstable on the design model is refused before it is simulated or exported.
+
+``--allow-unstable`` runs it with one warning per unstable loop (docs/design.md §9.8)."""
 
 from __future__ import annotations
 
@@ -19,9 +21,13 @@ def test_stable_and_unstable_controllers(tuned_presets: dict, tmp_path: Path) ->
     bad = replace(spec, pressure=(replace(g, kp=4 * g.kp, ki=4 * g.ki), spec.pressure[1]))
     msgs = unstable_loops(bad, PlantConfig())
     assert any("pressure loop 1 is unstable" in m for m in msgs) and any("cascade" in m for m in msgs)
-    path = bad.save(tmp_path / "edited.toml")
+    path = replace(bad, achieved={}).save(tmp_path / "edited.toml")  # no claims: only stability is checked
     for args in (["simulate", "--controller", str(path)], ["export", str(path), "--out", str(tmp_path / "x")]):
         r = CliRunner().invoke(main, args)
+        assert r.exit_code == 1, r.output
+        assert f"Error: {path}: pressure loop 1 is unstable" in r.output and "--allow-unstable" in r.output
+        assert not (tmp_path / "x").exists()
+        r = CliRunner().invoke(main, args + ["--allow-unstable"])
         assert r.exit_code == 0, r.output
         assert f"warning: {path}: pressure loop 1 is unstable" in r.output
     r = CliRunner().invoke(main, ["simulate", "--controller", str(spec.save(tmp_path / "ok.toml"))])

@@ -102,14 +102,6 @@ class Progress:
         self.bar.close()
 
 
-def warn_unstable(spec: Any, plant: Any, controller_path: str) -> None:
-    """Print one warning line per loop of a (hand-edited) controller file that is not stable on its design model."""
-    from pneuid.tuning.check import unstable_loops
-
-    for msg in unstable_loops(spec, plant, controller_path):
-        click.echo(f"warning: {controller_path}: {msg}", err=True)
-
-
 # ---------------------------------------------------------------- shared options
 # Each option is declared once (name, destination, type, default); a command whose help says more
 # about its file passes its own help text.

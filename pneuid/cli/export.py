@@ -6,15 +6,17 @@ from pathlib import Path
 
 import click
 
-from pneuid.cli.common import PLANT_HELP, out_dir_option, plant_option, reports_errors, warn_unstable
+from pneuid.cli.common import PLANT_HELP, out_dir_option, plant_option, reports_errors
 
 
 @click.command("export")
 @click.argument("controller_path", metavar="CONTROLLER.toml", type=click.Path(dir_okay=False))
 @out_dir_option("Folder for controller.json, pneuid_controller.c/.h and README.md.")
 @plant_option(PLANT_HELP.rstrip(".") + "; gives M, A, P_set, V0 and, for valve_model = \"plant\", the valve law.")
+@click.option("--allow-unstable", is_flag=True,
+              help="Export a controller that is unstable on its design model (refused otherwise, docs/design.md §9.8).")
 @reports_errors(output="out_dir")
-def export_command(controller_path: str, out_dir: str, plant_path: str | None) -> None:
+def export_command(controller_path: str, out_dir: str, plant_path: str | None, allow_unstable: bool) -> None:
     """Export the tuned discrete controller for a real-time target (JSON coefficients and C).
 
     Writes controller.json (second-order sections of each C_fb, predictor, feedforward gains,
@@ -30,7 +32,9 @@ def export_command(controller_path: str, out_dir: str, plant_path: str | None) -
     check_outputs([controller_path, plant_path, valve_model_file(spec.valve_model, controller_path)],
                   [Path(out_dir) / n for n in ("controller.json", f"{C_NAME}.c", f"{C_NAME}.h", "README.md")])
     plant = load_plant(plant_path)
-    warn_unstable(spec, plant, controller_path)  # a hand-edited file: say so before it ships
+    from pneuid.tuning.check import verify_controller
+    for line in verify_controller(spec, plant, controller_path, allow_unstable):  # before it ships
+        click.echo(line, err=True)
     res = export_controller(spec, plant, out_dir, source=controller_path)
     click.echo(f"exported controller '{spec.name}' ({spec.structure}), T_s = {spec.ts_s} s, "
                f"{res.n_state} states")

@@ -36,10 +36,12 @@ OUTPUTS = ("robustness.json", "robustness_plants.csv", "robustness_hist.png", "r
               help="Run the plants on a Dask cluster (dask.distributed scheduler address) instead of local processes.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Folder for robustness.json, robustness_plants.csv and the plots.")
+@click.option("--allow-unstable", is_flag=True,
+              help="Study a controller that is unstable on its design model (refused otherwise, docs/design.md §9.8).")
 @reports_errors
 def robustness_command(controller_path: str, plant_path: str | None, tol_path: str | None,
                        stage_fit_path: str | None, samples: int, seed: int,
-                       jobs: int | None, scheduler: str | None, out_dir: str) -> None:
+                       jobs: int | None, scheduler: str | None, out_dir: str, allow_unstable: bool) -> None:
     """Check a controller on the corners and Monte Carlo plants of a tolerance set (margins, stability, scan).
 
     For each plant: the sampled-loop margins and stability on its design model and a scan on the
@@ -55,6 +57,9 @@ def robustness_command(controller_path: str, plant_path: str | None, tol_path: s
     check_outputs([controller_path, plant_path, tol_path, stage_fit_path, valve_model_file(spec.valve_model, controller_path)],
                   [Path(out_dir) / n for n in OUTPUTS])
     plant = load_plant(plant_path)
+    from pneuid.tuning.check import verify_controller
+    for line in verify_controller(spec, plant, controller_path, allow_unstable):  # before the study
+        click.echo(line, err=True)
     stage_stderr = load_stage_stderr(stage_fit_path) if stage_fit_path else None
     executor = client = None
     if scheduler is not None:

@@ -14,7 +14,6 @@ from pneuid.cli.common import (
     plant_option,
     reports_errors,
     seed_option,
-    warn_unstable,
 )
 
 OUTPUTS = ("timeseries.csv", "scan_metrics.json", "scan.png", "run.csv", "run.toml")
@@ -30,9 +29,11 @@ OUTPUTS = ("timeseries.csv", "scan_metrics.json", "scan.png", "run.csv", "run.to
 @click.option("--cycles", type=click.IntRange(1, 100), default=1, show_default=True, help="Back-and-forth scans.")
 @seed_option()
 @no_compile_option()
+@click.option("--allow-unstable", is_flag=True,
+              help="Run a controller that is unstable on its design model (refused otherwise, docs/design.md §9.8).")
 @reports_errors
 def simulate_command(controller_path: str | None, plant_path: str | None, out_dir: str | None, cycles: int,
-                     seed: int, no_compile: bool) -> None:
+                     seed: int, no_compile: bool, allow_unstable: bool) -> None:
     """Run the scan on the nonlinear simulator and print the tracking metrics (Table III)."""
     from pneuid.config import load_plant
     from pneuid.control.cascade import controller_for, load_controller
@@ -40,6 +41,7 @@ def simulate_command(controller_path: str | None, plant_path: str | None, out_di
     from pneuid.io import check_outputs, valve_model_file, write_json
     from pneuid.sim.controllers import SimpleCascade
     from pneuid.sim.scan import as_logged_run, run_scan
+    from pneuid.tuning.check import verify_controller
 
     spec = load_controller(controller_path) if controller_path else None
     if out_dir:
@@ -48,7 +50,8 @@ def simulate_command(controller_path: str | None, plant_path: str | None, out_di
                       [Path(out_dir) / n for n in OUTPUTS])
     plant = load_plant(plant_path)
     if spec is not None and controller_path:
-        warn_unstable(spec, plant, controller_path)  # a hand-edited file: say so before it runs
+        for line in verify_controller(spec, plant, controller_path, allow_unstable):  # before it runs
+            click.echo(line, err=True)
         controller = controller_for(spec, plant, controller_path)
         label = f"{spec.name} ({spec.structure})"
     else:

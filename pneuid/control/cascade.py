@@ -274,6 +274,11 @@ class CascadeSpec:
         M·a_ref in f_ref with the simulation plant's M.
     learned : LearnedFeedforward or None
         A learned force table added to f_ref (the ``[learned]`` table naming its CSV).
+    valve_model_sha256 : str or None
+        SHA-256 of the valve model file as it was when the controller file was written
+        (``[controller] valve_model_sha256``, docs/design.md §9.8); :meth:`save` records it,
+        :func:`load_controller` checks it.  None: not recorded (``"plant"``, or a file written before
+        the checksum was recorded).
     """
 
     name: str = "cascade"
@@ -288,6 +293,7 @@ class CascadeSpec:
     achieved: dict[str, Any] = field(default_factory=dict)
     model_feedforward: FeedforwardSpec | None = None
     learned: LearnedFeedforward | None = None
+    valve_model_sha256: str | None = None
 
     def __post_init__(self) -> None:
         if self.model_feedforward is not None and not self.feedforward:
@@ -312,6 +318,8 @@ class CascadeSpec:
                            "valve_model": self.valve_model},
             "position": loop(self.position, "N_m", "N_m_s"),
         }
+        if self.valve_model_sha256 is not None and self.valve_model != "plant":
+            out["controller"]["valve_model_sha256"] = self.valve_model_sha256
         for i in (0, 1):
             d = loop(self.pressure[i], "1_s", "1_s2")
             d["predictor"] = asdict(self.predictor[i])
@@ -326,14 +334,41 @@ class CascadeSpec:
         return out
 
     def save(self, path: str | Path) -> Path:
-        """Write the controller file (TOML), atomically."""
-        return write_toml(path, self.to_dict())
+        """Write the controller file (TOML), atomically.
+
+        The valve model file it names (relative to ``path``'s folder) is recorded by its SHA-256
+        (``valve_model_sha256``) as it is now, so that a later change of that file is found at load.
+        """
+        spec = self
+        if self.valve_model != "plant":
+            vm = _valve_path(self.valve_model, path)
+            if vm.is_file():
+                spec = replace(self, valve_model_sha256=file_sha256(vm))
+        return write_toml(path, spec.to_dict())
 
     def key(self) -> str:
         """Content hash of everything compiled into the controller."""
         d = self.to_dict()
         d.pop("achieved", None)
+        d["controller"].pop("valve_model_sha256", None)  # the valve model's values enter the compiled graph
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file's bytes (hex), as ``[controller] valve_model_sha256`` records it."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _valve_path(valve_model: str, controller_path: str | Path | None) -> Path:
+    """The valve model file a controller names, a relative name taken from the controller file's folder."""
+    path = Path(valve_model)
+    if not path.is_absolute() and controller_path is not None and str(controller_path) not in ("controller", ""):
+        path = Path(controller_path).parent / path
+    return path
 
 
 # --------------------------------------------------------------------------- file reading
@@ -489,8 +524,11 @@ def _learned(table: Any, source: str) -> LearnedFeedforward:
     learned = LearnedFeedforward(name, tuple(float(v) for v in values))
     if "samples" in table and table["samples"] != len(values):
         raise InputError(source, f"{w}.samples", f"says {table['samples']!r}, the table has {len(values)} rows")
-    if "sha256" in table and table["sha256"] != learned.digest():
-        raise InputError(source, f"{w}.sha256", f"does not match {path} (the table was changed)")
+    if "sha256" in table:
+        recorded = tables.take(table, "sha256", source, w, tables.string, non_empty=True)
+        if recorded != learned.digest():
+            raise InputError(source, f"{w}.sha256", f"{path} was changed since {source} was written "
+                                                    f"(its values hash to {learned.digest()}, the file records {recorded})")
     return learned
 
 
@@ -505,8 +543,8 @@ def controller_from_dict(data: dict[str, Any], source: str = "controller") -> Ca
     tables.check_keys(data, {"controller", "position", "pressure1", "pressure2", "achieved", "feedforward", "learned"},
                       source, "")
     head = tables.table(data.get("controller"), source, "controller", required=True)
-    tables.check_keys(head, {"name", "structure", "ts_s", "feedforward", "velocity_filter_hz", "valve_model"},
-                      source, "controller")
+    tables.check_keys(head, {"name", "structure", "ts_s", "feedforward", "velocity_filter_hz", "valve_model",
+                             "valve_model_sha256"}, source, "controller")
     structure = tables.take(head, "structure", source, "controller", tables.choice, options=STRUCTURES)
     ts = tables.take(head, "ts_s", source, "controller", gt=0.0)
     if not TS_RANGE_S[0] <= ts <= TS_RANGE_S[1]:
@@ -532,6 +570,8 @@ def controller_from_dict(data: dict[str, Any], source: str = "controller") -> Ca
         achieved=achieved,
         model_feedforward=None,
     )
+    if "valve_model_sha256" in head:
+        spec = replace(spec, valve_model_sha256=_checked_valve_sha(head, spec.valve_model, source))
     if "feedforward" in data:
         ff = _feedforward(data["feedforward"], source, ts)
         if not spec.feedforward:
@@ -542,6 +582,27 @@ def controller_from_dict(data: dict[str, Any], source: str = "controller") -> Ca
         spec = replace(spec, learned=_learned(data["learned"], source))
     _check_realisable(spec, source)
     return spec
+
+
+def _checked_valve_sha(head: dict[str, Any], valve_model: str, source: str) -> str:
+    """``valve_model_sha256``, checked against the valve model file it names (when that file is there).
+
+    A missing file is left to :func:`controller_for`, which names it; a file whose bytes no longer
+    hash to the recorded value was changed after the controller was tuned on it (docs/design.md §9.8).
+    """
+    w = "controller.valve_model_sha256"
+    recorded = tables.take(head, "valve_model_sha256", source, "controller", tables.string, non_empty=True)
+    if len(recorded) != 64 or any(c not in "0123456789abcdef" for c in recorded):
+        raise InputError(source, w, f"{recorded!r} is not a SHA-256 (64 lower-case hex digits)")
+    if valve_model == "plant":
+        raise InputError(source, w, 'is given, but valve_model = "plant" names no file')
+    path = _valve_path(valve_model, source)
+    if source not in ("controller", "") and path.is_file():
+        actual = file_sha256(path)
+        if actual != recorded:
+            raise InputError(source, w, f"the valve model {path} was changed since {source} was written "
+                                        f"(it hashes to {actual}, the controller records {recorded})")
+    return recorded
 
 
 def _check_realisable(spec: CascadeSpec, source: str) -> None:
