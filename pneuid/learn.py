@@ -18,9 +18,15 @@ with, per frequency ω of the trial's (zero-padded) discrete Fourier transform,
 
 Monotone convergence of the trial-to-trial error in the ℓ2 sense needs |Q(1 − L·P·S)| < 1 at every
 frequency, with P·S the true process. :func:`convergence` evaluates it on the design model and on
-perturbed versions of it; :func:`learn` refuses to start when it fails on the design model, stops
-when the update no longer changes the table, and stops (keeping the best table) when the error
-grows from one trial to the next.
+perturbed versions of it; :func:`learn` refuses to start when it fails on the design model.
+
+The first table runs twice; the two errors differ by noise only, which gives the noise floor, and
+the verdict is judged against it (docs/design.md §10.3): ``converged`` when the error stays within
+the floor's band (or stops falling above it, or the update no longer changes the table),
+``diverging`` only when it grows beyond the band; either way the best table is kept.
+:class:`Session` takes the decisions one trial at a time, so that trials on the simulator
+(:func:`learn`) and trials logged on a rig (:func:`learn_from_log_state`, a state folder kept
+between calls) are judged alike.
 """
 
 from __future__ import annotations
@@ -45,8 +51,13 @@ __all__ = [
     "convergence",
     "design_model",
     "ilc_update",
+    "Session",
+    "align_log",
     "learn",
     "learn_from_log",
+    "learn_from_log_state",
+    "log_table_sha",
+    "read_state",
     "read_log",
     "update_from_log",
 ]
@@ -150,11 +161,17 @@ class LearnOptions:
     tol : float
         Converged when the rms change of the table is below ``tol`` times its rms [-].
     growth : float
-        Diverging when the rms error of a trial exceeds ``growth`` times the previous one twice in a
-        row, or ``growth``² times the best so far once [-] (a single small rise is noise at the floor).
+        Diverging when the rms error of a trial above the noise floor's band exceeds ``growth`` times
+        the previous one twice in a row, or ``growth``² times the best so far once [-]; a trial
+        within the band never counts as a rise (docs/design.md §10.3).
     plateau : float
-        Converged when the rms error of a trial is within ``plateau`` (relative) of the previous
-        one (the error has reached what noise and the model allow) [-].
+        Converged when the rms error of a trial above the band is within ``plateau`` (relative) of
+        the previous one (the error has reached what the model allows) [-].
+    band : float
+        Half-width β of the noise floor's band, relative to the floor F: a trial whose rms error is
+        at most (1 + β)·F is at the floor [-].
+    settle : int
+        Converged when this many trials in a row are at the floor.
     seed : int
         Seed of the first trial's sensor noise (trial k uses seed + k).
     """
@@ -166,6 +183,8 @@ class LearnOptions:
     tol: float = 0.01
     growth: float = 1.1
     plateau: float = 0.05
+    band: float = 0.5
+    settle: int = 2
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -173,8 +192,10 @@ class LearnOptions:
             raise ValueError(f"gain must lie in (0, 1], got {self.gain!r}")
         if not self.q_cutoff_hz > 0:
             raise ValueError("q_cutoff_hz must be positive")
-        if self.q_order < 1 or self.iterations < 1:
-            raise ValueError("q_order and iterations must be at least 1")
+        if self.q_order < 1 or self.iterations < 1 or self.settle < 1:
+            raise ValueError("q_order, iterations and settle must be at least 1")
+        if not self.band >= 0.0:
+            raise ValueError(f"band must be non-negative, got {self.band!r}")
 
 
 def _grid(n: int, ts: float) -> tuple[int, np.ndarray]:
@@ -369,8 +390,17 @@ class LearnResult:
         """Per trial the maximum and RMS error [µm], the convergence condition and the status."""
         lines = ["trial   max error [µm]   rms error [µm]"]
         for it in self.iterations:
-            lines.append(f"{it['iteration']:5d}   {it['max_position_error_m'] * 1e6:14.1f}   "
-                         f"{it['rms_position_error_m'] * 1e6:14.1f}")
+            k = f"{it['iteration']}" + ("'" if it.get("repeat") else " ")
+            lines.append(f"{k:>6}  {it['max_position_error_m'] * 1e6:14.1f}   "
+                         f"{it['rms_position_error_m'] * 1e6:14.1f}" + ("   (at the floor)" if it.get("at_floor") else ""))
+        floor = self.meta.get("floor")
+        if floor:
+            lines.append(f"noise floor (trial 0 run twice): sigma {floor['sigma_m'] * 1e6:.2f} µm rms, floor "
+                         f"{floor['floor_rms_m'] * 1e6:.2f} µm rms, band up to {floor['band_rms_m'] * 1e6:.2f} µm rms")
+        best = self.meta.get("best_trial")
+        if best and self.status not in ("learning", "updated from log"):
+            lines.append(f"kept the table of trial {best['iteration']} (max {best['max_position_error_m'] * 1e6:.1f} µm, "
+                         f"rms {best['rms_position_error_m'] * 1e6:.1f} µm)")
         lines.append(f"|Q(1 - L·P·S)| max on the design model: {self.convergence.peak():.3f}")
         lines.append(f"status: {self.status}")
         return "\n".join(lines)
@@ -408,64 +438,187 @@ def learn(spec: CascadeSpec, plant: PlantConfig, run_trial: Callable[[CascadeSpe
         When |Q(1 − L·P·S)| ≥ 1 somewhere on the design model (the law would not converge).
     """
     opts = opts or LearnOptions()
+    conv = _checked_convergence(model, opts)
+    session = Session(model, opts, None if spec.learned is None else np.asarray(spec.learned.values, dtype=float))
+    run = 0
+    while session.status is None:
+        f = session.next_table
+        trial = spec if f is None else replace(spec, learned=LearnedFeedforward(table_file, tuple(map(float, f))))
+        frame = run_trial(trial, opts.seed + run)
+        run += 1
+        rec = session.observe(frame["x_ref_m"].to_numpy(dtype=float), frame["x_m"].to_numpy(dtype=float),
+                              frame["time_s"].to_numpy(dtype=float))
+        if progress is not None:
+            progress(_progress_line(rec))
+    return session.result(conv)
+
+
+def _progress_line(rec: dict[str, Any]) -> str:
+    k = f"{rec['iteration']}{chr(39) if rec.get('repeat') else ''}"
+    return (f"trial {k}: max {rec['max_position_error_m'] * 1e6:.1f} µm, "
+            f"rms {rec['rms_position_error_m'] * 1e6:.1f} µm" + (f" ({rec['note']})" if rec.get("note") else ""))
+
+
+def _checked_convergence(model: DesignModel, opts: LearnOptions) -> Convergence:
     conv = convergence(model, opts)
     if conv.peak() >= 1.0:
         raise InputError("learn", "convergence", f"|Q(1 - L·P·S)| reaches {conv.peak():.3f} >= 1 at "
                          f"{conv.to_dict()['design']['at_hz']:.1f} Hz on the design model: lower the gain "
                          "or the Q cut-off")
-    f = None if spec.learned is None else np.asarray(spec.learned.values, dtype=float)
-    iterations: list[dict[str, Any]] = []
-    best: tuple[float, np.ndarray] | None = None
-    first_e = last_e = time_s = None
-    status = "iterations exhausted"
-    rose_before = False
-    for k in range(opts.iterations + 1):
-        trial = spec if f is None else replace(spec, learned=LearnedFeedforward(table_file, tuple(map(float, f))))
-        frame = run_trial(trial, opts.seed + k)
-        e, emax, erms = _errors(frame["x_ref_m"].to_numpy(), frame["x_m"].to_numpy())
-        if f is None:
-            f = np.zeros(len(e))
-        f = np.resize(f, len(e)) if len(f) != len(e) else f
-        time_s = frame["time_s"].to_numpy(dtype=float)
-        first_e = e if first_e is None else first_e
-        last_e = e
+    return conv
+
+
+FLOOR_METHOD = ("trial-to-trial spread of the first table run twice: sigma = rms(e_0 - e_0')/sqrt(2), "
+                "floor F = sigma*sqrt(2/(2 - gain)) (the noise a settled table carries, docs/design.md §10.3)")
+"""How ``learn.json``'s ``floor`` was estimated."""
+
+
+class Session:
+    """Where learning stands between trials: the tables, the per-trial record, the noise floor, the verdict.
+
+    One trial at a time (:meth:`observe`), so that the same decisions are taken for trials on the
+    simulator (:func:`learn`) and for trials logged on a rig (:func:`learn_from_log` with a state
+    folder).  The first table runs twice: the two errors differ by noise only, which gives the noise
+    floor (docs/design.md §10.3), and their mean makes the first update.
+
+    Parameters
+    ----------
+    model : DesignModel
+        Where L comes from.
+    opts : LearnOptions
+    table : ndarray or None
+        f_0 [N] (None: no table, zero once the trial length is known).
+    """
+
+    def __init__(self, model: DesignModel, opts: LearnOptions, table: np.ndarray | None = None) -> None:
+        self.model, self.opts = model, opts
+        self.next_table: np.ndarray | None = None if table is None else np.asarray(table, dtype=float)
+        self.records: list[dict[str, Any]] = []
+        self.tables: list[np.ndarray] = []  # the table of each record's trial
+        self.floor: dict[str, Any] | None = None
+        self.status: str | None = None
+        self.first_error: np.ndarray | None = None
+        self.last_error: np.ndarray | None = None
+        self.time_s: np.ndarray | None = None
+        self.at_floor_run = 0
+        self.rose_before = False
+
+    # ------------------------------------------------------------------ one trial
+    def observe(self, x_ref: np.ndarray, x_m: np.ndarray, time_s: np.ndarray) -> dict[str, Any]:
+        """Take the trial that ran with :attr:`next_table`; set the next table or the verdict (:attr:`status`).
+
+        Returns
+        -------
+        dict
+            The trial's record (also appended to :attr:`records`).
+        """
+        if self.status is not None:
+            raise ValueError(f"learning has ended ({self.status})")
+        e, emax, erms = _errors(x_ref, x_m)
+        n = len(e)
+        if self.first_error is None:
+            f = np.zeros(n) if self.next_table is None else self.next_table
+            self.next_table = np.resize(f, n) if len(f) != n else f
+            self.time_s = np.asarray(time_s, dtype=float)
+        elif n != len(self.first_error):
+            raise ValueError(f"a trial of {n} samples after one of {len(self.first_error)}")
+        f = self.next_table
+        assert f is not None
+        repeat = len(self.records) == 1
+        k = 0 if len(self.records) <= 1 else len(self.records) - 1
         rec: dict[str, Any] = {"iteration": k, "max_position_error_m": emax, "rms_position_error_m": erms,
                                "converged": False}
-        iterations.append(rec)
-        if progress is not None:
-            progress(f"trial {k}: max {emax * 1e6:.1f} µm, rms {erms * 1e6:.1f} µm")
-        best_before = best[0] if best is not None else erms
-        if best is None or erms < best[0]:
-            best = (erms, f.copy())
-        if k > 0:
-            prev = iterations[-2]["rms_position_error_m"]
-            rising = erms > opts.growth * prev
-            # one rise within growth² of the best trial is taken as sensor noise at the error floor;
-            # a second rise in a row, or a larger one, is divergence
-            if rising and (rose_before or erms > opts.growth ** 2 * best_before):
-                status = "diverging"
-                break
-            rose_before = rising
-            if rising:
-                rec["note"] = "rms error rose (noise at the floor?); one more trial decides"
-            elif erms >= (1 - opts.plateau) * prev:
+        if repeat:
+            rec["repeat"] = True
+        prev = [r["rms_position_error_m"] for r in self.records]
+        self.records.append(rec)
+        self.tables.append(f)
+        self.last_error = e
+        if self.first_error is None:  # trial 0: run its table again, for the noise floor
+            self.first_error = e
+            return rec
+        if repeat:
+            d = e - self.first_error
+            sigma = float(np.sqrt(np.mean(d * d) / 2.0))
+            floor = sigma * math.sqrt(2.0 / (2.0 - self.opts.gain))
+            self.floor = {"method": FLOOR_METHOD, "sigma_m": sigma, "floor_rms_m": floor,
+                          "band_rms_m": (1.0 + self.opts.band) * floor, "band": self.opts.band}
+            return self._update(rec, 0.5 * (self.first_error + e), first=True)
+        # trial k >= 1
+        assert self.floor is not None
+        best_before = min(prev)
+        band = self.floor["band_rms_m"]
+        if erms <= band:
+            self.at_floor_run += 1
+            self.rose_before = False
+            rec["at_floor"] = True
+            if self.at_floor_run >= self.opts.settle:
                 rec["converged"] = True
-                status = "converged"
-                break
-        if k == opts.iterations:
-            break
-        f_next = ilc_update(f, e, model, opts)
+                rec["note"] = f"at the noise floor ({self.at_floor_run} trials within its band)"
+                return self._finish(rec, "converged")
+        else:
+            self.at_floor_run = 0
+            last = prev[-1]
+            rising = erms > self.opts.growth * last
+            # one rise is taken as noise; a second in a row, or one beyond growth² of the best, is divergence
+            if rising and (self.rose_before or erms > self.opts.growth ** 2 * best_before):
+                rec["note"] = "the rms error grew beyond the noise floor's band"
+                return self._finish(rec, "diverging")
+            self.rose_before = rising
+            if rising:
+                rec["note"] = "rms error rose above the noise floor's band; one more trial decides"
+            elif erms >= (1 - self.opts.plateau) * last and k > 1:
+                rec["converged"] = True
+                rec["note"] = "the error stopped falling above the noise floor's band (a plateau)"
+                return self._finish(rec, "converged")
+        if k >= self.opts.iterations:
+            return self._finish(rec, "iterations exhausted")
+        return self._update(rec, e)
+
+    def _update(self, rec: dict[str, Any], e: np.ndarray, first: bool = False) -> dict[str, Any]:
+        f = self.next_table
+        assert f is not None
+        f_next = ilc_update(f, e, self.model, self.opts)
         change = float(np.sqrt(np.mean((f_next - f) ** 2)))
         size = float(np.sqrt(np.mean(f_next ** 2)))
         rec["update_rms_N"] = change
-        if k > 0 and change <= opts.tol * max(size, 1e-12):
+        if not first and change <= self.opts.tol * max(size, 1e-12):
             rec["converged"] = True
-            status = "converged"
-            break
-        f = f_next
-    if best is None or first_e is None or last_e is None or time_s is None:  # pragma: no cover - iterations >= 1
-        raise RuntimeError("no trial ran")
-    return LearnResult(iterations, best[1], status, conv, first_e, last_e, time_s, opts)
+            return self._finish(rec, "converged")
+        self.next_table = f_next
+        return rec
+
+    def _finish(self, rec: dict[str, Any], status: str) -> dict[str, Any]:
+        self.status = status
+        self.next_table = self.best_table()
+        return rec
+
+    # ------------------------------------------------------------------ the outcome
+    def best_index(self) -> int:
+        """The record with the lowest rms error (the first of equals)."""
+        rms = [r["rms_position_error_m"] for r in self.records]
+        return int(np.argmin(rms))
+
+    def best_table(self) -> np.ndarray:
+        """The table of the best trial so far [N]."""
+        return self.tables[self.best_index()]
+
+    def meta(self) -> dict[str, Any]:
+        """What ``learn.json`` adds: the floor and the best trial."""
+        if not self.records:
+            return {}
+        b = self.best_index()
+        return {"floor": self.floor, "best_trial": {"record": b, "iteration": self.records[b]["iteration"],
+                                                    "rms_position_error_m": self.records[b]["rms_position_error_m"],
+                                                    "max_position_error_m": self.records[b]["max_position_error_m"]}}
+
+    def result(self, conv: Convergence, meta: dict[str, Any] | None = None) -> LearnResult:
+        """The :class:`LearnResult`: the best table when learning ended, else the next table to run."""
+        if self.first_error is None or self.last_error is None or self.time_s is None:
+            raise ValueError("no trial has been observed")
+        table = self.best_table() if self.status is not None else self.next_table
+        return LearnResult(self.records, np.asarray(table, dtype=float), self.status or "learning", conv,
+                           self.first_error, self.last_error, self.time_s, self.opts, {**self.meta(), **(meta or {})})
 
 
 def write_outputs(result: LearnResult, spec: CascadeSpec, out_dir: str | Path, source: str | Path | None = None
@@ -585,3 +738,276 @@ def learn_from_log(spec: CascadeSpec, log_path: str | Path, model: DesignModel,
     rec = {"iteration": 0, "max_position_error_m": e_max, "rms_position_error_m": e_rms, "converged": False}
     return LearnResult([rec], table, "updated from log", conv, e, e, frame["time_s"].to_numpy(dtype=float),
                        opts, {"from_log": str(log_path)})
+
+
+# ====================================================================== learning on a rig: one logged trial per call
+STATE_FILE = "state.json"
+"""The state folder's record of where learning stands (docs/design.md §10.3)."""
+NO_TABLE = "none"
+"""``learned_sha256`` of a run made without a learned table."""
+REFERENCE_TOL_M = 1.0e-7
+"""Largest difference [m] between a log's reference and the state's (after alignment) that is the same reference."""
+
+
+def log_table_sha(log_path: str | Path) -> str | None:
+    """``[notes] learned_sha256`` of a log's sidecar ``<stem>.toml`` (None: no sidecar or no such key).
+
+    The value is the ``[learned] sha256`` of the controller file that ran the log (:data:`NO_TABLE`
+    for a controller without a table); a rig script copies it from the controller it exported.
+    """
+    from pneuid.io import read_toml
+
+    side = Path(log_path).with_suffix(".toml")
+    if not side.is_file():
+        return None
+    notes = read_toml(side).get("notes", {})
+    if not isinstance(notes, dict) or "learned_sha256" not in notes:
+        return None
+    v = notes["learned_sha256"]
+    if not isinstance(v, str) or not v:
+        raise InputError(side, "notes.learned_sha256", f"must be the table's sha256 as a string, got {v!r}")
+    return v
+
+
+def align_log(frame: pd.DataFrame, reference: np.ndarray, source: str | Path) -> tuple[pd.DataFrame, int]:
+    """The samples of a logged trial that match ``reference`` (x_ref [m] per sample), and where they start.
+
+    A log whose reference equals ``reference`` sample by sample is taken as it is (offset 0).  Otherwise
+    the offset is found by cross-correlating the two reference velocities; a log that starts the scan
+    late (extra samples before it) or runs long (extra samples after it) is cut to the reference.
+    A log that lacks samples of the reference (it starts too late or ends too early, is truncated) or
+    whose reference differs from the state's after the best shift (a hold in the middle, another
+    trajectory) is refused with the offset found.
+
+    Returns
+    -------
+    (DataFrame, int)
+        The aligned rows (``len(reference)`` of them, ``time_s`` from 0) and the offset [samples]
+        of the reference's first sample in the log.
+
+    Raises
+    ------
+    InputError
+        Naming the log, the offset and what does not match.
+    """
+    import scipy.signal
+
+    x = pd.to_numeric(frame["x_ref_m"], errors="coerce").to_numpy(dtype=float)
+    r = np.asarray(reference, dtype=float)
+    n, m = len(r), len(x)
+    if m == n and np.max(np.abs(x - r)) <= REFERENCE_TOL_M:
+        return frame.reset_index(drop=True), 0
+    vx, vr = np.diff(x), np.diff(r)
+    if not (np.any(vx) and np.any(vr)):
+        raise InputError(source, "x_ref_m", "the reference does not move: it cannot be aligned to the state's")
+    corr = scipy.signal.correlate(vx, vr, mode="full", method="fft")
+    lags = scipy.signal.correlation_lags(len(vx), len(vr), mode="full")
+    # The highest correlation can sit a few samples off when the log is cut short (the overlap
+    # changes with the shift): of the best-correlated shifts (and 0), take the first whose overlap
+    # is the reference, sample by sample.
+    order = [0] + [int(lags[i]) for i in np.argsort(corr)[::-1][:20]]
+    found = None
+    for cand in order:
+        lo, hi = max(0, -cand), min(n, m - cand)
+        if hi - lo >= n // 2 and np.max(np.abs(x[lo + cand:hi + cand] - r[lo:hi])) <= REFERENCE_TOL_M:
+            found = cand
+            break
+    ts = float(np.median(np.diff(pd.to_numeric(frame["time_s"]).to_numpy(dtype=float))))
+    if found is None:
+        lag = int(lags[int(np.argmax(corr))])
+        lo, hi = max(0, -lag), min(n, m - lag)
+        d = np.abs(x[lo + lag:hi + lag] - r[lo:hi])
+        i = lo + int(np.argmax(d > REFERENCE_TOL_M))
+        raise InputError(source, "x_ref_m", f"does not match the state's reference at any shift: at the best-"
+                                            f"correlated one (the reference starting {lag} samples, {lag * ts:.3f} s, "
+                                            f"into the log) it is {d[i - lo]:.3g} m off at sample {i} of the "
+                                            "reference; a hold, or another trajectory?")
+    lag = found
+    where = f"(the reference starts {lag} samples, {lag * ts:.3f} s, into the log)"
+    if lag < 0:
+        raise InputError(source, "x_ref_m", f"starts {-lag} samples ({-lag * ts:.3f} s) after the reference: "
+                                            f"the reference's first {-lag} samples are missing {where}")
+    if lag + n > m:
+        raise InputError(source, "x_ref_m", f"ends {lag + n - m} samples ({(lag + n - m) * ts:.3f} s) before the "
+                                            f"reference ({m} samples for {n}; truncated?) {where}")
+    out = frame.iloc[lag:lag + n].reset_index(drop=True)
+    out = out.assign(time_s=np.arange(n) * ts)
+    return out, lag
+
+
+def _write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
+    from pneuid.io import write_with
+
+    write_with(path, lambda fh: pd.DataFrame(columns).to_csv(fh, index=False, float_format="%.17g"))
+
+
+def _read_column(path: Path, column: str) -> np.ndarray:
+    try:
+        frame = pd.read_csv(path)
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise InputError(path, None, f"cannot be read as CSV ({exc}): the state folder is damaged") from None
+    if column not in frame.columns:
+        raise InputError(path, column, "missing column: the state folder is damaged")
+    return frame[column].to_numpy(dtype=float)
+
+
+def _options_dict(opts: LearnOptions) -> dict[str, Any]:
+    return {k: getattr(opts, k) for k in opts.__dataclass_fields__ if k != "seed"}
+
+
+def read_state(state_dir: str | Path) -> dict[str, Any] | None:
+    """The state folder's ``state.json`` (None when the folder has none yet)."""
+    import json
+
+    path = Path(state_dir) / STATE_FILE
+    if not path.is_file():
+        return None
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(path, None, f"cannot be read ({exc})") from None
+    if not isinstance(d, dict) or d.get("format") != "pneuid.learn_state":
+        raise InputError(path, "format", "is not a pneuid learning state (format = \"pneuid.learn_state\")")
+    return d
+
+
+def learn_from_log_state(spec: CascadeSpec, log_path: str | Path, model: DesignModel, opts: LearnOptions,
+                         state_dir: str | Path, controller_path: str | Path,
+                         plant_path: str | Path | None = None) -> tuple[LearnResult, dict[str, Path]]:
+    """One logged trial into the learning state kept in ``state_dir`` (``pneuid learn --from-log RUN --state DIR``).
+
+    The state folder holds ``state.json`` (per trial its record and the table's sha256, the noise
+    floor, the verdict, the table the next log must be made with), ``reference.csv`` (the reference
+    of the first log), ``tables/table_<i>.csv`` (the table trial record i ran with),
+    ``first_error.csv``/``last_error.csv``, and the current ``feedforward.csv``,
+    ``controller_learned.toml``, ``learn.json`` and ``learn.png``: the rig runs (or exports)
+    ``controller_learned.toml`` next.  Decisions are those of :func:`learn` (:class:`Session`): the
+    first table is run twice (the noise floor), then each log is one trial.
+
+    Parameters
+    ----------
+    spec : CascadeSpec
+        The controller learning started from (its table, if any, is f_0).
+    log_path : str or Path
+        The logged trial (:func:`read_log`) with its sidecar ``<stem>.toml`` naming the table it
+        ran with (``[notes] learned_sha256``, see :func:`log_table_sha`).
+    model : DesignModel
+    opts : LearnOptions
+        Must be those the state was started with.
+    state_dir : str or Path
+    controller_path : str or Path
+        ``spec``'s file (recorded by its sha256; a later call must name the same file content).
+    plant_path : str or Path, optional
+        The plant configuration the design model came from (recorded likewise).
+
+    Returns
+    -------
+    (LearnResult, dict)
+        The learning so far (its table: the next table to run, or the best one once learning ended)
+        and the files written.
+
+    Raises
+    ------
+    InputError
+        A log made with another table than the one the state expects, a log that cannot be aligned to
+        the state's reference, other options or another controller than the state was started with,
+        or a state whose learning has ended.
+    """
+    from pneuid.control.cascade import file_sha256, load_controller
+    from pneuid.io import write_json
+
+    out = Path(state_dir)
+    conv = _checked_convergence(model, opts)
+    state = read_state(out)
+    ctl_sha = file_sha256(controller_path)
+    plant_sha = None if plant_path is None else file_sha256(plant_path)
+    if state is None:
+        session = Session(model, opts, None if spec.learned is None else np.asarray(spec.learned.values, dtype=float))
+        expected = NO_TABLE if spec.learned is None else spec.learned.digest()
+        reference = None
+        logs: list[str] = []
+    else:
+        if state.get("controller_sha256") != ctl_sha:
+            raise InputError(controller_path, None, f"is not the controller {out} was started with "
+                                                    f"({state.get('controller')}, sha256 {state.get('controller_sha256')})")
+        if state.get("plant_sha256") != plant_sha:
+            raise InputError(plant_path or "--plant", None, f"is not the plant {out} was started with "
+                                                            f"({state.get('plant') or 'the built-in plant'})")
+        if state.get("options") != _options_dict(opts):
+            raise InputError(out / STATE_FILE, "options", f"{out} was started with {state.get('options')}; "
+                                                          f"this call gives {_options_dict(opts)}")
+        if state.get("status") is not None:
+            raise InputError(out / STATE_FILE, "status", f"learning has ended ({state['status']}); "
+                             f"{out / 'controller_learned.toml'} holds the best table (start a new state folder "
+                             "to learn again)")
+        session, reference = _restore(out, state, model, opts)
+        expected = state["expected_table_sha256"]
+        logs = list(state.get("logs", []))
+    named = log_table_sha(log_path)
+    if named is None and expected != NO_TABLE:
+        raise InputError(log_path, "notes.learned_sha256", f"the log names no table (no {Path(log_path).stem}.toml "
+                                                           f"sidecar with [notes] learned_sha256); {out} expects "
+                                                           f"the table {expected} of {out / 'controller_learned.toml'}")
+    if named is not None and named != expected:
+        raise InputError(Path(log_path).with_suffix(".toml"), "notes.learned_sha256",
+                         f"the log was made with the table {named}; {out} expects {expected}"
+                         + ("" if expected == NO_TABLE else f" ({out / 'controller_learned.toml'})"))
+    frame = read_log(log_path, spec.ts_s)
+    offset = 0
+    if reference is not None:
+        frame, offset = align_log(frame, reference, log_path)
+    rec = session.observe(pd.to_numeric(frame["x_ref_m"]).to_numpy(dtype=float),
+                          pd.to_numeric(frame["x_m"]).to_numpy(dtype=float),
+                          pd.to_numeric(frame["time_s"]).to_numpy(dtype=float))
+    rec["log"] = str(log_path)
+    if offset:
+        rec["aligned_offset_samples"] = offset
+    logs.append(str(log_path))
+    # Every file but state.json first: state.json is the commit (a failure before it leaves the last state).
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "tables").mkdir(exist_ok=True)
+    i = len(session.records) - 1
+    _write_csv(out / "tables" / f"table_{i:03d}.csv",
+               {"time_s": session.time_s, LEARNED_COLUMN: session.tables[i]})
+    if i == 0:
+        _write_csv(out / "reference.csv", {"time_s": session.time_s, "x_ref_m": frame["x_ref_m"].to_numpy(dtype=float)})
+        _write_csv(out / "first_error.csv", {"time_s": session.time_s, "e_m": session.first_error})
+    _write_csv(out / "last_error.csv", {"time_s": session.time_s, "e_m": session.last_error})
+    result = session.result(conv, {"state": str(out), "from_log": str(log_path)})
+    paths = write_outputs(result, spec, out, controller_path)
+    nxt = load_controller(paths["toml"])
+    record = {
+        "format": "pneuid.learn_state", "version": 1,
+        "controller": str(Path(controller_path).resolve()), "controller_sha256": ctl_sha,
+        "plant": None if plant_path is None else str(Path(plant_path).resolve()), "plant_sha256": plant_sha,
+        "options": _options_dict(opts), "records": session.records,
+        "table_sha256": [LearnedFeedforward("t", tuple(map(float, t))).digest() for t in session.tables],
+        "floor": session.floor, "status": session.status, "at_floor_run": session.at_floor_run,
+        "rose_before": session.rose_before, "logs": logs,
+        "expected_table_sha256": nxt.learned.digest() if nxt.learned is not None else NO_TABLE,
+        "next_controller": str(paths["toml"]),
+    }
+    write_json(out / STATE_FILE, record)
+    paths["state"] = out / STATE_FILE
+    return result, paths
+
+
+def _restore(out: Path, state: dict[str, Any], model: DesignModel, opts: LearnOptions) -> tuple[Session, np.ndarray]:
+    """The :class:`Session` and the reference a state folder holds."""
+    s = Session(model, opts)
+    s.records = [dict(r) for r in state["records"]]
+    s.tables = [_read_column(out / "tables" / f"table_{i:03d}.csv", LEARNED_COLUMN) for i in range(len(s.records))]
+    s.floor = state.get("floor")
+    s.status = state.get("status")
+    s.at_floor_run = int(state.get("at_floor_run", 0))
+    s.rose_before = bool(state.get("rose_before", False))
+    s.time_s = _read_column(out / "reference.csv", "time_s")
+    reference = _read_column(out / "reference.csv", "x_ref_m")
+    s.first_error = _read_column(out / "first_error.csv", "e_m")
+    s.last_error = _read_column(out / "last_error.csv", "e_m")
+    # the table the next log ran with: the one the rig played, read as the controller file reads it
+    try:
+        s.next_table = pd.read_csv(out / "feedforward.csv")[LEARNED_COLUMN].to_numpy(dtype=float)
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(out / "feedforward.csv", None, f"cannot be read ({exc}): the state folder is damaged") from None
+    return s, reference

@@ -81,12 +81,16 @@ def test_learning_lowers_the_error_and_from_log_gives_the_online_update(tmp_path
         return frames[-1]
 
     res = learn(BASE, CFG, trial, model, opts)
-    assert len(frames) == 2 and [r["iteration"] for r in res.iterations] == [0, 1]
-    assert res.iterations[1]["rms_position_error_m"] < res.iterations[0]["rms_position_error_m"]
-    online = frames[1]["f_exc_N"].to_numpy()  # the table trial 1 ran with (played through f_exc)
+    # trial 0 runs twice (the noise floor), then one update
+    assert len(frames) == 3 and [r["iteration"] for r in res.iterations] == [0, 0, 1]
+    assert res.iterations[1].get("repeat") and res.meta["floor"]["sigma_m"] > 0
+    assert res.iterations[2]["rms_position_error_m"] < res.iterations[0]["rms_position_error_m"]
+    online = frames[2]["f_exc_N"].to_numpy()  # the table trial 1 ran with (played through f_exc)
+    e0 = [f["x_ref_m"].to_numpy() - f["x_m"].to_numpy() for f in frames[:2]]
+    want = ilc_update(np.zeros(len(e0[0])), 0.5 * (e0[0] + e0[1]), model, opts)  # the mean of the pair
+    assert_allclose(want, online, rtol=0, atol=1e-12)
+    # The command line's --from-log on one run, saved as a logged CSV, writes that run's update.
     offline = update_from_log(frames[0], np.zeros(len(frames[0])), model, opts)
-    assert_allclose(offline, online, rtol=0, atol=1e-12)
-    # The command line's --from-log on the same run, saved as a logged CSV, writes the same table.
     ctl = BASE.save(tmp_path / "ctl.toml")
     log = tmp_path / "run.csv"
     frames[0][["time_s", "x_ref_m", "x_m"]].to_csv(log, index=False, float_format="%.17g")
@@ -94,22 +98,65 @@ def test_learning_lowers_the_error_and_from_log_gives_the_online_update(tmp_path
                                   str(tmp_path / "out")])
     assert r.exit_code == 0, r.output
     table = pd.read_csv(tmp_path / "out" / "feedforward.csv")[LEARNED_COLUMN].to_numpy()
-    assert_allclose(table, online, rtol=0, atol=1e-9 * np.max(np.abs(online)))
+    assert_allclose(table, offline, rtol=0, atol=1e-9 * np.max(np.abs(offline)))
     learned = load_controller(tmp_path / "out" / "controller_learned.toml")
     assert learned.learned is not None and len(learned.learned.values) == len(online)
 
 
-def test_learning_stops_when_the_error_grows() -> None:
-    model = design_model(BASE, CFG)
-    grow = iter([1e-5, 3e-5, 9e-5])
+def _offset_trials(errors):  # type: ignore[no-untyped-def]
+    """Synthetic trials whose error is the next array of ``errors`` (whatever the table)."""
+    it = iter(errors)
 
     def trial(spec, seed):  # type: ignore[no-untyped-def]
-        x_ref = np.sin(np.arange(500) * TS * 20)
-        return pd.DataFrame({"time_s": np.arange(500) * TS, "x_ref_m": x_ref, "x_m": x_ref - next(grow)})
+        e = next(it)
+        x_ref = 0.01 * np.sin(np.arange(len(e)) * TS * 20)
+        return pd.DataFrame({"time_s": np.arange(len(e)) * TS, "x_ref_m": x_ref, "x_m": x_ref - e})
 
-    res = learn(BASE, CFG, trial, model, LearnOptions(iterations=5))
-    assert res.status == "diverging" and len(res.iterations) == 2
+    return trial
+
+
+def test_learning_stops_when_the_error_grows_beyond_the_floor() -> None:
+    model = design_model(BASE, CFG)
+    # no noise (the pair agrees): the floor is zero, and a threefold rise is divergence
+    res = learn(BASE, CFG, _offset_trials([np.full(500, v) for v in (1e-5, 1e-5, 3e-5, 9e-5)]), model,
+                LearnOptions(iterations=5))
+    assert res.status == "diverging" and len(res.iterations) == 3
+    assert res.meta["floor"]["sigma_m"] == 0.0
     assert np.all(res.table == 0)  # the best table is the first one
+
+
+def test_learning_at_the_noise_floor_is_converged_and_keeps_the_best_table() -> None:
+    """The trials of the issue: the error falls to the floor and wanders there: converged, not diverging."""
+    model = design_model(BASE, CFG)
+    rng = np.random.default_rng(5)
+    n = 2000
+    shape = np.sin(np.arange(n) * TS * 2 * np.pi * 1.5)
+    sigma = 1.1e-6
+
+    def errors():  # type: ignore[no-untyped-def]
+        # a deterministic part halving per trial on top of white noise of sigma (trial 0 twice)
+        for d in (3.0e-6, 3.0e-6, 1.5e-6, 0.7e-6, 0.35e-6, 0.2e-6, 0.1e-6):
+            yield d * np.sqrt(2) * shape + rng.normal(0.0, sigma, n)
+
+    run = _offset_trials(list(errors()))
+    tables = []
+
+    def trial(spec, seed):  # type: ignore[no-untyped-def]
+        tables.append(np.zeros(n) if spec.learned is None else np.array(spec.learned.values))
+        return run(spec, seed)
+
+    res = learn(BASE, CFG, trial, model, LearnOptions(iterations=10))
+    floor = res.meta["floor"]
+    assert floor["sigma_m"] == pytest.approx(sigma, rel=0.05)  # σ of the pair's difference, over 2000 samples
+    assert floor["floor_rms_m"] == pytest.approx(sigma * np.sqrt(2 / 1.5), rel=0.05)
+    assert res.status == "converged" and res.converged
+    rms = [r["rms_position_error_m"] for r in res.iterations]
+    assert res.iterations[-1]["at_floor"] and res.iterations[-2]["at_floor"]  # two trials in the band
+    best = int(np.argmin(rms))
+    assert res.meta["best_trial"]["record"] == best
+    assert len(rms) < 9 and "noise floor" in res.report()
+    assert_allclose(res.table, tables[best], rtol=0, atol=0)  # the table the best trial ran with
+    assert np.any(tables[best] != tables[-1]) or best == len(rms) - 1
 
 
 def test_learned_controller_file_checks_its_table(tmp_path: Path) -> None:
@@ -189,3 +236,91 @@ def test_read_log_and_learn_from_log(tmp_path: Path) -> None:
     assert res.status == "updated from log" and res.meta == {"from_log": str(log)}
     assert res.iterations[0]["max_position_error_m"] == pytest.approx(2e-6, rel=1e-9)
     assert_allclose(res.table, update_from_log(read_log(log, TS), np.zeros(n), model, opts), rtol=0, atol=0)
+
+
+def _log(frame: pd.DataFrame, path: Path, table_sha: str | None) -> Path:
+    """A logged trial as a rig script writes it: the CSV and a sidecar naming the table it ran with."""
+    frame[["time_s", "x_ref_m", "x_m"]].to_csv(path, index=False, float_format="%.17g")
+    if table_sha is not None:
+        path.with_suffix(".toml").write_text(f'[notes]\nlearned_sha256 = "{table_sha}"\n')
+    return path
+
+
+def test_from_log_with_a_state_folder_gives_the_tables_of_online_learning(tmp_path: Path) -> None:
+    """run → log → learn --from-log --state → run …: five logged trials, the tables of five online trials."""
+    from pneuid.learn import learn_from_log_state, read_state
+
+    model = design_model(BASE, CFG)
+    opts = LearnOptions(iterations=3, settle=10)  # five trials: 0, 0', 1, 2, 3
+    online_tables, frames = [], []
+
+    def trial(spec, seed):  # type: ignore[no-untyped-def]
+        online_tables.append(np.zeros(len(SHORT.timepts)) if spec.learned is None else np.array(spec.learned.values))
+        frames.append(_trial(spec, seed))
+        return frames[-1]
+
+    res = learn(BASE, CFG, trial, model, opts)
+    assert len(online_tables) == 5 and res.status == "iterations exhausted"
+    ctl = BASE.save(tmp_path / "ctl.toml")
+    state = tmp_path / "state"
+    spec = BASE
+    for j in range(5):
+        # The rig runs the state's controller: its trial j is the online trial j (same seed) exactly when
+        # the table is the same, which the sidecar's sha256 of the online table proves to the state.
+        sha = None if j == 0 else LearnedFeedforward("t", tuple(map(float, online_tables[j]))).digest()
+        assert sha is None or sha == spec.learned.digest()
+        log = _log(frames[j], tmp_path / f"run{j}.csv", sha)
+        out, paths = learn_from_log_state(BASE, log, model, opts, state, ctl)
+        spec = load_controller(paths["toml"])  # what the rig runs next
+    st = read_state(state)
+    assert [r["iteration"] for r in st["records"]] == [0, 0, 1, 2, 3] and st["status"] == "iterations exhausted"
+    for i, want in enumerate(online_tables):
+        got = pd.read_csv(state / "tables" / f"table_{i:03d}.csv")[LEARNED_COLUMN].to_numpy()
+        assert_allclose(got, want, rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(want))))
+    assert_allclose(np.array(spec.learned.values), res.table, rtol=0, atol=1e-12 * np.max(np.abs(res.table)))
+    for a, b in zip(st["records"], res.iterations):
+        assert a["rms_position_error_m"] == pytest.approx(b["rms_position_error_m"], rel=1e-12)
+    assert st["floor"]["sigma_m"] == pytest.approx(res.meta["floor"]["sigma_m"], rel=1e-12)
+    with pytest.raises(InputError, match="learning has ended"):
+        learn_from_log_state(BASE, log, model, opts, state, ctl)
+
+
+def test_from_log_state_refuses_the_wrong_table_and_logs_it_cannot_align(tmp_path: Path) -> None:
+    ctl = BASE.save(tmp_path / "ctl.toml")
+    state = tmp_path / "state"
+    frame = _trial(BASE, 0)
+    run = CliRunner().invoke
+    log0 = _log(frame, tmp_path / "run0.csv", None)
+    r = run(main, ["learn", "--controller", str(ctl), "--from-log", str(log0), "--state", str(state)])
+    assert r.exit_code == 0, r.output
+    expected = load_controller(state / "controller_learned.toml").learned.digest()
+    before = (state / "state.json").read_text()
+
+    def refused(log: Path, *match: str) -> None:
+        r = run(main, ["learn", "--from-log", str(log), "--state", str(state)])
+        assert r.exit_code == 1 and "Traceback" not in r.output, r.output
+        for m in match:
+            assert m in r.output, r.output
+        assert (state / "state.json").read_text() == before  # nothing taken
+
+    refused(_log(frame, tmp_path / "nosidecar.csv", None), "names no table", expected)
+    refused(_log(frame, tmp_path / "wrong.csv", "0123456789abcdef"), "made with the table 0123456789abcdef",
+            f"expects {expected}")
+    n, cols = len(frame), ["time_s", "x_ref_m", "x_m"]
+    late = frame[cols].copy()
+    for c in ("x_ref_m", "x_m"):  # 50 samples late, same length: the end is missing
+        late[c] = np.concatenate([np.full(50, frame[c].iloc[0]), frame[c].to_numpy()[:-50]])
+    refused(_log(late, tmp_path / "late.csv", expected), "ends 50 samples", "the reference starts 50 samples, 0.050 s, into the log")
+    refused(_log(frame.iloc[: n - 200], tmp_path / "short.csv", expected), "ends 200 samples", "truncated")
+    i = int(np.argmax(np.abs(np.diff(frame["x_ref_m"].to_numpy())) > 0)) + n // 4  # in the middle of the motion
+    hold = pd.concat([frame[cols].iloc[:i]] + [frame[cols].iloc[i:i + 1]] * 1000 + [frame[cols].iloc[i:]],
+                     ignore_index=True).assign(time_s=lambda d: np.arange(len(d)) * TS)
+    refused(_log(hold, tmp_path / "hold.csv", expected), "does not match the state's reference")
+    # a log that starts the scan 50 samples in and runs long is cut to the reference
+    longer = pd.concat([frame[cols].iloc[:1]] * 50 + [frame[cols]] + [frame[cols].iloc[-1:]] * 30,
+                       ignore_index=True).assign(time_s=lambda d: np.arange(len(d)) * TS)
+    r = run(main, ["learn", "--from-log", str(_log(longer, tmp_path / "longer.csv", expected)), "--state", str(state)])
+    assert r.exit_code == 0, r.output
+    st = json.loads((state / "state.json").read_text())
+    assert st["records"][1]["aligned_offset_samples"] == 50 and st["records"][1]["repeat"]
+    assert st["floor"]["sigma_m"] == 0.0  # the same trial twice: no noise between them
