@@ -621,12 +621,12 @@ class Session:
                            self.first_error, self.last_error, self.time_s, self.opts, {**self.meta(), **(meta or {})})
 
 
-def write_outputs(result: LearnResult, spec: CascadeSpec, out_dir: str | Path, source: str | Path | None = None
-                  ) -> dict[str, Path]:
+def write_outputs(result: LearnResult, spec: CascadeSpec, out_dir: str | Path, source: str | Path | None = None,
+                  plot: bool = True) -> dict[str, Path]:
     """Write ``learn.json``, ``feedforward.csv``, ``controller_learned.toml`` and ``learn.png`` into ``out_dir``.
 
     The learned controller's ``valve_model`` path is made absolute when it was relative to ``source``,
-    so the controller works from ``out_dir``.
+    so the controller works from ``out_dir``.  ``plot=False`` leaves ``learn.png`` out.
     """
     from pneuid.io import atomic_open, write_json
 
@@ -644,7 +644,10 @@ def write_outputs(result: LearnResult, spec: CascadeSpec, out_dir: str | Path, s
                       learned=LearnedFeedforward(paths["csv"].name, values))
     learned.save(paths["toml"])
     write_json(paths["json"], result.to_dict())
-    _plot(result, paths["png"])
+    if plot:
+        _plot(result, paths["png"])
+    else:
+        del paths["png"]
     return paths
 
 
@@ -873,7 +876,7 @@ def read_state(state_dir: str | Path) -> dict[str, Any] | None:
 
 def learn_from_log_state(spec: CascadeSpec, log_path: str | Path, model: DesignModel, opts: LearnOptions,
                          state_dir: str | Path, controller_path: str | Path,
-                         plant_path: str | Path | None = None) -> tuple[LearnResult, dict[str, Path]]:
+                         plant_path: str | Path | None = None, plot: bool = True) -> tuple[LearnResult, dict[str, Path]]:
     """One logged trial into the learning state kept in ``state_dir`` (``pneuid learn --from-log RUN --state DIR``).
 
     The state folder holds ``state.json`` (per trial its record and the table's sha256, the noise
@@ -899,6 +902,8 @@ def learn_from_log_state(spec: CascadeSpec, log_path: str | Path, model: DesignM
         ``spec``'s file (recorded by its sha256; a later call must name the same file content).
     plant_path : str or Path, optional
         The plant configuration the design model came from (recorded likewise).
+    plot : bool
+        Write ``learn.png`` too.
 
     Returns
     -------
@@ -974,7 +979,7 @@ def learn_from_log_state(spec: CascadeSpec, log_path: str | Path, model: DesignM
         _write_csv(out / "first_error.csv", {"time_s": session.time_s, "e_m": session.first_error})
     _write_csv(out / "last_error.csv", {"time_s": session.time_s, "e_m": session.last_error})
     result = session.result(conv, {"state": str(out), "from_log": str(log_path)})
-    paths = write_outputs(result, spec, out, controller_path)
+    paths = write_outputs(result, spec, out, controller_path, plot=plot)
     nxt = load_controller(paths["toml"])
     record = {
         "format": "pneuid.learn_state", "version": 1,

@@ -270,7 +270,7 @@ def test_from_log_with_a_state_folder_gives_the_tables_of_online_learning(tmp_pa
         sha = None if j == 0 else LearnedFeedforward("t", tuple(map(float, online_tables[j]))).digest()
         assert sha is None or sha == spec.learned.digest()
         log = _log(frames[j], tmp_path / f"run{j}.csv", sha)
-        out, paths = learn_from_log_state(BASE, log, model, opts, state, ctl)
+        out, paths = learn_from_log_state(BASE, log, model, opts, state, ctl, plot=False)
         spec = load_controller(paths["toml"])  # what the rig runs next
     st = read_state(state)
     assert [r["iteration"] for r in st["records"]] == [0, 0, 1, 2, 3] and st["status"] == "iterations exhausted"
@@ -286,13 +286,15 @@ def test_from_log_with_a_state_folder_gives_the_tables_of_online_learning(tmp_pa
 
 
 def test_from_log_state_refuses_the_wrong_table_and_logs_it_cannot_align(tmp_path: Path) -> None:
+    from pneuid.learn import learn_from_log_state
+
     ctl = BASE.save(tmp_path / "ctl.toml")
     state = tmp_path / "state"
     frame = _trial(BASE, 0)
     run = CliRunner().invoke
     log0 = _log(frame, tmp_path / "run0.csv", None)
-    r = run(main, ["learn", "--controller", str(ctl), "--from-log", str(log0), "--state", str(state)])
-    assert r.exit_code == 0, r.output
+    model, opts = design_model(BASE, CFG), LearnOptions()  # the command line's defaults
+    learn_from_log_state(BASE, log0, model, opts, state, ctl, plot=False)
     expected = load_controller(state / "controller_learned.toml").learned.digest()
     before = (state / "state.json").read_text()
 
@@ -319,8 +321,7 @@ def test_from_log_state_refuses_the_wrong_table_and_logs_it_cannot_align(tmp_pat
     # a log that starts the scan 50 samples in and runs long is cut to the reference
     longer = pd.concat([frame[cols].iloc[:1]] * 50 + [frame[cols]] + [frame[cols].iloc[-1:]] * 30,
                        ignore_index=True).assign(time_s=lambda d: np.arange(len(d)) * TS)
-    r = run(main, ["learn", "--from-log", str(_log(longer, tmp_path / "longer.csv", expected)), "--state", str(state)])
-    assert r.exit_code == 0, r.output
+    learn_from_log_state(BASE, _log(longer, tmp_path / "longer.csv", expected), model, opts, state, ctl, plot=False)
     st = json.loads((state / "state.json").read_text())
     assert st["records"][1]["aligned_offset_samples"] == 50 and st["records"][1]["repeat"]
     assert st["floor"]["sigma_m"] == 0.0  # the same trial twice: no noise between them
