@@ -306,7 +306,9 @@ class LearnResult:
     Attributes
     ----------
     iterations : list of dict
-        Per trial: ``iteration``, ``max_position_error_m``, ``rms_position_error_m`` [m], ...
+        Per trial (one per table, so ``len - 1`` updates): ``iteration``, ``max_position_error_m``,
+        ``rms_position_error_m`` [m], ``at_floor``, ...; trial 0's also the errors of its repeat
+        (``repeat_max_position_error_m``, ``repeat_rms_position_error_m``).
     table : numpy.ndarray
         The learned feedforward force f [N] per sample of the kept trial.
     status : str
@@ -390,9 +392,11 @@ class LearnResult:
         """Per trial the maximum and RMS error [µm], the convergence condition and the status."""
         lines = ["trial   max error [µm]   rms error [µm]"]
         for it in self.iterations:
-            k = f"{it['iteration']}" + ("'" if it.get("repeat") else " ")
-            lines.append(f"{k:>6}  {it['max_position_error_m'] * 1e6:14.1f}   "
+            lines.append(f"{it['iteration']:5d}   {it['max_position_error_m'] * 1e6:14.1f}   "
                          f"{it['rms_position_error_m'] * 1e6:14.1f}" + ("   (at the floor)" if it.get("at_floor") else ""))
+            if "repeat_rms_position_error_m" in it:
+                lines.append(f"{it['iteration']:4d}'   {it['repeat_max_position_error_m'] * 1e6:14.1f}   "
+                             f"{it['repeat_rms_position_error_m'] * 1e6:14.1f}   (the same table again)")
         floor = self.meta.get("floor")
         if floor:
             lines.append(f"noise floor (trial 0 run twice): sigma {floor['sigma_m'] * 1e6:.2f} µm rms, floor "
@@ -517,13 +521,15 @@ class Session:
         e, emax, erms = _errors(x_ref, x_m)
         n = len(e)
         if self.first_error is None:
-            f = np.zeros(n) if self.next_table is None else self.next_table
-            self.next_table = np.resize(f, n) if len(f) != n else f
+            f = np.zeros(n)
+            if self.next_table is not None:  # what the controller plays: the table, zero past its end
+                m = min(n, len(self.next_table))
+                f[:m] = self.next_table[:m]
+            self.next_table = f
             self.time_s = np.asarray(time_s, dtype=float)
         elif n != len(self.first_error):
             raise ValueError(f"a trial of {n} samples after one of {len(self.first_error)}")
-        f = self.next_table
-        assert f is not None
+        f = self.next_table if self.next_table is not None else np.zeros(n)
         repeat = len(self.records) == 1
         k = 0 if len(self.records) <= 1 else len(self.records) - 1
         rec: dict[str, Any] = {"iteration": k, "max_position_error_m": emax, "rms_position_error_m": erms,
@@ -545,9 +551,8 @@ class Session:
                           "band_rms_m": (1.0 + self.opts.band) * floor, "band": self.opts.band}
             return self._update(rec, 0.5 * (self.first_error + e), first=True)
         # trial k >= 1
-        assert self.floor is not None
         best_before = min(prev)
-        band = self.floor["band_rms_m"]
+        band = self.floor["band_rms_m"] if self.floor is not None else 0.0
         if erms <= band:
             self.at_floor_run += 1
             self.rose_before = False
@@ -576,8 +581,7 @@ class Session:
         return self._update(rec, e)
 
     def _update(self, rec: dict[str, Any], e: np.ndarray, first: bool = False) -> dict[str, Any]:
-        f = self.next_table
-        assert f is not None
+        f = self.next_table if self.next_table is not None else np.zeros(len(e))
         f_next = ilc_update(f, e, self.model, self.opts)
         change = float(np.sqrt(np.mean((f_next - f) ** 2)))
         size = float(np.sqrt(np.mean(f_next ** 2)))
@@ -607,17 +611,29 @@ class Session:
         """What ``learn.json`` adds: the floor and the best trial."""
         if not self.records:
             return {}
-        b = self.best_index()
-        return {"floor": self.floor, "best_trial": {"record": b, "iteration": self.records[b]["iteration"],
-                                                    "rms_position_error_m": self.records[b]["rms_position_error_m"],
-                                                    "max_position_error_m": self.records[b]["max_position_error_m"]}}
+        b = self.records[self.best_index()]
+        return {"floor": self.floor, "best_trial": {"iteration": b["iteration"], "repeat": bool(b.get("repeat")),
+                                                    "rms_position_error_m": b["rms_position_error_m"],
+                                                    "max_position_error_m": b["max_position_error_m"]}}
+
+    def iterations(self) -> list[dict[str, Any]]:
+        """One record per table (trial 0, 1, …): the repeat of trial 0 goes into trial 0's record (``repeat_…``)."""
+        out = [dict(r) for r in self.records if not r.get("repeat")]
+        rep = [r for r in self.records if r.get("repeat")]
+        if rep and out:
+            out[0]["repeat_max_position_error_m"] = rep[0]["max_position_error_m"]
+            out[0]["repeat_rms_position_error_m"] = rep[0]["rms_position_error_m"]
+            for key in ("update_rms_N", "log", "aligned_offset_samples"):
+                if key in rep[0]:
+                    out[0][f"repeat_{key}" if key != "update_rms_N" else key] = rep[0][key]
+        return out
 
     def result(self, conv: Convergence, meta: dict[str, Any] | None = None) -> LearnResult:
         """The :class:`LearnResult`: the best table when learning ended, else the next table to run."""
         if self.first_error is None or self.last_error is None or self.time_s is None:
             raise ValueError("no trial has been observed")
         table = self.best_table() if self.status is not None else self.next_table
-        return LearnResult(self.records, np.asarray(table, dtype=float), self.status or "learning", conv,
+        return LearnResult(self.iterations(), np.asarray(table, dtype=float), self.status or "learning", conv,
                            self.first_error, self.last_error, self.time_s, self.opts, {**self.meta(), **(meta or {})})
 
 

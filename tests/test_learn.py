@@ -82,9 +82,9 @@ def test_learning_lowers_the_error_and_from_log_gives_the_online_update(tmp_path
 
     res = learn(BASE, CFG, trial, model, opts)
     # trial 0 runs twice (the noise floor), then one update
-    assert len(frames) == 3 and [r["iteration"] for r in res.iterations] == [0, 0, 1]
-    assert res.iterations[1].get("repeat") and res.meta["floor"]["sigma_m"] > 0
-    assert res.iterations[2]["rms_position_error_m"] < res.iterations[0]["rms_position_error_m"]
+    assert len(frames) == 3 and [r["iteration"] for r in res.iterations] == [0, 1]
+    assert res.iterations[0]["repeat_rms_position_error_m"] > 0 and res.meta["floor"]["sigma_m"] > 0
+    assert res.iterations[1]["rms_position_error_m"] < res.iterations[0]["rms_position_error_m"]
     online = frames[2]["f_exc_N"].to_numpy()  # the table trial 1 ran with (played through f_exc)
     e0 = [f["x_ref_m"].to_numpy() - f["x_m"].to_numpy() for f in frames[:2]]
     want = ilc_update(np.zeros(len(e0[0])), 0.5 * (e0[0] + e0[1]), model, opts)  # the mean of the pair
@@ -120,7 +120,7 @@ def test_learning_stops_when_the_error_grows_beyond_the_floor() -> None:
     # no noise (the pair agrees): the floor is zero, and a threefold rise is divergence
     res = learn(BASE, CFG, _offset_trials([np.full(500, v) for v in (1e-5, 1e-5, 3e-5, 9e-5)]), model,
                 LearnOptions(iterations=5))
-    assert res.status == "diverging" and len(res.iterations) == 3
+    assert res.status == "diverging" and len(res.iterations) == 2
     assert res.meta["floor"]["sigma_m"] == 0.0
     assert np.all(res.table == 0)  # the best table is the first one
 
@@ -150,10 +150,11 @@ def test_learning_at_the_noise_floor_is_converged_and_keeps_the_best_table() -> 
     assert floor["sigma_m"] == pytest.approx(sigma, rel=0.05)  # σ of the pair's difference, over 2000 samples
     assert floor["floor_rms_m"] == pytest.approx(sigma * np.sqrt(2 / 1.5), rel=0.05)
     assert res.status == "converged" and res.converged
-    rms = [r["rms_position_error_m"] for r in res.iterations]
+    runs = [res.iterations[0]["rms_position_error_m"], res.iterations[0]["repeat_rms_position_error_m"]]
+    rms = runs + [r["rms_position_error_m"] for r in res.iterations[1:]]  # per run, as the tables list
     assert res.iterations[-1]["at_floor"] and res.iterations[-2]["at_floor"]  # two trials in the band
     best = int(np.argmin(rms))
-    assert res.meta["best_trial"]["record"] == best
+    assert res.meta["best_trial"]["iteration"] == max(best - 1, 0)
     assert len(rms) < 9 and "noise floor" in res.report()
     assert_allclose(res.table, tables[best], rtol=0, atol=0)  # the table the best trial ran with
     assert np.any(tables[best] != tables[-1]) or best == len(rms) - 1
@@ -278,7 +279,7 @@ def test_from_log_with_a_state_folder_gives_the_tables_of_online_learning(tmp_pa
         got = pd.read_csv(state / "tables" / f"table_{i:03d}.csv")[LEARNED_COLUMN].to_numpy()
         assert_allclose(got, want, rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(want))))
     assert_allclose(np.array(spec.learned.values), res.table, rtol=0, atol=1e-12 * np.max(np.abs(res.table)))
-    for a, b in zip(st["records"], res.iterations):
+    for a, b in zip([r for r in st["records"] if not r.get("repeat")], res.iterations):
         assert a["rms_position_error_m"] == pytest.approx(b["rms_position_error_m"], rel=1e-12)
     assert st["floor"]["sigma_m"] == pytest.approx(res.meta["floor"]["sigma_m"], rel=1e-12)
     with pytest.raises(InputError, match="learning has ended"):
@@ -325,3 +326,25 @@ def test_from_log_state_refuses_the_wrong_table_and_logs_it_cannot_align(tmp_pat
     st = json.loads((state / "state.json").read_text())
     assert st["records"][1]["aligned_offset_samples"] == 50 and st["records"][1]["repeat"]
     assert st["floor"]["sigma_m"] == 0.0  # the same trial twice: no noise between them
+
+
+@pytest.mark.slow
+def test_beyond_on_the_true_plant_learns_to_the_floor_and_exits_0(bench_fit, tmp_path: Path) -> None:  # noqa: ANN001
+    """The issue's run: beyond (model feedforward) tuned on the bench_01 valve fit, `learn --plant
+    datasets/true_plant.toml --iterations 10`: the error falls to the noise floor and learning is
+    converged (exit 0), the best table kept; measured: converged at trial 3, 4.9 µm max."""
+    from pneuid.tuning import tuner
+
+    valve = bench_fit.model.save(tmp_path / "valve.json")
+    ctl = tuner.tune(CFG, bench_fit.model, "beyond", valve_model="valve.json").save(tmp_path / "beyond.toml")
+    true_plant = Path(__file__).resolve().parents[1] / "datasets" / "true_plant.toml"
+    out = tmp_path / "learn"
+    r = CliRunner().invoke(main, ["learn", "--controller", str(ctl), "--plant", str(true_plant), "--iterations", "10",
+                                  "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "learn.json").read_text())
+    assert d["status"] == "converged" and d["floor"]["sigma_m"] > 0
+    best = d["best_trial"]
+    assert best["max_position_error_m"] < 0.5 * d["iterations"][0]["max_position_error_m"]
+    assert all(r["rms_position_error_m"] <= d["floor"]["band_rms_m"] for r in d["iterations"][-2:])
+    assert valve.is_file()

@@ -206,9 +206,10 @@ def verify_controller(spec: Any, plant: PlantConfig, source: str | Path | None =
     for key, claimed, got, unit in checks:
         if _mismatch(claimed, got, unit):
             raise InputError(src, key, f"claims {_fmt(claimed, unit)}, the gains give {_fmt(got, unit)} on the "
-                                       f"sampled design model (tolerance "
-                                       f"{_tol_text(unit)}; the file was edited after tuning: re-tune, or "
-                                       f"delete its [achieved] table)")
+                                       f"sampled design model (tolerance {_tol_text(unit)}): the file was edited "
+                                       f"after tuning (re-tune, or delete its [achieved] table), or it was tuned on "
+                                       f"another plant (give that one with --plant: the mode damping and piston "
+                                       f"fraction are the plant's)")
     return lines
 
 
