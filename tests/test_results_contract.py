@@ -75,7 +75,7 @@ def learned():
 
     base = with_model_feedforward(proposed(pressure=(LoopGains(150.0, 1500.0),) * 2,
                                            position=LoopGains(3000.0, 6000.0, 4.0, 40.0)), CFG)
-    errors = iter([3e-5, 1e-5, 5e-6])  # one trial per update and the first
+    errors = iter([3e-5, 3e-5, 1e-5, 5e-6])  # the first table twice (the noise floor), then one trial per update
     t = np.arange(400) * TS
 
     def trial(spec, seed):  # type: ignore[no-untyped-def]
