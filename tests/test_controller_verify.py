@@ -76,7 +76,7 @@ def test_a_claim_within_the_tolerances_passes_and_one_beyond_them_does_not(tuned
         verify_controller(edited, PLANT, "c.toml")
 
 
-def test_an_unstable_controller_is_refused_unless_allowed(tuned_presets: dict) -> None:
+def test_an_unstable_controller_is_refused_unless_allowed(tuned_presets: dict, tmp_path: Path) -> None:
     spec = tuned_presets["case3"].spec
     g = spec.pressure[0]
     bad = replace(spec, pressure=(replace(g, kp=4 * g.kp, ki=4 * g.ki), spec.pressure[1]), achieved={})
@@ -85,6 +85,12 @@ def test_an_unstable_controller_is_refused_unless_allowed(tuned_presets: dict) -
     lines = verify_controller(bad, PLANT, "edited.toml", allow_unstable=True)
     assert lines and all(s.startswith("warning: edited.toml: ") for s in lines)
     assert any("pressure loop 1 is unstable" in s for s in lines)
+    # robustness refuses it before any plant is studied (simulate and export: tests/test_controller_check.py)
+    path = bad.save(tmp_path / "edited.toml")
+    out = tmp_path / "rob"
+    r = CliRunner().invoke(main, ["robustness", "--controller", str(path), "--samples", "0", "--jobs", "1",
+                                  "--out", str(out)])
+    assert r.exit_code == 1 and "pressure loop 1 is unstable" in r.output and not out.exists(), r.output
 
 
 def _valve_file(folder: Path) -> Path:
