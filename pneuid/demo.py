@@ -83,7 +83,7 @@ def run_demo(out_dir: str | Path, *, data_dir: str | Path | None = None, quick: 
     say : callable(str), optional
         Progress messages.
     trajectory : path, optional
-        The user's trajectory (CSV or TOML, docs/design.md §10.3) for every scan and for learning;
+        The user's trajectory (CSV or TOML, docs/design.md §10.4) for every scan and for learning;
         checked against the plant before the fit.
     """
     from pneuid.config import load_plant

@@ -367,7 +367,7 @@ def scan_trajectory(
 
 # ====================================================================== the user's trajectory
 DERIVATIVE_WINDOW_S = 0.021
-"""Window of the Savitzky–Golay differentiator of a sampled reference [s] (docs/design.md §10.3)."""
+"""Window of the Savitzky–Golay differentiator of a sampled reference [s] (docs/design.md §10.4)."""
 DERIVATIVE_ORDER = 5
 """Polynomial order of that differentiator (exact for a snap-limited profile's quartic pieces)."""
 STROKE_MARGIN = 0.05

@@ -13,7 +13,7 @@ from pneuid.cli.common import out_dir_option, quick_option, reports_errors, seed
               help="Folder of the logged runs (default: the bundled datasets/).")
 @quick_option("Coarser frequency responses (faster).")
 @click.option("--trajectory", "trajectory_path", type=click.Path(dir_okay=False), default=None,
-              help="The user's trajectory (CSV time_s, x_ref_m or a TOML profile, docs/design.md §10.3) "
+              help="The user's trajectory (CSV time_s, x_ref_m or a TOML profile, docs/design.md §10.4) "
                    "for every scan and for learning (default: the scan of §10.1).")
 @seed_option()
 @reports_errors

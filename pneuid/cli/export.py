@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from pneuid.cli.common import PLANT_HELP, out_dir_option, plant_option, reports_errors, warn_unstable
+from pneuid.cli.common import PLANT_HELP, out_dir_option, plant_option, reports_errors
 
 
 @click.command("export")
@@ -15,9 +15,11 @@ from pneuid.cli.common import PLANT_HELP, out_dir_option, plant_option, reports_
 @plant_option(PLANT_HELP.rstrip(".") + "; gives M, A, P_set, V0 and, for valve_model = \"plant\", the valve law.")
 @click.option("--no-vectors", is_flag=True, help="Skip vectors.csv and main.c (they need a scan on the simulator).")
 @click.option("--no-fmu", is_flag=True, help="Skip the FMU (it compiles the step for this platform).")
+@click.option("--allow-unstable", is_flag=True,
+              help="Export a controller that is unstable on its design model (refused otherwise, docs/design.md §9.8).")
 @reports_errors(output="out_dir")
 def export_command(controller_path: str, out_dir: str, plant_path: str | None, no_vectors: bool,
-                   no_fmu: bool) -> None:
+                   no_fmu: bool, allow_unstable: bool) -> None:
     """Export the tuned discrete controller for a real-time target (JSON coefficients, C, FMU).
 
     Writes controller.json (second-order sections of each C_fb, predictor, feedforward gains,
@@ -37,8 +39,12 @@ def export_command(controller_path: str, out_dir: str, plant_path: str | None, n
                   [Path(out_dir) / n for n in EXPORT_FILES], space=5e6)
     check_export_folder(out_dir)  # a README.md (or any file) the user keeps there is not replaced
     plant = load_plant(plant_path)
-    warn_unstable(spec, plant, controller_path)  # a hand-edited file: say so before it ships
-    res = export_controller(spec, plant, out_dir, source=controller_path, vectors=not no_vectors, fmu=not no_fmu)
+    from pneuid.tuning.check import verify_controller
+    for line in verify_controller(spec, plant, controller_path, allow_unstable):  # before it ships
+        click.echo(line, err=True)
+    # An unstable controller's scan diverges: no vectors to prove it by.
+    res = export_controller(spec, plant, out_dir, source=controller_path, vectors=not no_vectors and not allow_unstable,
+                            fmu=not no_fmu)
     click.echo(f"exported controller '{spec.name}' ({spec.structure}), T_s = {spec.ts_s} s, "
                f"{res.n_state} states")
     for path in res.files:

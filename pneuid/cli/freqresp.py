@@ -33,7 +33,7 @@ from pneuid.cli.common import (
 @click.option("--amplitude", "amplitude_N", type=click.FloatRange(min=0.0, min_open=True), default=2.0,
               show_default=True, help="Peak excitation on the force command [N] (2 N: 5–10 kPa per chamber).")
 @click.option("--trajectory", "trajectory_path", type=click.Path(dir_okay=False), default=None,
-              help="The user's trajectory (CSV time_s, x_ref_m or a TOML profile, docs/design.md §10.3): "
+              help="The user's trajectory (CSV time_s, x_ref_m or a TOML profile, docs/design.md §10.4): "
                    "the stage is measured where it starts (default mid-stroke).")
 @seed_option()
 @no_compile_option()
