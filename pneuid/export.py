@@ -42,6 +42,7 @@ from pneuid import __version__
 from pneuid.config import R_AIR, VALVE_NAMES, PlantConfig
 from pneuid.control.blocks import DiscreteSS
 from pneuid.control.cascade import (
+    MASS_ESTIMATE_STATES,
     PREVIEW_COLUMNS,
     CascadeController,
     CascadeSpec,
@@ -315,6 +316,11 @@ def _feedforward_dict(spec: CascadeSpec, plant: PlantConfig) -> dict[str, Any]:
             "Pdot_i_ff = s_i*fdot(r+)/(2A) + n*Pd_i(r+)*s_i*A*v+/V_i(x+) - air_spring*Pd_i(r)*s_i*A*v/V_i(x)"),
         "predictor_input": "Pdot_i_fb (the feedback part of Pdot_i_cmd) when preview_samples > 0, "
                            "else the whole Pdot_i_cmd",
+        **({"mass_estimate": {**ff.mass_estimate.to_dict(),
+                              "equations": "recursive least squares of M in H[A(P1_m - P2_m)] - c*sH[x_m] "
+                                           "- F_c*tanh(sH[x_m]/v_c) = M*s^2H[x_m], H = w^2/(s + w)^2 "
+                                           "(bilinear); M_hat replaces M in f(r) and fdot(r) "
+                                           "(docs/design.md §9.7)"}} if ff.mass_estimate is not None else {}),
     }
 
 
@@ -326,6 +332,9 @@ def _state_layout(spec: CascadeSpec, ts: float) -> list[dict[str, Any]]:
              ("pressure2 predictor [w, u[k-1] .. u[k-N_n]]", spec.predictor[1].compensator().discrete(ts).n_states),
              ("previous encoder reading x_m[k-1] [m]", 1),
              ("filtered velocity v_est[k-1] [m/s]", 1)]
+    if spec.model_feedforward is not None and spec.model_feedforward.mass_estimate is not None:
+        parts.append(("mass estimate [filter of x_m (2), filter of f_hat (2), M_hat [kg], P [s^4/m^2]]",
+                      MASS_ESTIMATE_STATES))
     out, off = [], 0
     for name, n in parts:
         out.append({"part": name, "offset": off, "size": int(n)})

@@ -130,6 +130,79 @@ PREVIEW_MAX_S = 0.1
 
 
 @dataclass(frozen=True)
+class MassEstimate:
+    """On-line estimate M̂ of the moving mass that scales the model feedforward's inertial terms.
+
+    Recursive least squares on the force balance of the stage (6) with the nominal friction, every
+    signal through one low-pass H(s) = ω_f²/(s + ω_f)² (bilinear at T_s), so that the acceleration is
+    that of the filtered encoder reading and needs no raw double differentiation::
+
+        y = H[f̂] − c·sH[x_m] − F_c·tanh(sH[x_m]/v_c),   φ = s²H[x_m],   y = M φ,   f̂ = A(P_1,m − P_2,m)
+
+        k = P φ/(λ + φ² P),  M̂ ← clip(M̂ + k (y − φ M̂), M_lo, M_hi),  P ← min((P − k φ P)/λ, P_max)
+
+    updated only while |φ| ≥ ``min_accel_m_s2`` (at rest the regressor carries no information and the
+    forgetting would only inflate P).  It starts at the feedforward's ``mass_kg`` with P = P_max.
+    The measured force f̂ is that of the true pressures whatever the valves and the chambers do, so
+    the estimate does not depend on the pressure loops' model (docs/design.md §9.7).
+
+    Parameters
+    ----------
+    bounds_kg : (float, float)
+        M_lo, M_hi [kg]: the range M̂ is held in.
+    forgetting : float
+        Forgetting factor λ in (0, 1] per update (memory of about T_s/(1 − λ) of excitation).
+    filter_hz : float
+        Corner f_f = ω_f/2π of H [Hz], below the structural mode.
+    min_accel_m_s2 : float
+        Smallest |φ| [m/s²] that updates the estimate.
+    p_max_s4_m2 : float
+        P_max [s⁴/m²]: the initial and the largest covariance (P_max·φ² ≫ λ: fast adaptation).
+    """
+
+    bounds_kg: tuple[float, float]
+    forgetting: float = 0.998
+    filter_hz: float = 20.0
+    min_accel_m_s2: float = 0.1
+    p_max_s4_m2: float = 1.0
+
+    def __post_init__(self) -> None:
+        lo, hi = self.bounds_kg
+        if not 0.0 < lo < hi:
+            raise ValueError(f"mass estimate bounds_kg must be 0 < low < high, got {self.bounds_kg!r}")
+        if not 0.0 < self.forgetting <= 1.0:
+            raise ValueError(f"mass estimate forgetting must lie in (0, 1], got {self.forgetting!r}")
+        if self.filter_hz <= 0 or self.min_accel_m_s2 < 0 or self.p_max_s4_m2 <= 0:
+            raise ValueError("mass estimate filter_hz and p_max_s4_m2 must be positive, min_accel_m_s2 ≥ 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"bounds_kg": list(self.bounds_kg), "forgetting": self.forgetting, "filter_hz": self.filter_hz,
+                "min_accel_m_s2": self.min_accel_m_s2, "p_max_s4_m2": self.p_max_s4_m2}
+
+    def filter(self, ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C, D) of H, sH, s²H at T_s (bilinear, prewarped at f_f); outputs (H, sH, s²H)."""
+        import scipy.signal
+
+        w = 2.0 * math.pi * self.filter_hz
+        w = 2.0 / ts * math.tan(w * ts / 2.0)  # prewarped: the corner stays at f_f
+        Ac = np.array([[0.0, 1.0], [-w * w, -2.0 * w]])
+        Bc = np.array([[0.0], [w * w]])
+        Cc = np.array([[1.0, 0.0], [0.0, 1.0], [-w * w, -2.0 * w]])
+        Dc = np.array([[0.0], [0.0], [w * w]])
+        Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete((Ac, Bc, Cc, Dc), ts, method="bilinear")
+        return Ad, Bd, Cd, Dd
+
+    def rest_state(self, ts: float) -> np.ndarray:
+        """Filter state for a constant unit input (the filter starts at rest at the first measurement)."""
+        Ad, Bd, _, _ = self.filter(ts)
+        return np.linalg.solve(np.eye(2) - Ad, Bd[:, 0])
+
+
+MASS_ESTIMATE_STATES = 6
+"""States of the mass estimate: the filters of x_m and f̂ (two each), M̂ and P."""
+
+
+@dataclass(frozen=True)
 class FeedforwardSpec:
     """Model-based feedforward with delay preview (the ``[feedforward]`` table of a controller file).
 
@@ -168,6 +241,9 @@ class FeedforwardSpec:
         Velocity v_c [m/s] over which the Coulomb force changes sign (a smooth sign).
     polytropic_n : float
         Polytropic index n [-] of the chambers (1: isothermal, what (8) assumes).
+    mass_estimate : MassEstimate or None
+        On-line estimate of M that replaces ``mass_kg`` in the inertial terms (None: off, the
+        default; the ``[feedforward.mass_estimate]`` table).
     """
 
     terms: tuple[str, ...] = ("inertia", "viscous", "air_spring")
@@ -177,8 +253,11 @@ class FeedforwardSpec:
     coulomb_N: float = 0.0
     coulomb_velocity_m_s: float = 1.0e-3
     polytropic_n: float = 1.0
+    mass_estimate: MassEstimate | None = None
 
     def __post_init__(self) -> None:
+        if self.mass_estimate is not None and "inertia" not in self.terms:
+            raise ValueError("a mass estimate scales the inertia term: terms must hold \"inertia\"")
         bad = [t for t in self.terms if t not in FEEDFORWARD_TERMS]
         if bad:
             raise ValueError(f"feedforward terms must be among {FEEDFORWARD_TERMS}, got {bad[0]!r}")
@@ -192,9 +271,12 @@ class FeedforwardSpec:
         return int(round(self.preview_s / ts))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"terms": list(self.terms), "preview_s": self.preview_s, "mass_kg": self.mass_kg,
-                "viscous_N_s_m": self.viscous_N_s_m, "coulomb_N": self.coulomb_N,
-                "coulomb_velocity_m_s": self.coulomb_velocity_m_s, "polytropic_n": self.polytropic_n}
+        out = {"terms": list(self.terms), "preview_s": self.preview_s, "mass_kg": self.mass_kg,
+               "viscous_N_s_m": self.viscous_N_s_m, "coulomb_N": self.coulomb_N,
+               "coulomb_velocity_m_s": self.coulomb_velocity_m_s, "polytropic_n": self.polytropic_n}
+        if self.mass_estimate is not None:  # off: the table as before
+            out["mass_estimate"] = self.mass_estimate.to_dict()
+        return out
 
     def force(self, x: Any, v: Any, a: Any, j: Any) -> tuple[Any, Any]:
         """(f_ff [N], ḟ_ff [N/s]) along a reference (numpy or CasADi), with the terms not named left out."""
@@ -434,7 +516,7 @@ def _feedforward(table: Any, source: str, ts: float) -> FeedforwardSpec:
     w = "feedforward"
     tables.table(table, source, w)
     tables.check_keys(table, {"terms", "preview_s", "mass_kg", "viscous_N_s_m", "coulomb_N",
-                              "coulomb_velocity_m_s", "polytropic_n"}, source, w)
+                              "coulomb_velocity_m_s", "polytropic_n", "mass_estimate"}, source, w)
     terms = table.get("terms", list(FeedforwardSpec.terms))
     if not isinstance(terms, list) or not all(isinstance(t, str) for t in terms):
         raise InputError(source, f"{w}.terms", f"must be a list of names among {', '.join(FEEDFORWARD_TERMS)}, "
@@ -458,7 +540,34 @@ def _feedforward(table: Any, source: str, ts: float) -> FeedforwardSpec:
         coulomb_velocity_m_s=tables.take(table, "coulomb_velocity_m_s", source, w, default=1.0e-3, gt=0.0,
                                          limit=10.0),
         polytropic_n=n_poly,
+        mass_estimate=_mass_estimate(table["mass_estimate"], source, ts, mass, terms) if "mass_estimate" in table
+        else None,
     )
+
+
+def _mass_estimate(table: Any, source: str, ts: float, mass: float, terms: list[str]) -> MassEstimate:
+    """The ``[feedforward.mass_estimate]`` table, every value checked."""
+    w = "feedforward.mass_estimate"
+    tables.table(table, source, w)
+    tables.check_keys(table, {"bounds_kg", "forgetting", "filter_hz", "min_accel_m_s2", "p_max_s4_m2"}, source, w)
+    if "inertia" not in terms:
+        raise InputError(source, w, "scales the inertia term, which feedforward.terms does not hold")
+    if "bounds_kg" not in table:
+        raise InputError(source, f"{w}.bounds_kg", "is missing ([low, high] of the moving mass in kg)")
+    lo, hi = tables.bounds_pair(table["bounds_kg"], source, f"{w}.bounds_kg", gt=0.0)
+    if not lo <= mass <= hi:
+        raise InputError(source, f"{w}.bounds_kg", f"[{lo:g}, {hi:g}] does not hold feedforward.mass_kg = {mass:g}")
+    lam = tables.take(table, "forgetting", source, w, default=MassEstimate.forgetting, gt=0.0)
+    if lam > 1.0:
+        raise InputError(source, f"{w}.forgetting", f"must lie in (0, 1], got {lam:g}")
+    fh = tables.take(table, "filter_hz", source, w, default=MassEstimate.filter_hz, gt=0.0)
+    if fh >= 0.25 / ts:
+        raise InputError(source, f"{w}.filter_hz", f"{fh:g} Hz must lie below a quarter of the sample rate "
+                         f"({0.25 / ts:g} Hz)")
+    return MassEstimate((lo, hi), lam, fh,
+                        tables.take(table, "min_accel_m_s2", source, w, default=MassEstimate.min_accel_m_s2,
+                                    ge=0.0),
+                        tables.take(table, "p_max_s4_m2", source, w, default=MassEstimate.p_max_s4_m2, gt=0.0))
 
 
 def _learned(table: Any, source: str) -> LearnedFeedforward:
@@ -698,6 +807,8 @@ class CascadeController(Controller):
             # The model feedforward reads the reference τ_p ahead as well (an instance attribute:
             # controllers without it keep the class's inputs, so their files and exports are unchanged).
             self.ext_names = (*type(self).ext_names, *PREVIEW_COLUMNS)
+            if spec.model_feedforward.mass_estimate is not None:
+                self.log_names = (*type(self).log_names, "mass_est_kg")
 
     def complete_ext(self, frame: Any, plant: PlantConfig) -> Any:
         """Add the previewed reference columns (the reference τ_p ahead) when they are missing,
@@ -731,9 +842,15 @@ class CascadeController(Controller):
         pr = [p.compensator().discrete(ts) for p in self.spec.predictor]
         return cx, cp, pr
 
+    @property
+    def _mass_estimate(self) -> MassEstimate | None:
+        mff = self.spec.model_feedforward
+        return mff.mass_estimate if mff is not None else None
+
     def n_state(self, ts: float) -> int:
         cx, cp, pr = self._parts(ts)
-        return cx.n_states + sum(c.n_states for c in cp) + sum(p.n_states for p in pr) + 2
+        n_est = MASS_ESTIMATE_STATES if self._mass_estimate is not None else 0
+        return cx.n_states + sum(c.n_states for c in cp) + sum(p.n_states for p in pr) + 2 + n_est
 
     def _inverse(self, plant: PlantConfig) -> Any:
         return self.valve_inverse or PlantValveInverse(plant)
@@ -755,7 +872,8 @@ class CascadeController(Controller):
         return {"layout": LAYOUT_VERSION, "ts_s": ts,
                 "loops": [cx.n_states, cp[0].n_states, cp[1].n_states],
                 "predictors": [(p.filter.n_states, [n for n, _ in p.taps]) for p in pr],
-                "valve": valve, **({"model_feedforward": 1} if self.spec.model_feedforward else {})}
+                "valve": valve, **({"model_feedforward": 1} if self.spec.model_feedforward else {}),
+                **({"mass_estimate": 1} if self._mass_estimate is not None else {})}
 
     def structure_key(self, plant: PlantConfig) -> str:
         d = json.dumps(self._structure(plant), sort_keys=True, default=str)
@@ -789,6 +907,12 @@ class CascadeController(Controller):
             # Weight of Ṗ_ff in the compensator's input: 1 without a preview (the paper's loop, whose
             # prediction and unpreviewed references agree), 0 with one (see FeedforwardSpec).
             params.add("model_ff.predictor_weight", 0.0 if mff.preview_samples(ts) > 0 else 1.0)
+            est = mff.mass_estimate
+            if est is not None:
+                for m, mat in zip("ABCD", est.filter(ts)):
+                    params.add(f"mass_estimate.{m}", mat)
+                params.add("mass_estimate.scalars", [est.forgetting, est.bounds_kg[0], est.bounds_kg[1],
+                                                     est.min_accel_m_s2, est.p_max_s4_m2])
         inv = self._inverse(plant)
         if _is_fitted(inv):
             for j, vm in enumerate(inv.valves):
@@ -800,8 +924,18 @@ class CascadeController(Controller):
         return self._theta(plant).values()
 
     def initial_state(self, plant: PlantConfig, y0: np.ndarray) -> np.ndarray:
-        x = np.zeros(self.n_state(plant.timing.ts_s))
-        x[-2] = y0[2]  # previous encoder reading for the velocity estimate
+        ts = plant.timing.ts_s
+        x = np.zeros(self.n_state(ts))
+        est = self._mass_estimate
+        end = len(x) - (MASS_ESTIMATE_STATES if est is not None else 0)
+        x[end - 2] = y0[2]  # previous encoder reading for the velocity estimate
+        if est is not None:
+            # the filters at rest at the first measurement, M̂ at the feedforward's mass, P at P_max
+            rest = est.rest_state(ts)
+            x[end:end + 2] = rest * y0[2]
+            x[end + 2:end + 4] = rest * plant.geometry.area_m2 * (y0[0] - y0[1])
+            x[end + 4] = self.spec.model_feedforward.mass_kg  # type: ignore[union-attr]
+            x[end + 5] = est.p_max_s4_m2
         return x
 
     def _nl_inverse(self, plant: PlantConfig, r: _Reader) -> list[Any]:
@@ -855,20 +989,29 @@ class CascadeController(Controller):
             pr_mats.append((r.take(nf, nf), r.take(nf, 1), r.take(1, nf), r.take(len(pr[i].taps))))
         ff, a_v = r.take(1), r.take(1)
         mff = None
+        est_mats = None
         if self.spec.model_feedforward is not None:
             mff = ca.vertsplit(r.take(6)) + [r.take(1)]
+            if self._mass_estimate is not None:
+                est_mats = (r.take(2, 2), r.take(2, 1), r.take(3, 2), r.take(3, 1), ca.vertsplit(r.take(5)))
         nl_inv = self._nl_inverse(plant, r)
         if r.at != n_theta:  # pragma: no cover - a programming error, not a user's
             raise RuntimeError(f"theta layout mismatch: read {r.at} of {n_theta}")
 
         x_ref, v_ref, a_ref, j_ref, f_exc, *pre = ca.vertsplit(ext)
         sizes = [cx.n_states, cp[0].n_states, cp[1].n_states, pr[0].n_states, pr[1].n_states, 1, 1]
+        if est_mats is not None:
+            sizes.append(MASS_ESTIMATE_STATES)
         offs = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         part = [xc[offs[i]:offs[i + 1]] for i in range(len(sizes))]
 
         # 1–2: position loop and force split (7)
         sx_next, f_fb = _ss_step(sx_mats, part[0], x_ref - y[2])
         pred_w = None
+        est_next, m_hat = None, None
+        if est_mats is not None:
+            est_next, m_hat = _mass_estimate_step(est_mats, part[7], A * (y[0] - y[1]), y[2], mff)
+            mff = [m_hat, *mff[1:]]
         if mff is None:
             f_ref = f_fb + ff * M * a_ref + f_exc
             pdot_ff = [ff * M * j_ref / (2 * A), -ff * M * j_ref / (2 * A)]
@@ -892,9 +1035,10 @@ class CascadeController(Controller):
             nexts += [sp_next]
             logs[i] = (pdot_cmd, mdot_ref, w, spr_next)
             u_out += [u_in_i, u_out_i]
-        xc_next = ca.vertcat(nexts[0], nexts[1], nexts[2], logs[0][3], logs[1][3], y[2], v_est)
+        xc_next = ca.vertcat(nexts[0], nexts[1], nexts[2], logs[0][3], logs[1][3], y[2], v_est,
+                             *([est_next] if est_next is not None else []))
         log = ca.vertcat(f_ref, p_ref[0], p_ref[1], logs[0][0], logs[1][0], logs[0][1], logs[1][1],
-                         logs[0][2], logs[1][2], v_est)
+                         logs[0][2], logs[1][2], v_est, *([m_hat] if m_hat is not None else []))
         return ca.Function("cascade", [xc, y, ext, theta], [xc_next, ca.vertcat(*u_out), log])
 
     @staticmethod
@@ -941,6 +1085,26 @@ class CascadeController(Controller):
         xf_next = ca.mtimes(Af, xf) + ca.mtimes(Bf, v)
         buf_next = ca.vertcat(u_pred, buf[: nb - 1]) if nb else buf
         return sp_next, w, ca.vertcat(xf_next, buf_next), pdot_cmd
+
+
+def _mass_estimate_step(mats: tuple[Any, ...], xe: Any, f_hat: Any, x_m: Any, mff: list[Any]) -> tuple[Any, Any]:
+    """One RLS step of :class:`MassEstimate`: (next estimator state, M̂ for this sample's feedforward).
+
+    ``xe`` = [filter of x_m (2), filter of f̂ (2), M̂, P]; ``mff`` the feedforward's θ (c, F_c, v_c read).
+    """
+    Af, Bf, Cf, Df, (lam, m_lo, m_hi, a_min, p_max) = mats
+    _m, c, fc, vc = mff[0], mff[1], mff[2], mff[3]
+    sx, sf, m_prev, P = xe[0:2], xe[2:4], xe[4], xe[5]
+    ox = ca.mtimes(Cf, sx) + Df * x_m  # (H, sH, s²H)[x_m]
+    of = ca.mtimes(Cf, sf) + Df * f_hat
+    phi = ox[2]
+    y = of[0] - c * ox[1] - fc * ca.tanh(ox[1] / vc)
+    k = P * phi / (lam + phi * phi * P)
+    excited = ca.fabs(phi) >= a_min
+    m_new = ca.if_else(excited, ca.fmin(ca.fmax(m_prev + k * (y - phi * m_prev), m_lo), m_hi), m_prev)
+    p_new = ca.if_else(excited, ca.fmin((P - k * phi * P) / lam, p_max), P)
+    nxt = ca.vertcat(ca.mtimes(Af, sx) + Bf * x_m, ca.mtimes(Af, sf) + Bf * f_hat, m_new, p_new)
+    return nxt, m_new
 
 
 def _hashable(obj: Any) -> bool:
