@@ -162,9 +162,9 @@ class MassEstimate:
 
     bounds_kg: tuple[float, float]
     forgetting: float = 0.998
-    filter_hz: float = 20.0
+    filter_hz: float = 30.0
     min_accel_m_s2: float = 0.1
-    p_max_s4_m2: float = 1.0
+    p_max_s4_m2: float = 100.0
 
     def __post_init__(self) -> None:
         lo, hi = self.bounds_kg

@@ -43,6 +43,19 @@ A spec file is TOML::
     corners = "all"           # "all" (each parameter at either end, then all low and all high) or a
                               # number N (the first N of: all high, all low, each parameter high, low)
 
+    [plant]                   # optional: the payload range the position loop holds (docs/design.md §9.7)
+    payload_kg = [0.0, 3.0]   # mass added to the plant's moving mass M [kg] (negative: lighter); the
+                              # position NLP holds every target on M + low and M + high too
+    max_sensitivity_db = 8.0  # bound on the position loop's |S| on the nominal and on both payload corners
+                              # (false: only the [position] target); keeps the loop damped over the range
+    mass_estimate = false     # the controller estimates M on line (bounds M + payload_kg) and scales the
+                              # model feedforward's inertial terms ([feedforward.mass_estimate])
+
+The model feedforward keeps the plant's mass M (the nominal); a payload range without
+``mass_estimate`` holds the margins but not the tracking: the inertial force the feedforward misses,
+ΔM·a_ref, is a load the position loop rejects only as far as its low-frequency stiffness allows
+(docs/design.md §9.7 gives the numbers).
+
 Presets (docs/design.md §9.6; the paper's numbers in §11):
 
 * ``case1`` — conventional system (Fig. 10, no predictor); pressure PI at PM ≥ 35° (and GM ≥ 6 dB);
@@ -110,8 +123,8 @@ from pneuid import plausibility, tables
 from pneuid.errors import InputError
 from pneuid.io import read_toml
 
-__all__ = ["PRESETS", "PressureTargets", "PositionTargets", "RobustSpec", "TuneSpec", "preset", "spec_from_dict",
-           "load_spec"]
+__all__ = ["PRESETS", "PayloadSpec", "PressureTargets", "PositionTargets", "RobustSpec", "TuneSpec", "preset",
+           "spec_from_dict", "load_spec"]
 
 PRESETS = ("case1", "case2", "case3", "beyond")
 PREDICTORS = ("none", "msp", "smith")
@@ -197,6 +210,40 @@ class RobustSpec:
         return {name: {k: (list(v) if isinstance(v, tuple) else v) for k, v in items} for name, items in self.inline}
 
 
+PAYLOAD_MAX_SENSITIVITY_DB = 8.0
+"""Default bound on the position loop's |S| [dB] over a payload range (M_s ≈ 2.5)."""
+
+
+@dataclass(frozen=True)
+class PayloadSpec:
+    """The payload range the position loop is designed for (the ``[plant]`` table, docs/design.md §9.7).
+
+    Parameters
+    ----------
+    payload_kg : (float, float)
+        ΔM_lo, ΔM_hi [kg]: mass added to the plant's moving mass M (low ≤ 0 ≤ high is not required;
+        the nominal design model keeps M).
+    max_sensitivity_db : float or None
+        Bound on max |S| of the position loop [dB] on the nominal plant and on both payload corners
+        (None: only the ``[position]`` target, if any).
+    mass_estimate : bool
+        The controller carries the on-line mass estimate
+        (:class:`~pneuid.control.cascade.MassEstimate`, bounds M + ``payload_kg``).
+    """
+
+    payload_kg: tuple[float, float]
+    max_sensitivity_db: float | None = PAYLOAD_MAX_SENSITIVITY_DB
+    mass_estimate: bool = False
+
+    def masses(self, mass_kg: float) -> tuple[float, float]:
+        """The moving masses M + ΔM_lo and M + ΔM_hi [kg] of the payload corners."""
+        return mass_kg + self.payload_kg[0], mass_kg + self.payload_kg[1]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"payload_kg": list(self.payload_kg), "max_sensitivity_db": self.max_sensitivity_db,
+                "mass_estimate": self.mass_estimate}
+
+
 @dataclass(frozen=True)
 class TuneSpec:
     """A complete tuning spec.
@@ -213,6 +260,8 @@ class TuneSpec:
         Starting points of both NLPs (deterministic grid); None: each stage's own ``n_starts``.
     robust : RobustSpec or None
         Corner plants held at once (None: the nominal design model only).
+    payload : PayloadSpec or None
+        The payload range of the position loop (None: the plant's mass only).
     """
 
     preset: str = DEFAULT_PRESET
@@ -221,6 +270,7 @@ class TuneSpec:
     position: PositionTargets = field(default_factory=PositionTargets)
     n_starts: int | None = None
     robust: RobustSpec | None = None
+    payload: PayloadSpec | None = None
 
     @property
     def pressure_starts(self) -> int:
@@ -279,7 +329,7 @@ def preset(name: str) -> TuneSpec:
 
 
 # ====================================================================== reading
-_TOP_KEYS = {"preset", "name", "n_starts", "pressure", "position", "robust", plausibility.ACCEPT_TABLE}
+_TOP_KEYS = {"preset", "name", "n_starts", "pressure", "position", "robust", "plant", plausibility.ACCEPT_TABLE}
 
 
 def _target(v: Any, src: str, key: str) -> float | None:
@@ -384,6 +434,24 @@ def _robust(table: Any, src: str) -> RobustSpec:
     return RobustSpec(path, inline, corners)
 
 
+def _payload(table: Any, src: str) -> PayloadSpec:
+    """The [plant] table: ``payload_kg`` (required), ``max_sensitivity_db``, ``mass_estimate``."""
+    table = tables.table(table, src, "plant")
+    tables.check_keys(table, {"payload_kg", "max_sensitivity_db", "mass_estimate"}, src, "plant")
+    if "payload_kg" not in table:
+        raise InputError(src, "plant.payload_kg", "is missing ([low, high]: the mass added to the plant's moving "
+                         "mass, kg)")
+    v = table["payload_kg"]
+    if not isinstance(v, list) or len(v) != 2:
+        raise InputError(src, "plant.payload_kg", f"must be [low, high] in kg, got {tables.shown(v)}")
+    lo, hi = tables.numbers(v, src, "plant.payload_kg", 2, limit=1.0e4)
+    if not lo < hi:
+        raise InputError(src, "plant.payload_kg", f"low must be below high, got [{lo:g}, {hi:g}]")
+    ms = tables.take(table, "max_sensitivity_db", src, "plant", _target, PAYLOAD_MAX_SENSITIVITY_DB)
+    est = tables.take(table, "mass_estimate", src, "plant", tables.boolean, False)
+    return PayloadSpec((lo, hi), ms, est)
+
+
 def spec_from_dict(data: dict[str, Any], source: str = "tuning spec", warn: bool = True) -> TuneSpec:
     """Build a :class:`TuneSpec` from the TOML layout of the module docstring.
 
@@ -417,6 +485,11 @@ def spec_from_dict(data: dict[str, Any], source: str = "tuning spec", warn: bool
         spec = replace(spec, position=_position(data["position"], spec.position, src))
     if "robust" in data:
         spec = replace(spec, robust=_robust(data["robust"], src))
+    if "plant" in data:
+        spec = replace(spec, payload=_payload(data["plant"], src))
+        if spec.position.keep_from is not None:
+            raise InputError(src, "plant.payload_kg", f"needs a tuned position loop (position.keep_from is "
+                             f"{spec.position.keep_from!r})")
     keep = spec.position.keep_from
     if keep is not None:
         if keep == spec.preset:

@@ -74,6 +74,7 @@ table are in Hz.
 from __future__ import annotations
 
 import copy
+import math
 import time
 from collections import OrderedDict
 from types import SimpleNamespace
@@ -82,7 +83,7 @@ from dataclasses import replace
 from typing import Any
 
 from pneuid.config import PlantConfig
-from pneuid.control.cascade import CascadeSpec, with_model_feedforward
+from pneuid.control.cascade import CascadeSpec, MassEstimate, with_model_feedforward
 from pneuid.tuning.model import DesignModel
 from pneuid.tuning.nlp import _in_background
 from pneuid.tuning.position import _position_targets, _position_targets_dict, tune_position
@@ -91,7 +92,7 @@ from pneuid.tuning.result import StageResult, TuneResult, _clean
 from pneuid.tuning.spec import TuneSpec, preset
 from pneuid.tuning.verify import _robust_summary, _shortfalls, verify_position
 
-__all__ = ["StageResult", "TuneResult", "tune", "clear_cache", "corner_models", "robust_corners"]
+__all__ = ["StageResult", "TuneResult", "tune", "clear_cache", "corner_models", "payload_corners", "robust_corners"]
 
 PAPER_PRESETS = ("case1", "case2", "case3")
 """The paper's configurations: their controllers keep the paper's feedforward (9)."""
@@ -145,6 +146,36 @@ def corner_models(plant: PlantConfig, valve_timing: Any, robust: Any) -> tuple[t
                                     source="[robust].tolerances")
     return tuple((label, rb.perturbed_model(plant, valve_timing, values))
                  for label, values in robust_corners(ranges, robust.corners))
+
+
+def payload_corners(plant: PlantConfig, valve_timing: Any, payload: Any) -> tuple[tuple[str, DesignModel], ...]:
+    """(label, design model) of the two payload corners of ``payload`` (a :class:`~pneuid.tuning.spec.PayloadSpec`):
+    the plant with moving mass M + ΔM_lo and M + ΔM_hi, perturbed as :func:`corner_models` perturbs it.
+
+    Raises
+    ------
+    InputError
+        A corner mass that is not positive.
+    """
+    from pneuid import robustness as rb
+    from pneuid.errors import InputError
+
+    out = []
+    for end, m in zip(("low", "high"), payload.masses(plant.geometry.mass_kg)):
+        if not m > 0:
+            raise InputError("tuning spec", "plant.payload_kg", f"the {end} end gives a moving mass of {m:g} kg "
+                             f"(the plant's {plant.geometry.mass_kg:g} kg plus the payload): not positive")
+        out.append((f"payload {end} ({m:g} kg)", rb.perturbed_model(plant, valve_timing, {"mass_kg": m})))
+    return tuple(out)
+
+
+def _with_payload_targets(spec: TuneSpec) -> TuneSpec:
+    """``spec`` with the payload range's M_s bound on the position loop (the tighter of the two)."""
+    ms = spec.payload.max_sensitivity_db if spec.payload is not None else None
+    if ms is None:
+        return spec
+    own = spec.position.max_sensitivity_db
+    return replace(spec, position=replace(spec.position, max_sensitivity_db=ms if own is None else min(own, ms)))
 
 
 _CACHE: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
@@ -217,6 +248,18 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
             raise InputError("tune", "plant", "robust tuning perturbs a plant configuration: pass a PlantConfig, "
                              "not a DesignModel")
         corners = corner_models(plant, valve_timing, spec.robust)
+    if spec.payload is not None:
+        from pneuid.errors import InputError
+
+        if not isinstance(plant, PlantConfig):
+            raise InputError("tune", "plant", "a payload range perturbs a plant configuration: pass a PlantConfig, "
+                             "not a DesignModel")
+        if spec.payload.mass_estimate and (spec.structure != "proposed" or spec.preset in PAPER_PRESETS):
+            raise InputError("tuning spec", "plant.mass_estimate", "scales the model feedforward, which only the "
+                             "proposed structure outside the paper's presets carries (preset beyond or a spec of "
+                             "one's own)")
+        corners += payload_corners(plant, valve_timing, spec.payload)
+        spec = _with_payload_targets(spec)
     from pneuid.runtime.threads import one_blas_thread
 
     with one_blas_thread():  # the starts' workers fork from here and inherit it
@@ -226,6 +269,13 @@ def tune(plant: PlantConfig | DesignModel, valve_timing: Any = None, spec: TuneS
         # paper's cases keep (9) so that their tables stay comparable
         t = model.timing[0]
         result.spec = with_model_feedforward(result.spec, plant, SimpleNamespace(delay_s=t.delay_s + t.lag_s))
+        if spec.payload is not None and spec.payload.mass_estimate:
+            # the feedforward keeps the nominal M; the estimate starts there and stays in the payload range
+            m = plant.geometry.mass_kg
+            lo, hi = spec.payload.masses(m)
+            mff = result.spec.model_feedforward
+            result.spec = replace(result.spec, model_feedforward=replace(
+                mff, mass_estimate=MassEstimate((min(lo, m), max(hi, m)))))
     return result.with_inputs(plant, valve_timing)
 
 
@@ -307,6 +357,8 @@ def _tune_stages(model: DesignModel, spec: TuneSpec, valve_model: str, progress:
         done[0] += n_x
         if progress:
             progress(done[0], total)
+    if spec.payload is not None:
+        xres.notes.append(_payload_note(spec, model, xres.reached))
     structure = "conventional" if all(p.type == "none" for p in preds) else "proposed"
     wall = time.perf_counter() - t0
     result = TuneResult(CascadeSpec(name=spec.name, structure=structure, ts_s=model.ts_s, position=xg,
@@ -340,5 +392,30 @@ def _tune_stages(model: DesignModel, spec: TuneSpec, valve_model: str, progress:
                      "objective the worst bandwidth; each stage's [robust] gives every corner's margins and "
                      "the worst corner of each quantity; status ok only when every corner meets every target"),
         }
+    if spec.payload is not None:
+        lo, hi = spec.payload.masses(model.mech.mass_kg)
+        achieved["payload"] = {
+            **spec.payload.to_dict(), "mass_range_kg": [lo, hi], "feedforward_mass_kg": model.mech.mass_kg,
+            "note": ("the position targets (and max_sensitivity_db) are held on the nominal mass and on both payload "
+                     "corners; the model feedforward keeps the nominal mass" + (
+                         ", which the on-line mass estimate corrects" if spec.payload.mass_estimate else ""))}
     result.spec = replace(result.spec, achieved=_clean(achieved))
     return result
+
+
+def _payload_note(spec: TuneSpec, model: DesignModel, reached: dict[str, Any]) -> str:
+    """One line of the report: the payload range and the worst payload corner's margins and M_s."""
+    p = spec.payload
+    lo, hi = p.masses(model.mech.mass_kg)  # type: ignore[union-attr]
+    per = {lab: r for lab, r in reached.get("robust", {}).get("corners", {}).items() if lab.startswith("payload")}
+    worst = ""
+    if per:
+        pm_lab = min(per, key=lambda k: per[k].get("phase_margin_deg", -math.inf))
+        gm_lab = min(per, key=lambda k: per[k].get("gain_margin_db", -math.inf))
+        ms_lab = max(per, key=lambda k: per[k].get("max_sensitivity_db", math.inf))
+        worst = (f"; worst corner PM {per[pm_lab].get('phase_margin_deg', math.nan):.1f} deg ({pm_lab}), "
+                 f"GM {per[gm_lab].get('gain_margin_db', math.nan):.2f} dB ({gm_lab}), "
+                 f"Ms {per[ms_lab].get('max_sensitivity_db', math.nan):.2f} dB ({ms_lab})")
+    est = "on-line mass estimate in the controller" if p.mass_estimate else "no mass estimate"  # type: ignore[union-attr]
+    return (f"payload {p.payload_kg[0]:+g} .. {p.payload_kg[1]:+g} kg: moving mass {lo:g} .. {hi:g} kg held "  # type: ignore[union-attr]
+            f"(feedforward at the nominal {model.mech.mass_kg:g} kg, {est}){worst}")
