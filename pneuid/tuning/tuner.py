@@ -417,5 +417,5 @@ def _payload_note(spec: TuneSpec, model: DesignModel, reached: dict[str, Any]) -
                  f"GM {per[gm_lab].get('gain_margin_db', math.nan):.2f} dB ({gm_lab}), "
                  f"Ms {per[ms_lab].get('max_sensitivity_db', math.nan):.2f} dB ({ms_lab})")
     est = "on-line mass estimate in the controller" if p.mass_estimate else "no mass estimate"  # type: ignore[union-attr]
-    return (f"payload {p.payload_kg[0]:+g} .. {p.payload_kg[1]:+g} kg: moving mass {lo:g} .. {hi:g} kg held "  # type: ignore[union-attr]
+    return (f"payload {p.payload_kg[0]:+g} .. {p.payload_kg[1]:+g} kg: moving mass {lo:g} .. {hi:g} kg designed for "  # type: ignore[union-attr]
             f"(feedforward at the nominal {model.mech.mass_kg:g} kg, {est}){worst}")
