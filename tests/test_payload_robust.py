@@ -167,7 +167,8 @@ def test_mass_estimate_recovers_a_known_mass_and_keeps_its_bounds() -> None:
 
 # ====================================================================== slow: the tuner and the nonlinear simulator
 def _scan_error(spec_path: Path, values: dict[str, float]) -> float:
-    """Max position error [m] of the default scan on the plant ``values`` perturbs (the controller knows the nominal)."""
+    """Max position error [m] of the default scan on the plant ``values`` perturbs (the controller knows the nominal
+    plant only)."""
     from pneuid import robustness as rb
     from pneuid.control.cascade import controller_for
     from pneuid.sim.scan import scan_metrics

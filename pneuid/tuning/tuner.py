@@ -406,7 +406,9 @@ def _tune_stages(model: DesignModel, spec: TuneSpec, valve_model: str, progress:
 def _payload_note(spec: TuneSpec, model: DesignModel, reached: dict[str, Any]) -> str:
     """One line of the report: the payload range and the worst payload corner's margins and M_s."""
     p = spec.payload
-    lo, hi = p.masses(model.mech.mass_kg)  # type: ignore[union-attr]
+    if p is None:
+        return ""
+    lo, hi = p.masses(model.mech.mass_kg)
     per = {lab: r for lab, r in reached.get("robust", {}).get("corners", {}).items() if lab.startswith("payload")}
     worst = ""
     if per:
@@ -416,6 +418,6 @@ def _payload_note(spec: TuneSpec, model: DesignModel, reached: dict[str, Any]) -
         worst = (f"; worst corner PM {per[pm_lab].get('phase_margin_deg', math.nan):.1f} deg ({pm_lab}), "
                  f"GM {per[gm_lab].get('gain_margin_db', math.nan):.2f} dB ({gm_lab}), "
                  f"Ms {per[ms_lab].get('max_sensitivity_db', math.nan):.2f} dB ({ms_lab})")
-    est = "on-line mass estimate in the controller" if p.mass_estimate else "no mass estimate"  # type: ignore[union-attr]
-    return (f"payload {p.payload_kg[0]:+g} .. {p.payload_kg[1]:+g} kg: moving mass {lo:g} .. {hi:g} kg designed for "  # type: ignore[union-attr]
-            f"(feedforward at the nominal {model.mech.mass_kg:g} kg, {est}){worst}")
+    est = "on-line mass estimate in the controller" if p.mass_estimate else "no mass estimate"
+    return (f"payload {p.payload_kg[0]:+g} .. {p.payload_kg[1]:+g} kg: moving mass {lo:g} .. {hi:g} kg in the "
+            f"position design (feedforward at the nominal {model.mech.mass_kg:g} kg, {est}){worst}")
