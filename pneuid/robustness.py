@@ -86,6 +86,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import hashlib
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -406,6 +407,8 @@ class _Context:
     seed: int
     max_delay_s: float | None = None
     """Longest valve delay of the set [s]: the compiled simulator's delay buffer (None: constant-plant simulator)."""
+    trajectory: Any = None
+    """The scan every plant runs (None: docs/design.md §10.1 at the plant's T_s)."""
 
 
 class NominalController:
@@ -598,11 +601,13 @@ def _scan(ctx: _Context, plant: PlantConfig) -> dict[str, Any]:
     from pneuid.trajectory import scan_trajectory
 
     ts = plant.timing.ts_s
-    if ts not in _TRAJECTORY:
-        traj = scan_trajectory(cycles=1, ts=ts)
+    # keyed by content: the context (and its trajectory) arrives pickled anew in every task
+    key = (ts, None if ctx.trajectory is None else hashlib.sha256(ctx.trajectory.position.tobytes()).hexdigest())
+    if key not in _TRAJECTORY:
+        traj = ctx.trajectory if ctx.trajectory is not None else scan_trajectory(cycles=1, ts=ts)
         _TRAJECTORY.clear()
-        _TRAJECTORY[ts] = (traj, traj.to_frame())
-    traj, frame = _TRAJECTORY[ts]
+        _TRAJECTORY[key] = (traj, traj.to_frame())
+    traj, frame = _TRAJECTORY[key]
     sim = simulate(_controller(ctx), frame, plant, x0_m=float(traj.position[0]), seed=ctx.seed,
                    compiled=ctx.max_delay_s is not None, max_delay_s=ctx.max_delay_s)
     return scan_metrics(sim, traj.constant_velocity_mask)
@@ -924,7 +929,7 @@ def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: 
                tolerances: str | Path | None = None, samples: int = 50, seed: int = 0, jobs: int | None = None,
                executor: concurrent.futures.Executor | None = None,
                progress: Callable[[int, int], None] | None = None,
-               stage_stderr: Mapping[str, float] | None = None) -> RobustnessResult:
+               stage_stderr: Mapping[str, float] | None = None, trajectory: Any = None) -> RobustnessResult:
     """Evaluate the controller ``spec`` on the nominal plant, the corners and N Monte Carlo plants.
 
     Parameters
@@ -950,6 +955,8 @@ def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: 
     progress : callable(done, total), optional
     stage_stderr : mapping, optional
         Standard errors of a fitted stage's parameters (:func:`load_tolerances`), added to the set.
+    trajectory : Trajectory, optional
+        The scan every plant runs (default docs/design.md §10.1; :func:`pneuid.trajectory.load_trajectory`).
 
     Returns
     -------
@@ -966,14 +973,15 @@ def robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: 
 
     with one_blas_thread():  # here and in the workers, which fork from here
         return _robustness(spec, plant, controller_path=controller_path, tolerances=tolerances, samples=samples,
-                           seed=seed, jobs=jobs, executor=executor, progress=progress, stage_stderr=stage_stderr)
+                           seed=seed, jobs=jobs, executor=executor, progress=progress, stage_stderr=stage_stderr,
+                           trajectory=trajectory)
 
 
 def _robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path: str | Path | None = None,
                 tolerances: str | Path | None = None, samples: int = 50, seed: int = 0, jobs: int | None = None,
                 executor: concurrent.futures.Executor | None = None,
                 progress: Callable[[int, int], None] | None = None,
-                stage_stderr: Mapping[str, float] | None = None) -> RobustnessResult:
+                stage_stderr: Mapping[str, float] | None = None, trajectory: Any = None) -> RobustnessResult:
     from pneuid.control.cascade import controller_for
     from pneuid.tuning.model import as_valve_timing
 
@@ -985,7 +993,8 @@ def _robustness(spec: Any, plant: PlantConfig | None = None, *, controller_path:
     pset = plant_set(ranges, samples, seed)
     # One compiled simulator for the whole set: its delay buffer holds the set's longest delay.
     max_delay = max(perturbed_plant(cfg, values).timing.valve_delay_s for _, _, values in pset.plants)
-    ctx = _Context(spec, None if controller_path is None else str(controller_path), cfg, timing, seed, max_delay)
+    ctx = _Context(spec, None if controller_path is None else str(controller_path), cfg, timing, seed, max_delay,
+                   trajectory)
     tasks = [(ctx, i, kind, label, values) for i, (kind, label, values) in enumerate(pset.plants)]
     rows: list[dict[str, Any] | None] = [None] * len(tasks)
     # The nominal plant first, here: it builds (or loads) the compiled simulator and the controller

@@ -182,6 +182,34 @@ def no_compile_option() -> Callable[[F], F]:
     return click.option("--no-compile", is_flag=True, help="Use CasADi's virtual machine instead of compiled C.")
 
 
+TRAJECTORY_HELP = ("The user's trajectory: a CSV time_s, x_ref_m or a TOML profile with a list of moves "
+                   "(docs/design.md §10.4); checked against the stroke and the actuator before any work.")
+
+
+def trajectory_option(help: str = TRAJECTORY_HELP) -> Callable[[F], F]:
+    """``--trajectory FILE`` (``trajectory_path``)."""
+    return click.option("--trajectory", "trajectory_path", type=click.Path(dir_okay=False), default=None, help=help)
+
+
+def load_user_trajectory(path: str | None, plant: Any) -> Any:
+    """The checked :class:`~pneuid.trajectory.Trajectory` of ``--trajectory`` at the plant's T_s, or None.
+
+    A resampling warning is printed as one ``warning:`` line.
+    """
+    if path is None:
+        return None
+    import warnings
+
+    from pneuid.trajectory import TrajectoryWarning, check_trajectory, load_trajectory
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TrajectoryWarning)
+        traj = load_trajectory(path, plant.timing.ts_s)
+    for w in caught:
+        click.echo(f"warning: {w.message}", err=True)
+    return check_trajectory(traj, plant, path)
+
+
 def jobs_option() -> Callable[[F], F]:
     """``--jobs N`` → ``jobs`` (default None: $PNEUID_JOBS or the usable cores)."""
     return click.option("--jobs", type=click.IntRange(1, 1024), default=None,

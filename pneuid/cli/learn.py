@@ -7,7 +7,14 @@ from typing import Any
 
 import click
 
-from pneuid.cli.common import controller_option, out_dir_option, plant_option, reports_errors
+from pneuid.cli.common import (
+    controller_option,
+    load_user_trajectory,
+    out_dir_option,
+    plant_option,
+    reports_errors,
+    trajectory_option,
+)
 
 OUTPUTS = ("learn.json", "feedforward.csv", "controller_learned.toml", "learn.png")
 """The files ``--out`` receives."""
@@ -35,9 +42,12 @@ OUTPUT_SPACE = 20e6
 @click.option("--q-cutoff-hz", type=click.FloatRange(0.0, min_open=True), default=15.0, show_default=True,
               help="Corner frequency of the zero-phase low-pass Q [Hz].")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the first trial's sensor noise.")
+@trajectory_option("The repeated trajectory of the simulated trials (CSV time_s, x_ref_m or a TOML profile, "
+                   "docs/design.md §10.4; default the scan of §10.1); a log brings its own reference.")
 @reports_errors(output="out_dir")
 def learn_command(controller_path: str | None, plant_path: str | None, iterations: int, out_dir: str | None,
-                  log_path: str | None, state_dir: str | None, gain: float, q_cutoff_hz: float, seed: int) -> None:
+                  log_path: str | None, state_dir: str | None, gain: float, q_cutoff_hz: float, seed: int,
+                  trajectory_path: str | None) -> None:
     """Learn a feedforward table for the repeated scan (ILC, f_{k+1} = Q(f_k + L e_k)).
 
     L is the inverse of the design model's process sensitivity (the valve delay as a preview), Q a
@@ -66,13 +76,16 @@ def learn_command(controller_path: str | None, plant_path: str | None, iteration
         raise InputError("--controller", None, "is required" + (" (the state folder has none yet)" if state_dir else ""))
     if out_dir is None and state_dir is None:
         raise InputError("--out", None, "is required")
+    if trajectory_path is not None and log_path is not None:
+        raise InputError("--trajectory", None, "is for simulated trials; a log (--from-log) brings its own reference")
     plant = load_plant(plant_path)
+    trajectory = load_user_trajectory(trajectory_path, plant)
     spec = load_controller(controller_path)
     # Before the trials: no output may replace an input (a second round in place, or through a
     # symlink), and --out must take the files.
     learned_csv = Path(controller_path).parent / spec.learned.file if spec.learned is not None else None
     target = Path(state_dir) if state_dir is not None else Path(out_dir)
-    check_outputs([controller_path, plant_path, log_path, learned_csv,
+    check_outputs([controller_path, plant_path, log_path, learned_csv, trajectory_path,
                    valve_model_file(spec.valve_model, controller_path)],
                   [target / n for n in OUTPUTS], space=OUTPUT_SPACE)
     ctrl = controller_for(spec, plant, controller_path)  # checks the sample time and the valve model
@@ -85,7 +98,8 @@ def learn_command(controller_path: str | None, plant_path: str | None, iteration
             result = learn_from_log(spec, log_path, model, opts)
         else:
             def trial(sp: Any, trial_seed: int) -> Any:
-                return run_scan(controller_for(sp, plant, controller_path), plant, seed=trial_seed).sim.frame
+                return run_scan(controller_for(sp, plant, controller_path), plant, seed=trial_seed,
+                                trajectory=trajectory).sim.frame
 
             result = learn(spec, plant, trial, model, opts, progress=click.echo)
         with output_set(out_dir) as outs:  # the four files together, or the previous ones untouched

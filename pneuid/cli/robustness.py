@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from pneuid.cli.common import Progress, reports_errors
+from pneuid.cli.common import Progress, load_user_trajectory, reports_errors, trajectory_option
 
 OUTPUTS = ("robustness.json", "robustness_plants.csv", "robustness_hist.png", "robustness_vs_parameters.png")
 """The files ``--out`` receives."""
@@ -38,10 +38,12 @@ OUTPUTS = ("robustness.json", "robustness_plants.csv", "robustness_hist.png", "r
               help="Folder for robustness.json, robustness_plants.csv and the plots.")
 @click.option("--allow-unstable", is_flag=True,
               help="Study a controller that is unstable on its design model (refused otherwise, docs/design.md §9.8).")
+@trajectory_option()
 @reports_errors
 def robustness_command(controller_path: str, plant_path: str | None, tol_path: str | None,
                        stage_fit_path: str | None, samples: int, seed: int,
-                       jobs: int | None, scheduler: str | None, out_dir: str, allow_unstable: bool) -> None:
+                       jobs: int | None, scheduler: str | None, out_dir: str, allow_unstable: bool,
+                       trajectory_path: str | None) -> None:
     """Check a controller on the corners and Monte Carlo plants of a tolerance set (margins, stability, scan).
 
     For each plant: the sampled-loop margins and stability on its design model and a scan on the
@@ -54,9 +56,10 @@ def robustness_command(controller_path: str, plant_path: str | None, tol_path: s
     from pneuid.robustness import load_stage_stderr, robustness
 
     spec = load_controller(controller_path)
-    check_outputs([controller_path, plant_path, tol_path, stage_fit_path, valve_model_file(spec.valve_model, controller_path)],
-                  [Path(out_dir) / n for n in OUTPUTS])
+    check_outputs([controller_path, plant_path, tol_path, stage_fit_path, valve_model_file(spec.valve_model, controller_path),
+                   trajectory_path], [Path(out_dir) / n for n in OUTPUTS])
     plant = load_plant(plant_path)
+    trajectory = load_user_trajectory(trajectory_path, plant)
     from pneuid.tuning.check import verify_controller
     for line in verify_controller(spec, plant, controller_path, allow_unstable):  # before the study
         click.echo(line, err=True)
@@ -77,7 +80,7 @@ def robustness_command(controller_path: str, plant_path: str | None, tol_path: s
     try:
         result = robustness(spec, plant, controller_path=controller_path, tolerances=tol_path, samples=samples,
                             seed=seed, jobs=jobs, executor=executor, progress=bar,
-                            stage_stderr=stage_stderr)
+                            stage_stderr=stage_stderr, trajectory=trajectory)
     finally:
         bar.close()
         if client is not None:
