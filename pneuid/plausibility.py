@@ -748,6 +748,10 @@ def blocked_motion_findings(run: Any) -> list[Finding]:
         k0 = np.arange(len(dp))
         u_in = d[f"u{c}_in_V"].to_numpy(dtype=float)
         u_out = d[f"u{c}_out_V"].to_numpy(dtype=float)
+        if np.ptp(u_in) == 0.0 or np.ptp(u_out) == 0.0:
+            # A command that never varies (a dead or unlogged channel) explains a "wrong-way" pressure
+            # better than motion does: the valve fit names that valve instead.
+            continue
         for state, rising in (((u_in > CRACK_LEVEL_V) & (u_out < CLOSED_V), True),
                               ((u_out > CRACK_LEVEL_V) & (u_in < CLOSED_V), False)):
             cs = np.concatenate(([0], np.cumsum(state)))

@@ -17,7 +17,7 @@ import pytest
 
 from pneuid import plausibility
 from pneuid.data import Run, check_fit_runs, load_run
-from pneuid.errors import InputError
+from pneuid.errors import InputError, PneuidError
 
 DATASETS = Path(__file__).resolve().parents[1] / "datasets"
 PA = 101325.0
@@ -117,10 +117,15 @@ def test_a_valve_command_zeroed_is_refused_by_fit_valve(bundled: dict[str, Run])
     def zero(d: pd.DataFrame) -> pd.DataFrame:
         d["u1_out_V"] = 0.0
         return d
-    # the pressures still fall with the exhaust "closed": a log that contradicts itself
-    err = refused([modified(bundled["bench_01"], zero, "zero")])
-    assert "goes against its open valve" in err.problem
-    # (a command that never varies is then fit-valve's own refusal: tests/test_hardening.py)
+    # The pressures still fall with the exhaust "closed", but a command that never varies explains
+    # that better than motion: the plausibility checks leave it to fit-valve, which names the valve
+    # (before any solve).
+    run = modified(bundled["bench_01"], zero, "zero")
+    check_fit_runs([run], fit="valve")
+    from pneuid.identify.fit import fit_valve
+
+    with pytest.raises(PneuidError, match="u1_out: its command never varies"):
+        fit_valve([run])
 
 
 def test_motion_in_a_blocked_run_is_refused(bundled: dict[str, Run]) -> None:
