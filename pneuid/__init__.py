@@ -7,6 +7,8 @@ light): :func:`load_run` → :func:`fit_valve` / :func:`load_valve` → :func:`b
 
 from __future__ import annotations
 
+import sys
+import types
 from importlib import import_module
 from typing import Any
 
@@ -49,3 +51,16 @@ def __getattr__(name: str) -> Any:
     if name in _LAZY:
         return getattr(import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'pneuid' has no attribute {name!r}")
+
+
+class _Package(types.ModuleType):
+    """The package: a submodule named like a public function (``pneuid.learn``, ``pneuid.robustness``)
+    does not replace the function when it is imported, so each public name is one object on every access."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _LAZY and isinstance(value, types.ModuleType):
+            return  # the import system binds a submodule to its package; the module stays in sys.modules
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

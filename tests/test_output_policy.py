@@ -100,13 +100,15 @@ def test_an_interrupted_build_leaves_no_entry(cache: Path, monkeypatch: pytest.M
 # ---------------------------------------------------------------- learn: no output replaces an input
 
 def _no_trials(monkeypatch: pytest.MonkeyPatch) -> None:
-    import pneuid.learn
+    import importlib
+
+    learn_module = importlib.import_module("pneuid.learn")  # the module; pneuid.learn is the function
 
     def refuse(*_a: object, **_k: object) -> None:
         raise AssertionError("the trials started: the output check came too late")
 
-    monkeypatch.setattr(pneuid.learn, "learn", refuse)
-    monkeypatch.setattr(pneuid.learn, "learn_from_log", refuse)
+    monkeypatch.setattr(learn_module, "learn", refuse)
+    monkeypatch.setattr(learn_module, "learn_from_log", refuse)
 
 
 def _learned_controller(folder: Path) -> Path:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from importlib import import_module
 from pathlib import Path
 
 import casadi as ca
@@ -169,7 +170,7 @@ def test_mass_estimate_recovers_a_known_mass_and_keeps_its_bounds() -> None:
 def _scan_error(spec_path: Path, values: dict[str, float]) -> float:
     """Max position error [m] of the default scan on the plant ``values`` perturbs (the controller knows the nominal
     plant only)."""
-    from pneuid import robustness as rb
+    rb = import_module("pneuid.robustness")  # the module (pneuid.robustness the name is the function)
     from pneuid.control.cascade import controller_for
     from pneuid.sim.scan import scan_metrics
     from pneuid.sim.simulator import simulate

@@ -77,6 +77,7 @@ import copy
 import math
 import time
 from collections import OrderedDict
+from importlib import import_module
 from types import SimpleNamespace
 from collections.abc import Callable, Sequence
 from dataclasses import replace
@@ -135,7 +136,7 @@ def corner_models(plant: PlantConfig, valve_timing: Any, robust: Any) -> tuple[t
     InputError
         The tolerance file or the inline tables are not valid (file, key and problem).
     """
-    from pneuid import robustness as rb
+    rb = import_module("pneuid.robustness")  # the module (pneuid.robustness the name is the function)
 
     stderr = rb.fit_stderr(valve_timing) if valve_timing is not None and not isinstance(valve_timing, (tuple, list)) \
         else None
@@ -157,7 +158,7 @@ def payload_corners(plant: PlantConfig, valve_timing: Any, payload: Any) -> tupl
     InputError
         A corner mass that is not positive.
     """
-    from pneuid import robustness as rb
+    rb = import_module("pneuid.robustness")  # the module (pneuid.robustness the name is the function)
     from pneuid.errors import InputError
 
     out = []
