@@ -50,10 +50,13 @@ def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | 
     of the polytropic index and the biases, the mechanics being fitted to the measured pressures.
     Prints the fit report (values ± standard errors, those of n and the biases split into the
     statistical and the valve model's part, parameters at a bound flagged, NRMSE of the fitted
-    and held-out runs) and writes the plant TOML that `pneuid tune --plant` and
-    `pneuid simulate --plant` read.
+    and held-out runs, the residual analysis) and writes the plant TOML that `pneuid tune --plant` and
+    `pneuid simulate --plant` read, with the valve model's delay and lags, [friction] and [valve_model].
+    The output ends with the verdict: ``adequate = true``, or ``adequate = false`` with its reasons and
+    what to try; the files are written all the same and carry it (docs/design.md §5.6).
     """
     import json
+    from pathlib import Path
 
     from pneuid.config import load_plant
     from pneuid.data import load_run, run_files, run_paths
@@ -66,6 +69,7 @@ def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | 
         for p in (*runs, *validate):
             stem = run_paths(p)[0].stem
             outputs.append(f"{plot_dir}/stage_{''.join(c if c.isalnum() or c in '-_' else '_' for c in stem)}.png")
+        outputs.append(f"{plot_dir}/residuals.png")
     check_outputs([*run_files((*runs, *validate)), valve_path, plant_path], outputs,
                   folders=[plot_dir] if plot_dir else [])
     valve = load_valve(valve_path)
@@ -79,7 +83,10 @@ def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | 
                         progress=lambda it, cost: bar(it, it))
     finally:
         bar.close()
-    click.echo(fit.report())
+    fit.valve_file = Path(valve_path)
+    # The verdict ends the output: the report's last block, after what was written.
+    body, _, verdict = fit.report().rpartition("\n\n")
+    click.echo(body)
     fit.save(out_path)
     click.echo(f"\nwrote {out_path}")
     if json_path:
@@ -87,6 +94,7 @@ def fit_stage_command(runs: tuple[str, ...], valve_path: str, plant_path: str | 
         click.echo(f"wrote {json_path}")
     if plot_dir:
         click.echo("wrote " + ", ".join(str(p) for p in fit.plot(plot_dir)))
+    click.echo("\n" + verdict)
 
 
 __all__ = ["fit_stage_command"]

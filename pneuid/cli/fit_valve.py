@@ -48,7 +48,10 @@ def fit_valve_command(runs: tuple[str, ...], out_path: str, validate: tuple[str,
     """Fit the valve polynomial NL, cracking voltages and delay to logged RUNS (CSV + TOML sidecar).
 
     Prints the fit report (coefficients with standard errors, delay, cracking voltages, NRMSE per
-    run, warnings) and writes the valve model to --out; pneuid.load_valve reads it back.
+    run, warnings, the residual analysis) and writes the valve model to --out; pneuid.load_valve reads
+    it back. The output ends with the verdict: ``adequate = true``, or ``adequate = false`` with its
+    reasons and what to try (the model is written all the same and carries the verdict;
+    docs/design.md §5.6).
     """
     from pneuid.data import load_run, run_files, run_paths
     from pneuid.identify.fit import fit_valve
@@ -58,9 +61,9 @@ def fit_valve_command(runs: tuple[str, ...], out_path: str, validate: tuple[str,
     # sidecar, and the folders can take the files.
     plots: list[Path] = []
     if plot_dir:
-        from pneuid.identify.plots import flow_map_path, pressure_plot_path
+        from pneuid.identify.plots import flow_map_path, pressure_plot_path, residuals_plot_path
 
-        plots = [flow_map_path(plot_dir),
+        plots = [flow_map_path(plot_dir), residuals_plot_path(plot_dir),
                  *(pressure_plot_path(plot_dir, run_paths(p)[0].stem) for p in (*runs, *validate))]
     check_outputs(run_files((*runs, *validate)), [out_path, *plots], folders=[plot_dir] if plot_dir else [])
     fit_runs = [load_run(p) for p in runs]
@@ -68,13 +71,19 @@ def fit_valve_command(runs: tuple[str, ...], out_path: str, validate: tuple[str,
     fit = fit_valve(fit_runs, validate=val_runs, degree=degree, lag=not no_lag, fix=fix,
                     pressure_variable=pressure_variable, max_delay_s=max_delay_ms * 1e-3,
                     progress=True if verbose else None)
-    click.echo(fit.report())
+    text = fit.report()
+    # The verdict ends the output: the report's last block, after what was written.
+    body, _, verdict = text.rpartition("\n\n")
+    click.echo(body)
     fit.save(out_path)
     click.echo(f"\nwrote {out_path}")
     if plot_dir:
-        from pneuid.identify.plots import plot_flow_map, plot_pressures
+        from pneuid.identify.adequacy import plot_residual_tests
+        from pneuid.identify.plots import plot_flow_map, plot_pressures, residuals_plot_path
 
         names = fit.stats["runs"] + fit.stats["validation_runs"]
         paths = plot_pressures(fit, fit_runs + val_runs, names, plot_dir)
         paths.append(plot_flow_map(fit.model, plot_dir))
+        paths.append(plot_residual_tests(fit.adequacy.tests, residuals_plot_path(plot_dir), "valve fit"))
         click.echo("wrote " + ", ".join(str(p) for p in paths))
+    click.echo("\n" + verdict)

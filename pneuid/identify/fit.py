@@ -91,6 +91,13 @@ class ValveFit:
     segments: list[Segment] = field(repr=False, default_factory=list)
     validation_segments: list[Segment] = field(repr=False, default_factory=list)
     runs: list[Any] = field(repr=False, default_factory=list)
+    adequacy: Any = None
+    """:class:`pneuid.identify.adequacy.Adequacy`: residual analysis and the verdict (docs/design.md §5.6)."""
+
+    @property
+    def adequate(self) -> bool:
+        """The adequacy verdict (True when no check failed)."""
+        return bool(self.adequacy is None or self.adequacy.adequate)
 
     @property
     def delay_s(self) -> float:
@@ -166,17 +173,28 @@ class ValveFit:
         """Plain JSON types: the valve model (as its file holds it), NRMSE per run, RMS residuals, warnings, stats."""
         from pneuid.io import to_plain
 
+        cov = self.covariance
+        sd = np.sqrt(np.maximum(np.diag(cov.to_numpy()), 1e-300))
+        corr = cov.to_numpy() / np.outer(sd, sd)
+        keep = [k for k, n in enumerate(cov.index) if not str(n).startswith("p0.")]
+        names = [str(cov.index[k]) for k in keep]
         return to_plain({"format": "pneuid.valve_fit", "model": self.model.to_dict(), "nrmse": self.nrmse,
                          "validation": self.validation, "rms_Pa": self.rms_Pa, "warnings": self.warnings,
-                         "stats": self.stats})
+                         "stats": self.stats, "adequate": self.adequate,
+                         "adequacy": self.adequacy.to_dict() if self.adequacy is not None else None,
+                         "correlation": {"names": names, "matrix": corr[np.ix_(keep, keep)].tolist()}})
 
     def plot(self, out_dir: str | Path) -> dict[str, Path]:
-        """The fitted flow map (``flow_map.png``) and, per run it carries, measured against simulated
-        pressure (``pressure_<run>.png``), by :mod:`pneuid.identify.plots`."""
-        from pneuid.identify.plots import plot_flow_map, plot_pressures
+        """The fitted flow map (``flow_map.png``), the residual analysis (``residuals.png``) and, per run
+        it carries, measured against simulated pressure (``pressure_<run>.png``), by :mod:`pneuid.identify.plots`."""
+        from pneuid.identify.plots import plot_flow_map, plot_pressures, residuals_plot_path
 
         names = list(self.stats.get("runs", [])) + list(self.stats.get("validation_runs", []))
         out = {"flow_map": plot_flow_map(self.model, out_dir)}
+        if self.adequacy is not None:
+            from pneuid.identify.adequacy import plot_residual_tests
+
+            out["residuals"] = plot_residual_tests(self.adequacy.tests, residuals_plot_path(out_dir), "valve fit")
         for name, path in zip(names, plot_pressures(self, self.runs, names[: len(self.runs)], out_dir)):
             out[f"pressure_{name}"] = path
         return out
@@ -188,6 +206,40 @@ class ValveFit:
             if csv is not None:
                 files += [Path(csv), Path(csv).with_suffix(".toml")]
         return files
+
+
+# --------------------------------------------------------------------------------------------------
+# adequacy
+# --------------------------------------------------------------------------------------------------
+def _adequacy(fit: ValveFit, residuals: Sequence[np.ndarray], kept: Sequence[str]) -> Any:
+    """Residual analysis of each chamber's pressure against its two valve commands, and the verdict."""
+    from pneuid.identify.adequacy import assess, residual_test
+
+    tests = []
+    for c in (1, 2):
+        pieces = [(r, np.c_[s.u_in, s.u_out]) for r, s in zip(residuals, fit.segments) if s.chamber == c]
+        if pieces:
+            # 10 ms at the sample rate (the valve delay and lag): lags where unmodelled valve dynamics show.
+            lag = int(max(20, round(0.02 / fit.segments[0].dt)))
+            tests.append(residual_test(f"p{c}", pieces, (f"{VALVE_NAMES[2 * c - 2]}", f"{VALVE_NAMES[2 * c - 1]}"), lag))
+    bounds = []
+    for p in fit.params:
+        side = p.at_bound(1e-5)
+        # A cracking voltage or a delay on its bound, or the lag at its top, is the model pressed to an edge;
+        # a saturation voltage at 10 V (never saturated) or a monotonicity bound of an increment is not.
+        if side and (p.name.endswith(".u_crack") or p.name == "delay" or (p.name == "lag" and side == "max")):
+            bounds.append(f"{p.name} = {p.value:.4g} {p.unit} [at {side}]".replace("  ", " "))
+    cov = fit.covariance
+    names = [n for n in cov.index if not str(n).startswith("p0.")]
+    sd = np.sqrt(np.maximum(np.diag(cov.loc[names, names].to_numpy()), 1e-300))
+    corr = pd.DataFrame(cov.loc[names, names].to_numpy() / np.outer(sd, sd), index=names, columns=names)
+    fitted = {k: {"p1": v["p1"], "p2": v["p2"]} for k, v in fit.nrmse.items()}
+    held = {k: {"p1": v["p1"], "p2": v["p2"]} for k, v in fit.validation.items()}
+    # Per chamber: the parameters that chamber's residual informs (its valves, delay, lag, initial pressures).
+    per_chamber = max(sum(1 for n in kept if n.startswith(f"u{c}_") or n in ("delay", "lag")
+                          or (n.startswith("p0.") and n.endswith(f".p{c}"))) for c in (1, 2))
+    return assess(tests, fitted, held, ("p1", "p2"), at_bound=bounds, n_params=per_chamber, correlation=corr,
+                  kind="valve")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -800,6 +852,7 @@ def fit_valve(
     }
     fit = ValveFit(model, params, nrmse, validation, rms, warnings, stats, covariance, segs, val_segs,
                    [*run_list, *val_list])
+    fit.adequacy = _adequacy(fit, r, unc.names)
     model = model.with_fit(fit_summary(fit))
     fit.model = model
     if cb:

@@ -97,3 +97,8 @@ def pressure_plot_path(out_dir: str | Path, name: str) -> Path:
 def flow_map_path(out_dir: str | Path) -> Path:
     """Where :func:`plot_flow_map` writes the flow map."""
     return Path(out_dir) / "flow_map.png"
+
+
+def residuals_plot_path(out_dir: str | Path) -> Path:
+    """Where a fit's residual analysis is drawn (``residuals.png``)."""
+    return Path(out_dir) / "residuals.png"

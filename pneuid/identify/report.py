@@ -22,6 +22,8 @@ def fit_summary(fit: Any) -> dict[str, Any]:
                                 "vary": p.vary, "at_bound": p.at_bound(1e-5)} for p in fit.params
                        if not p.name.startswith("p0.")},
         "warnings": list(fit.warnings),
+        **({"adequate": fit.adequacy.adequate, "adequacy": fit.adequacy.summary()}
+           if getattr(fit, "adequacy", None) is not None else {}),
     }
 
 
@@ -96,4 +98,7 @@ def report_text(fit: Any) -> str:
         lines.append("")
         lines.append("warnings:")
         lines += [f"  - {w}" for w in fit.warnings]
+    ad = getattr(fit, "adequacy", None)
+    if ad is not None:
+        lines += ["", *ad.report_lines(), "", ad.block()]
     return "\n".join(lines)

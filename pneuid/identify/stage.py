@@ -74,6 +74,9 @@ _DOCS = {
     "bias2_Pa": ("Pa", "pressure-sensor bias β2 of chamber 2"),
 }
 
+STAGED_FIXABLE = ("force_offset_N", "bias_mean_Pa", *VALVE_LAG_NAMES)
+"""Parameters of the staged fit beside :data:`GLOBAL_NAMES` that ``fix`` may hold (SI units)."""
+
 _WHY = {
     "mass_kg": "the moving mass needs the stage accelerated (a run without motion cannot give it)",
     "viscous_N_s_m": "viscous and Coulomb friction need motion at several speeds",
@@ -427,6 +430,23 @@ def _undetermined(prob: StageProblem, J: np.ndarray, cov: np.ndarray | None = No
     return bad
 
 
+_MOTION: dict[str, float] | None = None
+"""What the runs of the current fit show of their motion (:func:`_motion`), for the messages."""
+
+
+def _why(name: str) -> str | None:
+    """Why the data cannot give ``name``, worded on what the runs show."""
+    m = _MOTION
+    if m is not None and name in ("mass_kg", "force_offset_N") and m["v_max_m_s"] > 0.01:
+        what = "the moving mass" if name == "mass_kg" else "the biases' force offset"
+        return (f"{what} is not determined although the runs move (±{m['span_m'] * 500:.0f} mm, up to "
+                f"{m['v_max_m_s']:.2f} m/s): the stage stands still (|v| < 1 mm/s over 5 ms) in "
+                f"{m['rest_fraction'] * 100:.0f} % of the samples, where the model's friction (viscous, smoothed "
+                "Coulomb) explains the force no better than the mass does; if it sticks there, seal friction "
+                "(stiction) is outside this model: runs without dwells, or the biases held (--fix)")
+    return _WHY.get(name)
+
+
 def _raise_undetermined(bad: Sequence[str]) -> None:
     """Raise the one-line :class:`IdentifiabilityError` for ``bad`` (nothing when it is empty)."""
     if not bad:
@@ -438,7 +458,7 @@ def _raise_undetermined(bad: Sequence[str]) -> None:
     why = []
     for n in [*glob, *(n for n in bad if n not in glob)]:
         tail = n.rsplit(".", 1)[-1]
-        reason = _WHY.get(n) or (_WHY["mode_Hz"] if tail in ("dx_mode", "dv_mode") else
+        reason = _why(n) or (_WHY["mode_Hz"] if tail in ("dx_mode", "dv_mode") else
                                  "a segment's initial state needs its samples (use longer segments)")
         if reason not in why:
             why.append(reason)
@@ -627,6 +647,30 @@ class StageFit:
     _kern: Any = field(default=None, repr=False)
     """What :meth:`simulate` runs: the joint fit's :class:`StageKernel` or the staged fit's
     :class:`pneuid.identify.mechanics.StagedPlantKernel`."""
+    adequacy: Any = None
+    """:class:`pneuid.identify.adequacy.Adequacy`: residual analysis and the verdict (docs/design.md §5.6)."""
+    valve_file: Path | None = None
+    """The valve model's JSON, when known: :meth:`save` names it (path and SHA-256) in ``[valve_model]``."""
+    _commands: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    """Per run, its logged commands (N, 4) [V]: the inputs of the residual analysis."""
+
+    @property
+    def adequate(self) -> bool:
+        """The adequacy verdict (True when no check failed)."""
+        return bool(self.adequacy is None or self.adequacy.adequate)
+
+    def residuals(self, name: str) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per fitted segment of run ``name``: simulated − measured (n, 3) [Pa, Pa, m] and the commands (n, 4) [V]."""
+        kern = self._kern if self._kern is not None else stage_kernel(self.valve, self.stats.get("substeps", 4))
+        names = getattr(kern, "global_names", GLOBAL_NAMES)
+        out = []
+        u = self._commands.get(name)
+        for seg in self._segs[name]:
+            th = np.array([self.value(n) for n in names] + list(self._initial(seg)))
+            r, _ = kern.run(seg, th, False)
+            cmd = u[seg.start:seg.start + seg.n] if u is not None else np.zeros((seg.n, 4))
+            out.append((np.asarray(r, float), cmd))
+        return out
 
     def value(self, name: str) -> float:
         """Fitted value of a parameter (SI, see :data:`GLOBAL_NAMES`)."""
@@ -669,10 +713,43 @@ class StageFit:
             "nrmse": self.nrmse, "validation_nrmse": self.validation,
             "stats": {k: v for k, v in self.stats.items() if isinstance(v, (int, float, str, list, dict))},
             "warnings": list(self.warnings),
+            "adequate": self.adequate,
+            "adequacy": self.adequacy.to_dict() if self.adequacy is not None else None,
+            "correlation": ({"names": [str(n) for n in self.correlation.index],
+                             "matrix": [[clean(float(x)) for x in row] for row in self.correlation.to_numpy()]}
+                            if self.correlation is not None else None),
         }
 
+    def plant_tables(self, path: str | Path | None = None) -> dict[str, Any]:
+        """The plant file's layout :meth:`save` writes: :meth:`plant`, the valve model's timing and lags, and the
+        tables ``[friction]`` (the identified Coulomb force) and ``[valve_model]`` (file relative to ``path``, SHA-256).
+
+        The valve model's delay τ carries the pressure sensor's lag τ_m (fit-valve models none), which the plant
+        simulates itself: ``[timing] valve_delay_s`` = τ − τ_m. Each valve's ``lag_s`` is its fitted lag T_j
+        (staged fit with valve lags) or the valve model's common lag T.
+        """
+        import hashlib
+        import os
+
+        data = self.plant().to_dict()
+        sensor_lag = float(self.stats.get("sensor_lag_s", 0.0) or 0.0) if self.stats.get("method") == "staged" else 0.0
+        data.setdefault("timing", {})["valve_delay_s"] = max(self.valve.transport_delay_s - sensor_lag, 0.0)
+        lags = [self.value(n) if n in self.params and self.params[n].vary else self.valve.lag_s
+                for n in VALVE_LAG_NAMES]
+        for v, T in zip(data.get("valves", []), lags):
+            v["lag_s"] = float(T)
+        fc = self.params["coulomb_N"].value if "coulomb_N" in self.params else 0.0
+        if fc > 0.0:
+            data["friction"] = {"coulomb_N": float(fc)}
+        if self.valve_file is not None and Path(self.valve_file).is_file():
+            vf = Path(self.valve_file).resolve()
+            base = Path(path).resolve().parent if path is not None else Path.cwd()
+            data["valve_model"] = {"file": Path(os.path.relpath(vf, base)).as_posix(),
+                                   "sha256": hashlib.sha256(vf.read_bytes()).hexdigest()}
+        return data
+
     def save(self, path: str | Path) -> Path:
-        """Write :meth:`plant` as a plant TOML (atomically), with the fit summary as comments."""
+        """Write :meth:`plant_tables` as a plant TOML (atomically), with the fit summary and the verdict as comments."""
         import tomli_w
 
         from pneuid.io import write_text
@@ -680,14 +757,19 @@ class StageFit:
         lines = ["# Plant identified by pneuid fit-stage (docs/design.md §5.5) from "
                  + ", ".join(self.stats["runs"]) + ".",
                  "# Fitted: geometry.mass_kg, structure.viscous_N_s_m/mode_*/piston_fraction, "
-                 "conditions.polytropic_n, sensors.pressure_bias_Pa; the rest is the start plant."]
+                 "conditions.polytropic_n, sensors.pressure_bias_Pa, friction.coulomb_N; timing.valve_delay_s and "
+                 "valves[].lag_s from the valve model (and the fitted lags); the rest is the start plant."]
+        # The verdict, in a line every reader of the plant format passes over and pneuid's tools look for
+        # (docs/design.md §5.6).
+        lines.append(f"# adequate = {'true' if self.adequate else 'false'}")
+        if self.adequacy is not None:
+            lines += [f"# inadequate: {r}" for r in self.adequacy.reasons]
         for p in self.params:
             if p.name in GLOBAL_NAMES:
                 se = "fixed" if not p.vary else (f"± {p.stderr:.4g}" if p.stderr is not None and math.isfinite(p.stderr)
                                                   else "(no stderr)")
                 lines.append(f"# {p.name} = {p.value:.6g} {se} {p.unit}".rstrip())
-        lines.append("# coulomb_N is not a key of the plant format: the simulator has no Coulomb friction.")
-        text = "\n".join(lines) + "\n\n" + tomli_w.dumps(self.plant().to_dict())
+        text = "\n".join(lines) + "\n\n" + tomli_w.dumps(self.plant_tables(path))
         return write_text(path, text)
 
     def report(self) -> str:
@@ -720,6 +802,8 @@ class StageFit:
                       "the bias of the model's mismatch (the valve model is held fixed)"]
         if self.warnings:
             lines += ["", "warnings:"] + [f"  - {w}" for w in self.warnings]
+        if self.adequacy is not None:
+            lines += ["", *self.adequacy.report_lines(), "", self.adequacy.block()]
         return "\n".join(lines)
 
     def _model_lines(self) -> list[str]:
@@ -793,7 +877,8 @@ class StageFit:
                 seg.x0, 0.0, 0.0, 0.0)
 
     def plot(self, out_dir: str | Path) -> list[Path]:
-        """One PNG per run (``stage_<run>.png``): measured and simulated p1, p2, x and their errors."""
+        """One PNG per run (``stage_<run>.png``): measured and simulated p1, p2, x and their errors; and the
+        residual analysis (``residuals.png``)."""
         from pneuid.identify.plots import _pyplot, _save
 
         plt = _pyplot()
@@ -819,10 +904,43 @@ class StageFit:
             safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
             out.append(_save(fig, Path(out_dir) / f"stage_{safe}.png"))
             plt.close(fig)
+        if self.adequacy is not None:
+            from pneuid.identify.adequacy import plot_residual_tests
+            from pneuid.identify.plots import residuals_plot_path
+
+            out.append(plot_residual_tests(self.adequacy.tests, residuals_plot_path(out_dir), "stage fit"))
         return out
 
 
 # --------------------------------------------------------------------------------------------------
+_PHYSICAL_BOUNDS = {"mass_kg": ("min", "max"), "viscous_N_s_m": ("max",), "coulomb_N": ("max",),
+                    "polytropic_n": ("min", "max"), "mode_Hz": ("min", "max"), "mode_zeta": ("min", "max"),
+                    "piston_fraction": ("min", "max"), "bias1_Pa": ("min", "max"), "bias2_Pa": ("min", "max"),
+                    "bias_mean_Pa": ("min", "max"), "force_offset_N": ("min", "max"),
+                    **{n: ("min", "max") for n in VALVE_LAG_NAMES}}
+"""The bounds of each parameter that mean the model was pressed to an edge (zero friction is no edge)."""
+
+
+def stage_adequacy(fit: StageFit, max_lag: int = 50) -> Any:
+    """Residual analysis of p1, p2 and x against the four commands over the fitted runs, and the verdict."""
+    from pneuid.identify.adequacy import assess, residual_test
+
+    pieces = [pc for name in fit.stats["runs"] for pc in fit.residuals(name)]
+    inputs = ("u1_in", "u1_out", "u2_in", "u2_out")
+    tests = [residual_test(o, [(r[:, k], u) for r, u in pieces], inputs, max_lag) for k, o in enumerate(("p1", "p2", "x"))]
+    bounds = []
+    for n, sides in _PHYSICAL_BOUNDS.items():
+        if n in fit.params:
+            p = fit.params[n]
+            side = p.at_bound(1e-5)
+            if side in sides:
+                bounds.append(f"{n} = {p.value:.4g} {p.unit} [at {side}]".replace("  ", " "))
+    n_free = sum(1 for p in fit.params if p.vary and not p.name.startswith("p0."))
+    return assess(tests, fit.nrmse, fit.validation, ("p1", "p2", "x"), at_bound=bounds, n_params=n_free,
+                  correlation=fit.correlation, correlation_skip=[{"bias1_Pa", "bias2_Pa", "bias_mean_Pa"}],
+                  kind="stage")
+
+
 def _run_name(run: Any, i: int) -> str:
     return Path(run.path).stem if getattr(run, "path", None) is not None else f"run{i + 1}"
 
@@ -956,8 +1074,8 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
     start = start or PlantConfig()
     fix = dict(fix or {})
     for n in fix:
-        if n not in GLOBAL_NAMES:
-            raise InputError("--fix", n, f"not a fit-stage parameter (one of {', '.join(GLOBAL_NAMES)})")
+        if n not in GLOBAL_NAMES + STAGED_FIXABLE:
+            raise InputError("--fix", n, f"not a fit-stage parameter (one of {', '.join(GLOBAL_NAMES + STAGED_FIXABLE)})")
     runs = [load_run(r) if isinstance(r, (str, Path)) else r for r in runs]
     validate = [load_run(r) if isinstance(r, (str, Path)) else r for r in validate]
     if not runs:
@@ -972,6 +1090,75 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
         _check_run(r, n, valve)
     if method not in ("staged", "joint"):
         raise InputError("--method", None, f"{method!r}: one of staged, joint")
+    if method == "joint" and any(n in STAGED_FIXABLE for n in fix):
+        n = next(n for n in fix if n in STAGED_FIXABLE)
+        raise InputError("--fix", n, "a parameter of the staged fit (--method staged); the joint fit holds "
+                         f"one of {', '.join(GLOBAL_NAMES)}")
+    valve, lag_note = _usable_lag(valve, [*runs, *validate], substeps)
+    motion = _motion([*runs, *validate][:len(runs)])
+    try:
+        fit = _fit_stage(runs, names, validate, valve, start, fix, substeps, segment_s, method, sensor_lag_s,
+                         max_iter, compiled, progress, valve_lags, flow_error, t0, motion)
+    except np.linalg.LinAlgError as exc:
+        raise SolverError(f"fit-stage: the model's sensitivities are not finite at the solver's result ({exc}); "
+                          "start from a plant closer to the data (--plant) or check the valve model's delay and "
+                          "lag") from None
+    if lag_note:
+        fit.warnings.insert(0, lag_note)
+    fit._commands = {n: np.asarray(r.data[["u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"]].to_numpy(float))
+                     for r, n in zip([*runs, *validate], names)}
+    fit.adequacy = stage_adequacy(fit)
+    return fit
+
+
+def _usable_lag(valve: ValveModel, runs: Sequence[Any], substeps: int) -> tuple[ValveModel, str | None]:
+    """The valve model with a lag the model's RK4 sub-step can integrate, and a note when it was changed.
+
+    A lag T shorter than half a sub-step h is below what the sampled model resolves, and RK4 on
+    ė = (u − e)/T is unstable for h/T > 2.8: such a lag is folded into the transport delay (τ + T kept).
+    """
+    from dataclasses import replace
+
+    dts = [float(np.median(np.diff(r.data["time_s"].to_numpy(float)))) for r in runs]
+    h = min(dts) / max(int(substeps), 1)
+    T = float(valve.lag_s)
+    if not (0.0 < T < 0.5 * h):
+        return valve, None
+    err = (valve.fit or {}).get("parameters", {}).get("lag", {}).get("stderr") if isinstance(valve.fit, dict) else None
+    se = f" ± {err * 1e3:.3g} ms" if isinstance(err, (int, float)) and math.isfinite(err) else ""
+    note = (f"the valve model's lag {T * 1e3:.3g}{se} ms is shorter than half a model sub-step ({0.5 * h * 1e3:.3g} "
+            f"ms): taken as a pure delay of {(valve.transport_delay_s + T) * 1e3:.3f} ms (τ + T)")
+    return replace(valve, transport_delay_s=valve.transport_delay_s + T, lag_s=0.0), note
+
+
+def _motion(runs: Sequence[Any]) -> dict[str, float]:
+    """What the runs' motion shows: position span [m], top speed [m/s], fraction of samples at rest (|v| < 1 mm/s)."""
+    spans, vmax, rest, n = [], 0.0, 0, 0
+    for r in runs:
+        x = r.data["x_m"].to_numpy(float)
+        t = r.data["time_s"].to_numpy(float)
+        dt = float(np.median(np.diff(t)))
+        # Velocity over 5 ms: the encoder's quantisation would otherwise read as motion.
+        k = max(1, int(round(0.005 / dt)))
+        v = (x[k:] - x[:-k]) / (k * dt)
+        spans.append(float(x.max() - x.min()))
+        vmax = max(vmax, float(np.max(np.abs(v))) if v.size else 0.0)
+        rest += int(np.sum(np.abs(v) < 1e-3))
+        n += v.size
+    return {"span_m": max(spans, default=0.0), "v_max_m_s": vmax, "rest_fraction": rest / max(n, 1)}
+
+
+def _fit_stage(runs: list[Any], names: list[str], validate: list[Any], valve: ValveModel, start: PlantConfig,
+               fix: dict[str, float], substeps: int, segment_s: float | None, method: str,
+               sensor_lag_s: float | None, max_iter: int, compiled: bool, progress: Any, valve_lags: bool,
+               flow_error: Any, t0: float, motion: dict[str, float]) -> StageFit:
+    """The body of :func:`fit_stage` after its checks (the staged or the joint fit)."""
+    import time
+
+    from pneuid.identify.oe import solve_window
+
+    global _MOTION
+    _MOTION = motion
     if method == "staged":
         lag = start.sensors.pressure_lag_s if sensor_lag_s is None else float(sensor_lag_s)
         if not (math.isfinite(lag) and 0.0 <= lag < 0.1):
@@ -1219,8 +1406,9 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
             for n in MECH_NAMES:
                 if n == "force_offset_N":
                     # The biases' force is known only when both are held.
-                    held = "bias1_Pa" in fix and "bias2_Pa" in fix
-                    p1.add(n, -area * (b1 - b2), -area * 4e4, area * 4e4, vary=not held, unit="N", scale=0.1,
+                    held = "bias1_Pa" in fix and "bias2_Pa" in fix or n in fix
+                    p1.add(n, float(fix.get(n, -area * (b1 - b2))), -area * 4e4, area * 4e4, vary=not held, unit="N",
+                           scale=0.1,
                            doc="force offset F_0 = −A(β1 − β2) of the pressure-sensor biases")
                 else:
                     _put(p1, base[n])
@@ -1264,7 +1452,8 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
         # A held bias holds the mean too (β1 − β2 = −F_0/A: the other follows from the mechanics).
         f0 = p1["force_offset_N"].value
         mean = {"bias1_Pa": b1 + f0 / (2 * area), "bias2_Pa": b2 - f0 / (2 * area)}
-        held_mean = next((mean[k] for k in ("bias1_Pa", "bias2_Pa") if k in fix), None)
+        held_mean = (float(fix["bias_mean_Pa"]) if "bias_mean_Pa" in fix else
+                     next((mean[k] for k in ("bias1_Pa", "bias2_Pa") if k in fix), None))
         # dβ̄/dF_0 when exactly one bias is held (β̄ then follows F_0), else 0.
         held_slope = 0.0
         if ("bias1_Pa" in fix) != ("bias2_Pa" in fix):
@@ -1277,7 +1466,10 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
                        unit="Pa", scale=500.0, doc="mean β̄ = (β1 + β2)/2 of the pressure-sensor biases")
             elif n in VALVE_LAG_NAMES:
                 T = max(valve.lag_s, 1e-9)
-                p2.add(n, T, 0.2 * T, 5.0 * T, vary=valve_lags and valve.lag_s > 0, unit="s", scale=0.02 * T,
+                # Never below half a sub-step: RK4 on the lag is stable there (h/T ≤ 2).
+                lo = max(0.2 * T, 0.5 * dt_min / substeps) if valve.lag_s > 0 else 0.2 * T
+                p2.add(n, float(fix.get(n, T)), min(lo, T), 5.0 * T, vary=valve_lags and valve.lag_s > 0 and n not in fix,
+                       unit="s", scale=0.02 * T,
                        doc=f"first-order lag T of valve {n[4:-2]} (the valve model's common lag refined)")
             else:
                 _put(p2, base[n])
