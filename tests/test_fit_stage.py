@@ -90,17 +90,122 @@ def test_result_object_and_plant_file_round_trip(staged_clean, tmp_path: Path) -
     assert d["parameters"]["mode_Hz"]["value"] == pytest.approx(80.0, rel=1e-3)
     assert d["stats"]["method"] == "staged"
     assert "mass_kg" in fit.report()
+    # The verdict and what it rests on travel with the result (docs/design.md §5.6).
+    assert d["adequate"] is fit.adequate and d["adequacy"]["residuals"][2]["output"] == "x"
+    assert d["correlation"]["names"][0] == "mass_kg"
+    # One block at the end; this fit (noise-free, 0.1 % NRMSE) is adequate.
+    assert fit.report().rpartition("\n\n")[2].startswith("adequate = true") and fit.adequate
     path = fit.save(tmp_path / "plant.toml")
+    text = path.read_text()
+    assert f"# adequate = {'true' if fit.adequate else 'false'}" in text.splitlines()
     plant = load_plant(path)
     assert plant.geometry.mass_kg == pytest.approx(TRUTH["mass_kg"], rel=1e-3)
     assert plant.structure.viscous_N_s_m == pytest.approx(TRUTH["viscous_N_s_m"], rel=1e-3)
     assert plant.structure.mode_Hz == pytest.approx(TRUTH["mode_Hz"], rel=1e-3)
     assert plant.conditions.polytropic_n == pytest.approx(fit.value("polytropic_n"), rel=1e-12)
     assert plant.sensors.pressure_bias_Pa == pytest.approx((fit.value("bias1_Pa"), fit.value("bias2_Pa")))
-    # What was not fitted is the start plant's.
-    assert plant.valves == START.valves and plant.timing == START.timing
+    # The valves' timing is the valve model's: its delay less the sensor lag the plant simulates, and
+    # each valve's fitted lag; the rest of the valves and the timing are the start plant's.
+    assert plant.timing.valve_delay_s == pytest.approx(fit.valve.transport_delay_s - 3e-4, abs=1e-15)
+    assert [v.lag_s for v in plant.valves] == [fit.value(n) for n in
+                                               ("lag_u1_in_s", "lag_u1_out_s", "lag_u2_in_s", "lag_u2_out_s")]
+    assert [dataclasses.replace(v, lag_s=0.0) for v in plant.valves] == [dataclasses.replace(v, lag_s=0.0)
+                                                                         for v in START.valves]
+    assert dataclasses.replace(plant.timing, valve_delay_s=0.0) == dataclasses.replace(START.timing, valve_delay_s=0.0)
     pngs = fit.plot(tmp_path / "plots")
-    assert [p.name for p in pngs] == ["stage_run1.png"] and pngs[0].stat().st_size > 10_000
+    assert [p.name for p in pngs] == ["stage_run1.png", "residuals.png"] and pngs[0].stat().st_size > 10_000
+
+
+def _loader_knows(table: str, content: dict) -> bool:
+    """Whether this pneuid's plant loader reads ``[table]`` (the plant format gains it separately)."""
+    from pneuid.config import plant_from_dict
+
+    try:
+        plant_from_dict({table: content}, "probe", warn=False)
+    except InputError:
+        return False
+    return True
+
+
+def test_plant_file_names_the_valve_model_and_the_coulomb_force(staged_clean, bench_valve, tmp_path: Path) -> None:  # noqa: ANN001
+    import hashlib
+    import tomllib
+
+    fit = dataclasses.replace(staged_clean, params=staged_clean.params.copy())
+    fit.params["coulomb_N"].value = 2.5  # as a rig with seal friction gives it
+    (tmp_path / "models").mkdir()
+    (tmp_path / "plants").mkdir()
+    fit.valve_file = bench_valve.save(tmp_path / "models" / "valve.json")
+    path = fit.save(tmp_path / "plants" / "plant.toml")
+    data = tomllib.loads(path.read_text())
+    assert data["friction"] == {"coulomb_N": 2.5}
+    vm = data["valve_model"]
+    assert vm["file"] == "../models/valve.json"
+    assert (path.parent / vm["file"]).resolve() == fit.valve_file.resolve()
+    assert vm["sha256"] == hashlib.sha256(fit.valve_file.read_bytes()).hexdigest()
+    assert data["timing"]["valve_delay_s"] == pytest.approx(bench_valve.transport_delay_s - 3e-4, abs=1e-15)
+    assert "not a key of the plant format" not in path.read_text()
+    # Read back by the plant loader once it knows the tables.
+    if _loader_knows("friction", data["friction"]) and _loader_knows("valve_model", vm):
+        plant = load_plant(path)
+        assert plant.geometry.mass_kg == pytest.approx(fit.value("mass_kg"))
+
+
+def test_fix_takes_every_name_the_messages_suggest(valve) -> None:  # noqa: ANN001
+    from pneuid.identify.stage import STAGED_FIXABLE
+
+    assert {"bias_mean_Pa", "force_offset_N", "lag_u1_in_s"} <= set(STAGED_FIXABLE)
+    # Accepted: the fit goes on to the runs (and refuses the blocked one).
+    for name in ("bias_mean_Pa", "force_offset_N", "lag_u2_out_s", "bias1_Pa"):
+        with pytest.raises(InputError, match="x_m: a blocked-piston run"):
+            fit_stage([DATA / "bench_01.csv"], valve, fix={name: 0.0})
+    with pytest.raises(InputError, match="bias_mean_Pa: a parameter of the staged fit"):
+        fit_stage([DATA / "stage_01.csv"], valve, fix={"bias_mean_Pa": 0.0}, method="joint")
+
+
+def test_mass_message_says_what_the_runs_show() -> None:
+    from pneuid.data import load_run
+    from pneuid.identify import stage
+
+    try:
+        stage._MOTION = stage._motion([load_run(DATA / "stage_01.csv")])
+        with pytest.raises(IdentifiabilityError) as info:
+            stage._raise_undetermined(["mass_kg", "bias_mean_Pa"])
+    finally:
+        stage._MOTION = None
+    msg = str(info.value)
+    assert "needs the stage accelerated" not in msg and "\n" not in msg
+    assert "although the runs move (±32 mm, up to 0.28 m/s)" in msg and "stands still" in msg and " 3 % of" in msg
+    assert "--fix NAME=VALUE" in msg
+    # Without motion the old reason stands.
+    with pytest.raises(IdentifiabilityError, match="a run without motion cannot give it"):
+        stage._raise_undetermined(["mass_kg"])
+
+
+def test_a_lag_shorter_than_half_a_substep_is_taken_as_a_pure_delay(valve) -> None:  # noqa: ANN001
+    from pneuid.data import load_run
+    from pneuid.identify.stage import _usable_lag
+
+    run = load_run(DATA / "stage_01.csv")
+    tiny = dataclasses.replace(valve, transport_delay_s=0.0102, lag_s=2.9e-5)
+    got, note = _usable_lag(tiny, [run], 4)
+    assert got.lag_s == 0.0 and got.transport_delay_s == pytest.approx(0.0102 + 2.9e-5, abs=1e-15)
+    assert "shorter than half a model sub-step (0.125 ms)" in note and "pure delay of 10.229 ms" in note
+    same, none = _usable_lag(valve, [run], 4)
+    assert same is valve and none is None
+
+
+@pytest.mark.slow
+def test_fit_stage_with_a_tiny_valve_lag_ends_without_overflow(valve, clean_true_run) -> None:  # noqa: ANN001
+    import warnings
+
+    tiny = dataclasses.replace(valve, transport_delay_s=valve.transport_delay_s + 3e-4 + 2.0e-3 - 2.9e-5,
+                               lag_s=2.9e-5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        fit = fit_stage([clean_true_run], tiny, start=START, segment_s=None)
+    assert "shorter than half a model sub-step" in fit.warnings[0]
+    assert fit.value("mass_kg") == pytest.approx(TRUTH["mass_kg"], rel=2e-2)
 
 
 def _z_scores(valve, ext, seeds) -> np.ndarray:  # noqa: ANN001

@@ -38,8 +38,14 @@ def learn_command(controller_path: str, plant_path: str | None, iterations: int,
     from pneuid.learn import LearnOptions, design_model, learn, learn_from_log, write_outputs
     from pneuid.sim.scan import run_scan
 
-    plant = load_plant(plant_path)
+    from pneuid.identify.verdict import warning
+    from pneuid.io import valve_model_file
+
     spec = load_controller(controller_path)
+    note = warning([plant_path, valve_model_file(spec.valve_model, controller_path)])
+    if note:
+        click.echo(note, err=True)
+    plant = load_plant(plant_path)
     ctrl = controller_for(spec, plant, controller_path)  # checks the sample time and the valve model
     model = design_model(spec, plant, fitted_valve_model(ctrl))
     opts = LearnOptions(gain=gain, q_cutoff_hz=q_cutoff_hz, iterations=iterations, seed=seed)

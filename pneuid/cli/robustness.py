@@ -51,7 +51,12 @@ def robustness_command(controller_path: str, plant_path: str | None, tol_path: s
     from pneuid.io import check_outputs, valve_model_file
     from pneuid.robustness import load_stage_stderr, robustness
 
+    from pneuid.identify.verdict import warning
+
     spec = load_controller(controller_path)
+    note = warning([valve_model_file(spec.valve_model, controller_path), plant_path, stage_fit_path])
+    if note:
+        click.echo(note, err=True)
     check_outputs([controller_path, plant_path, tol_path, stage_fit_path, valve_model_file(spec.valve_model, controller_path)],
                   [Path(out_dir) / n for n in OUTPUTS])
     plant = load_plant(plant_path)

@@ -67,6 +67,11 @@ def tune_command(valve: str, plant_path: str | None, spec_path: str | None, pres
     from pneuid.tuning.spec import load_spec
     from pneuid.tuning.tuner import tune
 
+    from pneuid.identify.verdict import warning
+
+    note = warning([None if valve == "plant" else valve, plant_path])
+    if note:
+        click.echo(note, err=True)
     # Before the solves: the controller file must not replace an input, and its folder must take it.
     check_outputs([None if valve == "plant" else valve, plant_path, spec_path, robust_path], [out_path])
     plant = load_plant(plant_path)

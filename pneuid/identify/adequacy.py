@@ -49,7 +49,10 @@ class Thresholds:
         … and above this NRMSE: the model does not carry over to new data.
     dependence_rho : float
         A residual whose cross-correlation with an input exceeds its 99 % band and this
-        magnitude (the input explains ≥ 9 % of the residual's variance at one lag).
+        magnitude (the input explains ≥ 9 % of the residual's variance at one lag) …
+    dependence_floor : float
+        … on an output whose fitted NRMSE exceeds this: below it, what the inputs predict of the
+        residual is below 1 % of the range, inside every tolerance a design on the model allows for.
     samples_per_parameter : float
         Fewest independent residual samples (N_eff = N/τ_int) per fitted parameter: below one, the
         covariance of the scores (the sandwich's Ω) cannot be estimated and no standard error holds.
@@ -61,6 +64,7 @@ class Thresholds:
     held_out_ratio: float = 2.0
     held_out_floor: float = 0.02
     dependence_rho: float = 0.3
+    dependence_floor: float = 0.01
     samples_per_parameter: float = 1.0
     strong_correlation: float = 0.95
 
@@ -411,9 +415,13 @@ class Adequacy:
         if self.adequate:
             return "adequate = true (" + ", ".join(
                 f"{t.output} {'white' if t.white else 'coloured'}/{'independent' if t.independent else 'dependent'}"
-                for t in self.tests) + "; thresholds in docs/design.md §5.6)"
+                for t in self.tests) + "; thresholds in docs/design.md §5.6)" + (
+                f"\nheld at the start plant's values (the data cannot determine them): {', '.join(self.held)}"
+                if self.held else "")
         lines = ["adequate = false: this model is short of the data", "why:"]
         lines += [f"  - {r}" for r in self.reasons]
+        if self.held:
+            lines.append("held at the start plant's values (the data cannot determine them): " + ", ".join(self.held))
         lines.append("what to try:")
         lines += [f"  - {s}" for s in self.suggestions]
         lines.append("(the files are written all the same and carry adequate = false; tune, robustness and learn "
@@ -478,12 +486,23 @@ def assess(tests: Sequence[ResidualTest], fitted: Mapping[str, Mapping[str, floa
         reasons.append(f"{b}: a physical parameter on its bound (the model needed more than physics allows)")
     for t in tests:
         name, lag, rho, band = t.worst_dependence()
-        if not t.independent and abs(rho) > th.dependence_rho:
+        f = table.get(t.output, {}).get("fitted")
+        material = f is None or not math.isfinite(f) or f > th.dependence_floor
+        if not t.independent and abs(rho) > th.dependence_rho and not material:
+            notes.append(f"{t.output}: the residual depends on the input {name} (ρ_εu = {rho:+.2f} at lag {lag}), "
+                         f"but it is {f * 100:.2f} % of the range (below {th.dependence_floor * 100:g} %)")
+        elif not t.independent and abs(rho) > th.dependence_rho:
             reasons.append(f"{t.output}: the residual depends on the input {name} (ρ_εu = {rho:+.2f} at lag {lag}, "
                            f"99 % band ±{band:.3f}): the model misses how {name} drives {t.output}")
     if n_params > 0 and tests:
         worst = min(tests, key=lambda t: t.n_eff)
-        if worst.n_eff < th.samples_per_parameter * n_params:
+        fw = table.get(worst.output, {}).get("fitted")
+        small = fw is not None and math.isfinite(fw) and fw <= th.dependence_floor
+        if worst.n_eff < th.samples_per_parameter * n_params and small:
+            notes.append(f"{worst.output}: {worst.n_eff:.0f} independent residual samples for {n_params} parameters: "
+                         f"the standard errors cannot be estimated, but the model's error is {fw * 100:.2f} % of the "
+                         f"range (below {th.dependence_floor * 100:g} %)")
+        elif worst.n_eff < th.samples_per_parameter * n_params:
             reasons.append(f"{worst.output}: {worst.n_eff:.0f} independent residual samples (N {worst.n}, correlation "
                            f"time {worst.tau_int:.0f} samples) for {n_params} parameters: fewer than "
                            f"{th.samples_per_parameter:g} per parameter: the standard errors cannot be estimated")

@@ -462,8 +462,10 @@ def _raise_undetermined(bad: Sequence[str]) -> None:
                                  "a segment's initial state needs its samples (use longer segments)")
         if reason not in why:
             why.append(reason)
-    raise IdentifiabilityError(f"the data cannot determine {what}: {'; '.join(why)} "
+    err = IdentifiabilityError(f"the data cannot determine {what}: {'; '.join(why)} "
                                "(or hold them with --fix NAME=VALUE)")
+    err.undetermined = list(bad)  # type: ignore[attr-defined]
+    raise err
 
 
 def _polish(prob: StageProblem, xi: np.ndarray, lb: np.ndarray, ub: np.ndarray, max_steps: int = 20,
@@ -738,8 +740,10 @@ class StageFit:
                 for n in VALVE_LAG_NAMES]
         for v, T in zip(data.get("valves", []), lags):
             v["lag_s"] = float(T)
-        fc = self.params["coulomb_N"].value if "coulomb_N" in self.params else 0.0
-        if fc > 0.0:
+        pc = self.params["coulomb_N"] if "coulomb_N" in self.params else None
+        fc = pc.value if pc is not None else 0.0
+        # On its zero bound the data found none: no table (the plant without [friction] has none).
+        if pc is not None and fc > 0.0 and pc.at_bound(1e-5) != "min":
             data["friction"] = {"coulomb_N": float(fc)}
         if self.valve_file is not None and Path(self.valve_file).is_file():
             vf = Path(self.valve_file).resolve()
@@ -921,7 +925,7 @@ _PHYSICAL_BOUNDS = {"mass_kg": ("min", "max"), "viscous_N_s_m": ("max",), "coulo
 """The bounds of each parameter that mean the model was pressed to an edge (zero friction is no edge)."""
 
 
-def stage_adequacy(fit: StageFit, max_lag: int = 50) -> Any:
+def stage_adequacy(fit: StageFit, max_lag: int = 50, held: Sequence[str] = ()) -> Any:
     """Residual analysis of p1, p2 and x against the four commands over the fitted runs, and the verdict."""
     from pneuid.identify.adequacy import assess, residual_test
 
@@ -938,7 +942,7 @@ def stage_adequacy(fit: StageFit, max_lag: int = 50) -> Any:
     n_free = sum(1 for p in fit.params if p.vary and not p.name.startswith("p0."))
     return assess(tests, fit.nrmse, fit.validation, ("p1", "p2", "x"), at_bound=bounds, n_params=n_free,
                   correlation=fit.correlation, correlation_skip=[{"bias1_Pa", "bias2_Pa", "bias_mean_Pa"}],
-                  kind="stage")
+                  held=held, kind="stage")
 
 
 def _run_name(run: Any, i: int) -> str:
@@ -1060,7 +1064,11 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
         unknown ``fix`` name, an unknown ``method``, a sensor lag outside [0, 0.1) s, a
         ``flow_error`` that is not 1 or 4 numbers ≥ 0.
     IdentifiabilityError
-        The data cannot determine a parameter (the message names it and the missing excitation).
+        The data cannot determine a segment's initial state (the message names what is missing). A
+        plant parameter the data cannot determine is instead held at the start plant's value and the
+        fit run again; the result lists it (``stats["held"]``, a warning, the adequacy record).
+    SolverError
+        The solver fails, the simulated model diverges or its sensitivities are not finite.
     """
     import time
 
@@ -1096,19 +1104,48 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
                          f"one of {', '.join(GLOBAL_NAMES)}")
     valve, lag_note = _usable_lag(valve, [*runs, *validate], substeps)
     motion = _motion([*runs, *validate][:len(runs)])
-    try:
-        fit = _fit_stage(runs, names, validate, valve, start, fix, substeps, segment_s, method, sensor_lag_s,
-                         max_iter, compiled, progress, valve_lags, flow_error, t0, motion)
-    except np.linalg.LinAlgError as exc:
-        raise SolverError(f"fit-stage: the model's sensitivities are not finite at the solver's result ({exc}); "
-                          "start from a plant closer to the data (--plant) or check the valve model's delay and "
-                          "lag") from None
+    held: list[str] = []
+    while True:
+        try:
+            fit = _fit_stage(runs, names, validate, valve, start, fix, substeps, segment_s, method, sensor_lag_s,
+                             max_iter, compiled, progress, valve_lags, flow_error, t0, motion)
+            break
+        except np.linalg.LinAlgError as exc:
+            raise SolverError(f"fit-stage: the model's sensitivities are not finite at the solver's result ({exc}); "
+                              "start from a plant closer to the data (--plant) or check the valve model's delay and "
+                              "lag") from None
+        except IdentifiabilityError as exc:
+            # What the data cannot determine is held at the start plant's value and the fit run again;
+            # what cannot be held (a segment's initial state) stays an error.
+            bad = list(getattr(exc, "undetermined", []))
+            hold = {n: v for n, v in _plant_values(start, runs, valve).items() if n in bad and n not in fix}
+            allowed = GLOBAL_NAMES + (STAGED_FIXABLE if method == "staged" else ())
+            if not bad or any(n not in hold or n not in allowed for n in bad):
+                raise
+            fix = {**fix, **hold}
+            held += list(hold)
     if lag_note:
         fit.warnings.insert(0, lag_note)
+    if held:
+        fit.warnings.insert(0, "held at the start plant's values (the data cannot determine them): "
+                            + ", ".join(f"{n} = {fix[n]:.6g}" for n in held))
+        fit.stats["held"] = held
     fit._commands = {n: np.asarray(r.data[["u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"]].to_numpy(float))
                      for r, n in zip([*runs, *validate], names)}
-    fit.adequacy = stage_adequacy(fit)
+    fit.adequacy = stage_adequacy(fit, held=held)
     return fit
+
+
+def _plant_values(start: PlantConfig, runs: Sequence[Any], valve: ValveModel) -> dict[str, float]:
+    """The value each parameter has in the start plant (the plant format has no Coulomb force: 0)."""
+    st, g = start.structure, start.geometry
+    b1, b2 = start.sensors.pressure_bias_Pa
+    area = float(runs[0].meta.area_m2)
+    return {"mass_kg": g.mass_kg, "viscous_N_s_m": st.viscous_N_s_m, "coulomb_N": 0.0,
+            "polytropic_n": start.conditions.polytropic_n, "mode_Hz": st.mode_Hz, "mode_zeta": st.mode_zeta,
+            "piston_fraction": st.piston_fraction, "bias1_Pa": b1, "bias2_Pa": b2,
+            "bias_mean_Pa": (b1 + b2) / 2.0, "force_offset_N": -area * (b1 - b2),
+            **{n: valve.lag_s for n in VALVE_LAG_NAMES}}
 
 
 def _usable_lag(valve: ValveModel, runs: Sequence[Any], substeps: int) -> tuple[ValveModel, str | None]:
