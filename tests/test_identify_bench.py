@@ -123,9 +123,15 @@ def test_cli_fit_valve_writes_report_model_and_plots(tmp_path: Path) -> None:
     assert abs(model.delay_s - PLANT.total_delay_s) < 1.5e-3
     data = json.loads(out.read_text())
     assert data["fit"]["nrmse"]["bench_01"]["all"] < 0.01
-    for name in ("pressure_bench_01.png", "pressure_bench_02.png", "flow_map.png"):
+    for name in ("pressure_bench_01.png", "pressure_bench_02.png", "flow_map.png", "residuals.png"):
         assert (plots / name).stat().st_size > 10_000
     assert not list(tmp_path.rglob(".*.tmp"))
+    # The verdict ends the output and is in the file (docs/design.md §5.6): the bundled bench logs
+    # give coloured residuals independent of the commands, held out 0.10/0.12 % against 0.07/0.06 %.
+    assert r.output.rstrip().rpartition("\n\n")[2].startswith("adequate = true")
+    assert "residual analysis" in r.output and "independent of inputs" in r.output
+    assert data["fit"]["adequate"] is True
+    assert data["fit"]["adequacy"]["residuals"]["p1"] == {"white": False, "independent_of_inputs": True}
 
 
 def test_cli_bad_run_is_one_line_and_exit_1(tmp_path: Path) -> None:

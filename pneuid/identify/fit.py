@@ -17,8 +17,9 @@ The fit (docs/design.md §5.4):
    Gauss–Newton Hessian JᵀJ. All variables are scaled to O(1). The delay is real-valued
    (interpolated command); its integer part is profiled: when τ ends on the edge of its sample
    window the window moves and the problem is solved again, warm-started.
-5. **Uncertainty**: standard errors from the Jacobian at the optimum, σ̂²(JᵀJ)⁻¹, and a batch-means
-   sandwich estimate that accounts for correlated residuals (model mismatch); the larger of the two
+5. **Uncertainty**: standard errors from the Jacobian at the optimum, σ̂²(JᵀJ)⁻¹, a batch-means
+   sandwich estimate that accounts for correlated residuals (model mismatch) and σ̂²τ_int(JᵀJ)⁻¹ with
+   the residuals' integrated autocorrelation time τ_int (docs/design.md §5.6); the largest
    is reported. Parameters that end on a bound are flagged and get no standard error.
 6. **Quality**: NRMSE of the simulated pressure per run and chamber, and on held-out runs.
 """
@@ -845,6 +846,7 @@ def fit_valve(
         "samples": int(sum(s.n for s in segs)),
         "residual_std_Pa": unc.residual_std_Pa,
         "batch_samples": unc.batch_samples,
+        "tau_int": unc.tau_int,
         "delay_total_stderr_s": math.sqrt(var_total) if math.isfinite(var_total) else math.nan,
         "first_guess": {"delay_s": ee.delay_s, "u_crack_V": ee.cracks, "u_sat_V": ee.sats},
         "runs": names, "validation_runs": val_names,

@@ -428,19 +428,30 @@ def window_bounds(tau: float, segs: Sequence[Segment], max_delay_s: float) -> tu
     return window, lo, hi
 
 
-def batch_length(r: np.ndarray) -> int:
-    """Samples per batch for the batch-means covariance: ~10× the integrated autocorrelation time."""
+def integrated_time(r: np.ndarray) -> float:
+    """Integrated autocorrelation time τ_int = 1 + 2Σρ(k) of a residual [samples], summed up to where ρ < 0.05.
+
+    N/τ_int is the effective number of independent samples; σ̂²τ_int(JᵀJ)⁻¹ the covariance of a
+    least-squares fit whose residual is that correlated and whose sensitivities vary slowly against it.
+    """
     r = r - r.mean()
     n = len(r)
     if n < 20 or not np.any(r):
-        return 1
+        return 1.0
     spec = np.fft.rfft(r, 2 * n)
     ac = np.fft.irfft(spec * np.conj(spec))[:n]
     ac = ac / ac[0]
     neg = np.flatnonzero(ac < 0.05)
     cut = int(neg[0]) if neg.size else n
-    tau_int = 1.0 + 2.0 * float(np.sum(ac[1:cut]))
-    return int(np.clip(math.ceil(10.0 * tau_int), 1, max(1, n // 20)))
+    return max(1.0, 1.0 + 2.0 * float(np.sum(ac[1:cut])))
+
+
+def batch_length(r: np.ndarray) -> int:
+    """Samples per batch for the batch-means covariance: ~10× the integrated autocorrelation time."""
+    n = len(r)
+    if n < 20 or not np.any(r - r.mean()):
+        return 1
+    return int(np.clip(math.ceil(10.0 * integrated_time(r)), 1, max(1, n // 20)))
 
 
 @dataclass
@@ -452,6 +463,8 @@ class Information:
     ssr: float
     n: int
     batch_samples: list[int]
+    tau_int: float = 1.0
+    """The residuals' integrated autocorrelation time, weighted by the segments' samples [samples]."""
 
 
 def information(prob: OutputErrorProblem, xi: np.ndarray) -> Information:
@@ -465,11 +478,13 @@ def information(prob: OutputErrorProblem, xi: np.ndarray) -> Information:
     Omega = np.zeros((nf, nf))
     ssr, n = 0.0, 0
     batches = []
+    tau_sum = 0.0
     for j in range(len(prob.segs)):
         r, Js, A = prob.seg_jacobian(j, th)
         H += A.T @ (Js.T @ Js) @ A
         ssr += float(r @ r)
         n += len(r)
+        tau_sum += len(r) * integrated_time(r)
         B = batch_length(r)
         batches.append(B)
         nb = len(r) // B
@@ -478,11 +493,14 @@ def information(prob: OutputErrorProblem, xi: np.ndarray) -> Information:
         rest = (Js[nb * B:].T @ r[nb * B:])[None, :]
         g = np.vstack([sums, rest]) @ A
         Omega += g.T @ g
-    return Information(H, Omega, ssr, n, batches)
+    return Information(H, Omega, ssr, n, batches, tau_sum / max(n, 1))
 
 
 def covariance(info: Information, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, dict[str, Any]]:
-    """White-noise σ̂²H⁻¹ and batch-means H⁻¹ΩH⁻¹ covariances (in ξ) of the parameters in ``keep``.
+    """White-noise σ̂²H⁻¹ and correlated-residual covariances (in ξ) of the parameters in ``keep``.
+
+    The second is, per parameter, the larger of the batch-means sandwich H⁻¹ΩH⁻¹ and σ̂²τ_int H⁻¹
+    (the effective number of independent samples, docs/design.md §5.6).
 
     Also returns σ̂² and the smallest eigenvalue / eigenvector of the scaled information matrix
     (an identifiability measure).
@@ -496,7 +514,20 @@ def covariance(info: Information, keep: np.ndarray) -> tuple[np.ndarray, np.ndar
     extra = {"eig_min": float(w[0]) if w.size else 1.0, "eig_max": float(w[-1]) if w.size else 1.0,
              "null_vector": V[:, 0] if w.size else np.zeros(0), "batch_samples": info.batch_samples}
     Hinv = np.linalg.pinv(Hk, rcond=1e-14)
-    return sigma2 * Hinv, Hinv @ info.Omega[np.ix_(keep, keep)] @ Hinv, sigma2, extra
+    # The sandwich's batch means see the residuals after the fit has taken its own share of their slow
+    # part (worst for the parameters the slow part resembles), so it falls short with strongly coloured
+    # residuals; σ̂²τ_int H⁻¹ (the effective number of independent samples) does not. The larger is the sandwich.
+    bm = Hinv @ info.Omega[np.ix_(keep, keep)] @ Hinv
+    eff = sigma2 * info.tau_int * Hinv
+    extra["tau_int"] = info.tau_int
+    return sigma2 * Hinv, _larger(bm, eff), sigma2, extra
+
+
+def _larger(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per parameter the larger variance of two covariances, with the correlations of the first."""
+    var = np.maximum(np.diag(a), np.diag(b))
+    d = np.sqrt(np.maximum(np.diag(a), 1e-300))
+    return a / np.outer(d, d) * np.sqrt(np.outer(var, var))
 
 
 def profile_delay(prob: OutputErrorProblem, max_iter: int, tol: float, max_windows: int,
@@ -574,6 +605,8 @@ class Uncertainty:
     residual_std_Pa: float
     batch_samples: list[int]
     warnings: list[str]
+    tau_int: float = 1.0
+    """The residuals' integrated autocorrelation time [samples]."""
 
 
 def uncertainty(prob: OutputErrorProblem, theta: np.ndarray) -> Uncertainty:
@@ -581,6 +614,7 @@ def uncertainty(prob: OutputErrorProblem, theta: np.ndarray) -> Uncertainty:
 
     Parameters on a bound (within 1e-5 of their scale) are set exactly on it and get no standard
     error (NaN). The covariance is the larger, per parameter, of σ̂²(JᵀJ)⁻¹ (white residuals) and
+    the larger of σ̂²τ_int(JᵀJ)⁻¹ (τ_int the residuals' integrated autocorrelation time) and
     a batch-means sandwich (JᵀJ)⁻¹ Ω (JᵀJ)⁻¹ with Ω from sums of Jᵀr over batches ~10× the
     residuals' correlation time (correlated residuals from model mismatch), with the correlations
     of the first. A saturation voltage the data do not determine (no commands above it) is kept
@@ -641,4 +675,4 @@ def uncertainty(prob: OutputErrorProblem, theta: np.ndarray) -> Uncertainty:
             if abs(corr[a, b]) > 0.999 and not (names[a].startswith("p0.") or names[b].startswith("p0.")):
                 warnings.append(f"parameters {names[a]} and {names[b]} are strongly correlated "
                                 f"({corr[a, b]:+.4f}): the data barely tell them apart")
-    return Uncertainty(cov, names, math.sqrt(sigma2), info["batch_samples"], warnings)
+    return Uncertainty(cov, names, math.sqrt(sigma2), info["batch_samples"], warnings, float(info["tau_int"]))

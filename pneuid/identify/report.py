@@ -92,7 +92,9 @@ def report_text(fit: Any) -> str:
         lines.append(f"  {name:<16} p1 {v['p1'] * 100:6.2f} %   p2 {v['p2'] * 100:6.2f} %   "
                      f"(rms {fit.rms_Pa[name]['p1']:.0f} / {fit.rms_Pa[name]['p2']:.0f} Pa)  [held out]")
     lines.append("")
-    lines.append("standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate for correlated residuals; "
+    lines.append("standard errors: the largest of σ̂²(JᵀJ)⁻¹, a batch-means estimate and σ̂²τ_int(JᵀJ)⁻¹ (the "
+                 f"residuals' correlation time τ_int {fit.stats.get('tau_int', 1.0):.0f} samples) for correlated "
+                 "residuals; "
                  "they do not include the bias of the model's mismatch with the real valves")
     if fit.warnings:
         lines.append("")

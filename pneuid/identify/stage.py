@@ -498,8 +498,8 @@ def _polish(prob: StageProblem, xi: np.ndarray, lb: np.ndarray, ub: np.ndarray, 
 
 
 def _covariance(prob: StageProblem, r: np.ndarray, J: np.ndarray) -> np.ndarray:
-    """Covariance in ξ: the larger (per parameter) of σ̂²(JᵀJ)⁻¹ and a batch-means sandwich."""
-    from pneuid.identify.oe import batch_length
+    """Covariance in ξ: the largest (per parameter) of σ̂²(JᵀJ)⁻¹, a batch-means sandwich and σ̂²τ_int(JᵀJ)⁻¹."""
+    from pneuid.identify.oe import batch_length, integrated_time
 
     p = J.shape[1]
     # (JᵀJ)⁻¹ from the SVD of J with unit-norm columns: forming JᵀJ squares a condition number
@@ -513,17 +513,24 @@ def _covariance(prob: StageProblem, r: np.ndarray, J: np.ndarray) -> np.ndarray:
     # Batches over time within each run (the rows are sample-major, 3 outputs per sample).
     omega = np.zeros((p, p))
     start = 0
+    tau_sum = 0.0
     for s in prob.segs:
         no = prob.n_out
         rows = s.n * no
         rr, JJ = r[start:start + rows].reshape(s.n, no), J[start:start + rows].reshape(s.n, no, p)
+        # Each output's weight in the residual sum is its sum of squares: τ_int weighted alike.
+        ss = [float(rr[:, k] @ rr[:, k]) for k in range(no)]
+        tau_sum += sum(w * integrated_time(rr[:, k]) for k, w in enumerate(ss))
         L = max(min(batch_length(rr[:, k]) for k in range(no)), 1)
         for b0 in range(0, s.n - L + 1, L):
             g = np.einsum("nk,nkp->p", rr[b0:b0 + L], JJ[b0:b0 + L])
             omega += np.outer(g, g)
         start += rows
     cov_b = Hi @ omega @ Hi * (len(r) / dof)
-    var = np.maximum(np.diag(cov_w), np.diag(cov_b))
+    # σ̂²τ_int(JᵀJ)⁻¹: the effective number of independent samples (docs/design.md §5.6), which the
+    # batch means fall short of when the fit has taken its share of strongly coloured residuals.
+    tau = tau_sum / max(float(r @ r), 1e-300)
+    var = np.maximum(np.maximum(np.diag(cov_w), np.diag(cov_b)), tau * np.diag(cov_w))
     dw = np.sqrt(np.maximum(np.diag(cov_w), 1e-300))
     return cov_w / np.outer(dw, dw) * np.sqrt(np.outer(var, var))
 
