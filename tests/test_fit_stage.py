@@ -294,8 +294,23 @@ def test_cli_end_to_end_on_bundled_data(tmp_path: Path) -> None:
                                   "--plot", str(tmp_path / "plots"), "--json", str(tmp_path / "stage.json")])
     assert r.exit_code == 0, r.output
     assert "[held out]" in r.output
-    plant = load_plant(out)
+    # The verdict ends the output; the bundled runs give an adequate model (docs/design.md §5.6).
+    assert r.output.rstrip().rpartition("\n\n")[2].startswith("adequate = true")
+    assert (tmp_path / "plots" / "residuals.png").stat().st_size > 10_000
+    import tomllib
+
+    from pneuid.config import plant_from_dict
+
+    data = tomllib.loads(out.read_text())
+    assert data["valve_model"]["file"] == "valve.json" and len(data["valve_model"]["sha256"]) == 64
+    assert "# adequate = true" in out.read_text().splitlines()
+    # Read by the plant loader once it knows [valve_model] (and [friction]); until then without them.
+    known = all(_loader_knows(t, data[t]) for t in ("valve_model", "friction") if t in data)
+    plant = load_plant(out) if known else plant_from_dict(
+        {k: v for k, v in data.items() if k not in ("valve_model", "friction")}, str(out))
     truth = load_plant(DATA / "true_plant.toml")
+    # The valves' timing is the valve model's (fit-valve's 8.27 ms less the 0.3 ms sensor lag).
+    assert plant.timing.valve_delay_s == pytest.approx(truth.timing.valve_delay_s, abs=1e-4)
     fitted = json.loads((tmp_path / "stage.json").read_text())["parameters"]
     # The staged fit (the default) keeps the valve model out of the mechanics: the mass, the
     # friction and the structural mode lie within three reported standard errors of the truth.

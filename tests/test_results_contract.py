@@ -181,7 +181,7 @@ def test_valve_fit_contract(valve_fit, tmp_path: Path) -> None:
             fit.save(d / victim)
         assert (d / victim).read_bytes() == before
     out = tmp_path / "plots"
-    _pngs(fit.plot(out), out, {"flow_map", "pressure_run"})
+    _pngs(fit.plot(out), out, {"flow_map", "pressure_run", "residuals"})
 
 
 # ====================================================================== TuneResult / StageResult
