@@ -99,12 +99,13 @@ def test_verdict_thresholds() -> None:
     ok = assess([t], {"r1": {"p1": 0.004}}, {"r2": {"p1": 0.007}}, ("p1",), n_params=20)
     assert ok.adequate and ok.reasons == () and ok.suggestions == ()
     assert ok.block().startswith("adequate = true")
-    # Above 5 % fitted or held out; held out more than twice the fitted above 2 %; a physical bound.
+    # Above 5 % fitted or held out; held out more than 1.5× the fitted above 2 %; a physical bound.
     bad = assess([t], {"r1": {"p1": 0.06}}, {}, ("p1",))
     assert not bad.adequate and "exceeds 5 %" in bad.reasons[0]
     bad = assess([t], {"r1": {"p1": 0.01}}, {"r2": {"p1": 0.03}}, ("p1",))
     assert not bad.adequate and "3.0× the fitted" in bad.reasons[0]
-    # Twice the fitted but below the 2 % floor: the bundled stage fit's position (0.92 % against 0.12 %).
+    # Eight times the fitted but below the 2 % floor: the bundled stage fit's position (0.92 % against 0.12 %).
+    assert not assess([t], {"r1": {"p1": 0.0241}}, {"r2": {"p1": 0.0477}}, ("p1",)).adequate
     assert assess([t], {"r1": {"p1": 0.0012}}, {"r2": {"p1": 0.0092}}, ("p1",)).adequate
     bad = assess([t], {"r1": {"p1": 0.01}}, {}, ("p1",), at_bound=["polytropic_n = 1.4 [at max]"])
     assert not bad.adequate and "polytropic_n" in bad.reasons[0]

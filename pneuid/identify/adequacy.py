@@ -61,7 +61,7 @@ class Thresholds:
     """
 
     nrmse_max: float = 0.05
-    held_out_ratio: float = 2.0
+    held_out_ratio: float = 1.5
     held_out_floor: float = 0.02
     dependence_rho: float = 0.3
     dependence_floor: float = 0.01
