@@ -283,6 +283,9 @@ def run_constants(valve: ValveModel, meta: Any, dt: float, substeps: int) -> np.
 def _lag_states(inputs: np.ndarray, lag_s: float, h: float, substeps: int) -> np.ndarray:
     """(N, 4): the lag states at each sample, by the model's own RK4 (exact for the linear lag)."""
     n = inputs.shape[0]
+    if lag_s <= 0.0:
+        # No lag: the valve is where its (delayed) command is (the RK4 factor below would overflow).
+        return inputs[:, :4].copy()
     a = h / max(lag_s, 1e-12)
     g = 1.0 - a + a**2 / 2 - a**3 / 6 + a**4 / 24  # RK4 of e' = (u − e)/T with u held
     e = inputs[0, :4].copy()
