@@ -629,3 +629,44 @@ def test_staged_one_bias_held_and_the_common_lag(bench_valve, ext) -> None:  # n
         assert fit.value(name) == bench_valve.lag_s and not fit.params[name].vary, name
     assert fit.stats["valve_lags"] is False
     assert "valve lags T_j" not in fit.report()
+
+
+def test_what_the_data_cannot_determine_is_held_at_the_start_plants_value(valve, monkeypatch) -> None:  # noqa: ANN001
+    from pneuid.data import load_run
+    from pneuid.errors import IdentifiabilityError as IdError
+    from pneuid.identify import stage
+
+    calls: list[dict] = []
+
+    def fake_fit(runs, names, validate, valve, start, fix, *rest):  # noqa: ANN001, ANN002, ANN202
+        calls.append(dict(fix))
+        if len(calls) == 1:
+            stage._raise_undetermined(["coulomb_N", "bias_mean_Pa"])
+        if len(calls) == 2:
+            # Holding those, the data cannot give a segment's initial state either: that stays an error.
+            err = IdError("the data cannot determine the initial state of 1 run segment(s)")
+            err.undetermined = ["p0.run#3.v"]
+            raise err
+        raise AssertionError("not reached")
+
+    monkeypatch.setattr(stage, "_fit_stage", fake_fit)
+    run = load_run(DATA / "stage_01.csv")
+    with pytest.raises(IdError, match="initial state"):
+        fit_stage([run], valve, start=START)
+    # The second attempt held the two at the start plant's values (no Coulomb force in the plant format).
+    assert calls[0] == {} and calls[1] == {"coulomb_N": 0.0, "bias_mean_Pa": 0.0}
+
+    fitted = []
+
+    def fake_fit2(runs, names, validate, valve, start, fix, *rest):  # noqa: ANN001, ANN002, ANN202
+        if not fix:
+            stage._raise_undetermined(["mode_zeta"])
+        fitted.append(dict(fix))
+        return stage.StageFit(stage.Parameters(), start, valve, {}, {}, {"runs": []}, [])
+
+    monkeypatch.setattr(stage, "_fit_stage", fake_fit2)
+    monkeypatch.setattr(stage, "stage_adequacy", lambda fit, held=(): ("verdict", tuple(held)))
+    fit = fit_stage([run], valve, start=START)
+    assert fitted == [{"mode_zeta": START.structure.mode_zeta}]
+    assert fit.stats["held"] == ["mode_zeta"] and fit.adequacy == ("verdict", ("mode_zeta",))
+    assert fit.warnings[0].startswith("held at the start plant's values (the data cannot determine them): mode_zeta = 0.03")
