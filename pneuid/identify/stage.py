@@ -1114,6 +1114,29 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
                          f"one of {', '.join(GLOBAL_NAMES)}")
     valve, lag_note = _usable_lag(valve, [*runs, *validate], substeps)
     motion = _motion([*runs, *validate][:len(runs)])
+    global _MOTION
+    try:
+        fit, fix, held = _fit_holding(runs, names, validate, valve, start, fix, substeps, segment_s, method,
+                                      sensor_lag_s, max_iter, compiled, progress, valve_lags, flow_error, t0, motion)
+    finally:
+        _MOTION = None  # the messages of a later fit see their own runs
+    if lag_note:
+        fit.warnings.insert(0, lag_note)
+    if held:
+        fit.warnings.insert(0, "held at the start plant's values (the data cannot determine them): "
+                            + ", ".join(f"{n} = {fix[n]:.6g}" for n in held))
+        fit.stats["held"] = held
+    fit._commands = {n: np.asarray(r.data[["u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"]].to_numpy(float))
+                     for r, n in zip([*runs, *validate], names)}
+    fit.adequacy = stage_adequacy(fit, held=held)
+    return fit
+
+
+def _fit_holding(runs: list[Any], names: list[str], validate: list[Any], valve: ValveModel, start: PlantConfig,
+                 fix: dict[str, float], substeps: int, segment_s: float | None, method: str,
+                 sensor_lag_s: float | None, max_iter: int, compiled: bool, progress: Any, valve_lags: bool,
+                 flow_error: Any, t0: float, motion: dict[str, float]) -> tuple[StageFit, dict[str, float], list[str]]:
+    """:func:`_fit_stage`, again with what the data cannot determine held at the start plant's value."""
     held: list[str] = []
     while True:
         try:
@@ -1134,16 +1157,7 @@ def fit_stage(runs: Sequence[Any], valve: ValveModel | str | Path, *, start: Pla
                 raise
             fix = {**fix, **hold}
             held += list(hold)
-    if lag_note:
-        fit.warnings.insert(0, lag_note)
-    if held:
-        fit.warnings.insert(0, "held at the start plant's values (the data cannot determine them): "
-                            + ", ".join(f"{n} = {fix[n]:.6g}" for n in held))
-        fit.stats["held"] = held
-    fit._commands = {n: np.asarray(r.data[["u1_in_V", "u1_out_V", "u2_in_V", "u2_out_V"]].to_numpy(float))
-                     for r, n in zip([*runs, *validate], names)}
-    fit.adequacy = stage_adequacy(fit, held=held)
-    return fit
+    return fit, fix, held
 
 
 def _plant_values(start: PlantConfig, runs: Sequence[Any], valve: ValveModel) -> dict[str, float]:
