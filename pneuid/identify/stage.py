@@ -804,7 +804,8 @@ class StageFit:
                              f"x {v['x'] * 100:6.3f} %{label}")
         if st.get("method") == "staged":
             lines += ["", *self._parts_lines(),
-                      "standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate per stage; those of "
+                      "standard errors: the largest of σ̂²(JᵀJ)⁻¹, a batch-means estimate and σ̂²τ_int(JᵀJ)⁻¹ per "
+                      "stage (docs/design.md §5.6); those of "
                       "n, the biases and the lags include the mechanics' uncertainty (propagated)"
                       + ("" if st.get("valve_flow_error") else "; they do not include the bias of the valve "
                          "model's mismatch, which reaches n and the biases only (the valve model carries no flow "
@@ -812,7 +813,8 @@ class StageFit:
                       "NRMSE: the whole fitted plant (valve model with each valve's lag, chambers, sensor lag, stage "
                       "driven by the chambers' force) simulated segment by segment; held-out runs whole from rest"]
         else:
-            lines += ["", "standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate; they do not include "
+            lines += ["", "standard errors: the largest of σ̂²(JᵀJ)⁻¹, a batch-means estimate and σ̂²τ_int(JᵀJ)⁻¹; they "
+                      "do not include "
                       "the bias of the model's mismatch (the valve model is held fixed)"]
         if self.warnings:
             lines += ["", "warnings:"] + [f"  - {w}" for w in self.warnings]
@@ -927,6 +929,9 @@ class StageFit:
 
 
 # --------------------------------------------------------------------------------------------------
+_BIAS_NAMES = frozenset({"bias1_Pa", "bias2_Pa", "bias_mean_Pa", "force_offset_N"})
+"""β1 = β̄ − F_0/(2A), β2 = β̄ + F_0/(2A): correlations among these are by construction, not of the data."""
+
 _PHYSICAL_BOUNDS = {"mass_kg": ("min", "max"), "viscous_N_s_m": ("max",), "coulomb_N": ("max",),
                     "polytropic_n": ("min", "max"), "mode_Hz": ("min", "max"), "mode_zeta": ("min", "max"),
                     "piston_fraction": ("min", "max"), "bias1_Pa": ("min", "max"), "bias2_Pa": ("min", "max"),
@@ -951,7 +956,7 @@ def stage_adequacy(fit: StageFit, max_lag: int = 50, held: Sequence[str] = ()) -
                 bounds.append(f"{n} = {p.value:.4g} {p.unit} [at {side}]".replace("  ", " "))
     n_free = sum(1 for p in fit.params if p.vary and not p.name.startswith("p0."))
     return assess(tests, fit.nrmse, fit.validation, ("p1", "p2", "x"), at_bound=bounds, n_params=n_free,
-                  correlation=fit.correlation, correlation_skip=[{"bias1_Pa", "bias2_Pa", "bias_mean_Pa"}],
+                  correlation=fit.correlation, correlation_skip=[set(_BIAS_NAMES)],
                   held=held, kind="stage")
 
 
@@ -1685,7 +1690,7 @@ def fit_staged(runs: Sequence[Any], names: Sequence[str], validate: Sequence[Any
     for a in range(len(gi)):
         for b in range(a + 1, len(gi)):
             # β1 and β2 share β̄ by construction: their correlation with it is no warning.
-            if abs(corr[a, b]) > 0.99 and not {gnames[a], gnames[b]} <= {"bias1_Pa", "bias2_Pa", "bias_mean_Pa"}:
+            if abs(corr[a, b]) > 0.99 and not {gnames[a], gnames[b]} <= _BIAS_NAMES:
                 warnings.append(f"{gnames[a]} and {gnames[b]} are strongly correlated ({corr[a, b]:+.3f}): "
                                 "the data barely tell them apart")
     # The whole fitted plant, simulated by the staged fit's own chambers (each valve's lag, the sensor
