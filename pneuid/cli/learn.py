@@ -58,6 +58,7 @@ def learn_command(controller_path: str | None, plant_path: str | None, iteration
     from pneuid.config import load_plant
     from pneuid.control.cascade import controller_for, fitted_valve_model, load_controller
     from pneuid.errors import InputError
+    from pneuid.identify.verdict import warning
     from pneuid.io import check_outputs, output_set, valve_model_file
     from pneuid.learn import LearnOptions, design_model, learn, learn_from_log, learn_from_log_state, read_state
     from pneuid.learn import write_outputs
@@ -81,6 +82,9 @@ def learn_command(controller_path: str | None, plant_path: str | None, iteration
     plant = load_plant(plant_path)
     trajectory = load_user_trajectory(trajectory_path, plant)
     spec = load_controller(controller_path)
+    note = warning([plant_path, valve_model_file(spec.valve_model, controller_path)])
+    if note:  # an inadequate model: said before any work
+        click.echo(note, err=True)
     # Before the trials: no output may replace an input (a second round in place, or through a
     # symlink), and --out must take the files.
     learned_csv = Path(controller_path).parent / spec.learned.file if spec.learned is not None else None

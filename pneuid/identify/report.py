@@ -22,6 +22,8 @@ def fit_summary(fit: Any) -> dict[str, Any]:
                                 "vary": p.vary, "at_bound": p.at_bound(1e-5)} for p in fit.params
                        if not p.name.startswith("p0.")},
         "warnings": list(fit.warnings),
+        **({"adequate": fit.adequacy.adequate, "adequacy": fit.adequacy.summary()}
+           if getattr(fit, "adequacy", None) is not None else {}),
     }
 
 
@@ -90,10 +92,15 @@ def report_text(fit: Any) -> str:
         lines.append(f"  {name:<16} p1 {v['p1'] * 100:6.2f} %   p2 {v['p2'] * 100:6.2f} %   "
                      f"(rms {fit.rms_Pa[name]['p1']:.0f} / {fit.rms_Pa[name]['p2']:.0f} Pa)  [held out]")
     lines.append("")
-    lines.append("standard errors: the larger of σ̂²(JᵀJ)⁻¹ and a batch-means estimate for correlated residuals; "
+    lines.append("standard errors: the largest of σ̂²(JᵀJ)⁻¹, a batch-means estimate and σ̂²τ_int(JᵀJ)⁻¹ (the "
+                 f"residuals' correlation time τ_int {fit.stats.get('tau_int', 1.0):.0f} samples) for correlated "
+                 "residuals; "
                  "they do not include the bias of the model's mismatch with the real valves")
     if fit.warnings:
         lines.append("")
         lines.append("warnings:")
         lines += [f"  - {w}" for w in fit.warnings]
+    ad = getattr(fit, "adequacy", None)
+    if ad is not None:
+        lines += ["", *ad.report_lines(), "", ad.block()]
     return "\n".join(lines)
