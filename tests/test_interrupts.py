@@ -160,6 +160,7 @@ def test_tune_terminated_inside_ipopt(tmp_path: Path, sig: signal.Signals, code:
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
 
 
+@pytest.mark.slow
 def test_fit_valve_interrupted_inside_ipopt(tmp_path: Path) -> None:
     for ext in ("csv", "toml"):
         shutil.copy(ROOT / "datasets" / f"bench_01.{ext}", tmp_path / f"bench_01.{ext}")

@@ -52,6 +52,7 @@ def test_mass_flow_is_monotone_and_zero_below_cracking(chamber: int, u1: float, 
         assert q_hi == 0.0
 
 
+@pytest.mark.slow
 def test_fit_is_deterministic(tmp_path, bench_fit) -> None:  # noqa: ANN001
     from pathlib import Path
 
@@ -66,6 +67,7 @@ def test_fit_is_deterministic(tmp_path, bench_fit) -> None:  # noqa: ANN001
     assert pa.read_bytes() == pb.read_bytes()
 
 
+@pytest.mark.slow
 def test_tune_is_deterministic(tmp_path) -> None:  # noqa: ANN001
     from dataclasses import replace
 

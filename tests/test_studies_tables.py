@@ -18,7 +18,7 @@ def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("studies")
 
 
-@pytest.mark.parametrize("name", ["table1_pressure", "table2_position", "table3_scan"])
+@pytest.mark.parametrize("name", [pytest.param("table1_pressure", marks=pytest.mark.slow), "table2_position", "table3_scan"])
 def test_table_study_quick(name: str, out: Path) -> None:
     sys.path.insert(0, str(STUDIES))
     try:

@@ -200,6 +200,7 @@ def test_progress_is_reported(model: DesignModel) -> None:
     assert calls and calls[-1] == (2, 2) and [d for d, _ in calls] == sorted(d for d, _ in calls)
 
 
+@pytest.mark.slow
 def test_altered_plant_still_verified_stable() -> None:
     """15 kg and 12 ms of valve delay: the pressure loops' gain-margin target is out of reach, and the
     report says so (naming the loop and the target) while both loops of the compromise are proven stable."""
@@ -246,6 +247,7 @@ def test_cascade_stability_verdict_where_analysis_aliases() -> None:
     assert verify.verify_position(dm, xg, g, p)["stable"]
 
 
+@pytest.mark.slow
 def test_result_does_not_depend_on_the_number_of_workers(model: DesignModel, monkeypatch: pytest.MonkeyPatch) -> None:
     """Starts on one process or on forked workers: the same controller and the same report counts."""
     spec = replace(preset("case1"), n_starts=3)
