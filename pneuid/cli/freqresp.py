@@ -61,11 +61,17 @@ def freqresp_command(controller_path: str, plant_path: str | None, out_dir: str,
         click.echo(f"operating point: x = {x_op * 1e3:.2f} mm (where {trajectory_path} starts)")
     controller = controller_for(spec, plant, controller_path)
     models = predicted_responses(DesignModel.from_plant(plant, fitted_valve_model(controller)), spec)
+    from pneuid.io import output_set
+
     bar = Progress("freqresp", 1)
     try:
-        frf, paths = freqresp.run_freqresp(spec, plant, out_dir, quick=quick, method=method, amplitude_N=amplitude_N,
-                                           seed=seed, compiled=not no_compile, controller=controller,
-                                           linear_models=models, progress=bar, x_op_m=x_op)
+        # the measurement's files together: a failure leaves the previous set in --out as it was
+        with output_set(out_dir) as new:
+            frf, staged = freqresp.run_freqresp(spec, plant, new.staging, quick=quick, method=method,
+                                                amplitude_N=amplitude_N, seed=seed, compiled=not no_compile,
+                                                controller=controller, linear_models=models, progress=bar,
+                                                x_op_m=x_op)
+        paths = {k: new.final(p) for k, p in staged.items()}
     finally:
         bar.close()
     click.echo(frf.report())

@@ -91,6 +91,10 @@ def robustness_command(controller_path: str, plant_path: str | None, tol_path: s
             client.close()
     wall = time.perf_counter() - t0
     click.echo(result.report())
-    paths = result.save(out_dir)
+    from pneuid.io import output_set
+
+    with output_set(out_dir) as new:  # the four files together: a failure leaves the previous study's set
+        staged = result.save(new.staging)
+    paths = {k: new.final(p) for k, p in staged.items()}
     click.echo(f"{len(result.rows)} plants in {wall:.1f} s")
     click.echo("wrote " + ", ".join(str(p) for p in paths.values()))
