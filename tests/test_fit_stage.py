@@ -248,6 +248,7 @@ def test_joint_with_noise_rms_z_score_over_seeds_is_near_one(valve, ext) -> None
     assert 0.6 <= rms <= 1.4, (rms, z)
 
 
+@pytest.mark.slow
 def test_joint_run_without_motion_cannot_give_the_mass(valve) -> None:  # noqa: ANN001
     # Every valve closed for 1 s: the pressures hold and the stage stays where it is.
     closed = pd.DataFrame(np.zeros((1000, 4)), columns=list(CommandSequence.ext_names))
@@ -470,6 +471,7 @@ def _mech_z(fits) -> np.ndarray:  # noqa: ANN001
     return np.asarray(z)
 
 
+@pytest.mark.slow
 def test_staged_with_noise_the_errors_match_the_reported_uncertainty(bench_valve, ext) -> None:  # noqa: ANN001
     # One seed, six parameters (M, b, f_m, ζ_m, φ, F_0): with right standard errors the rms z-score
     # is √(χ²₆/6), inside [0.3, 1.8] with 99.5 % probability.

@@ -201,6 +201,7 @@ def test_several_runs_with_their_own_conditions(truth: ValveModel) -> None:
     assert set(fit.nrmse) == {"run1", "run2"}
 
 
+@pytest.mark.slow
 def test_free_piston_run_uses_the_measured_position(truth: ValveModel, commands: np.ndarray) -> None:
     t = np.arange(commands.shape[0]) * DT
     x = 0.02 * np.sin(2 * np.pi * 1.5 * t)  # the piston moves ±20 mm: V and V̇ change
@@ -217,6 +218,7 @@ def test_free_piston_run_uses_the_measured_position(truth: ValveModel, commands:
             assert err < 1e-3 * np.abs(truth.valve_flow(j, 10.0, p)) + 1e-9, (j, p)
 
 
+@pytest.mark.slow
 def test_validation_run_is_reported(truth: ValveModel, commands: np.ndarray) -> None:
     run = simulate_model_run(truth, commands, DT, p0=(CFG.p_ambient, CFG.p_ambient), noise_Pa=200.0, seed=1)
     held = simulate_model_run(truth, excitation(0.8, DT, seed=9), DT, p0=(3e5, 3e5), noise_Pa=200.0, seed=2)
@@ -229,6 +231,7 @@ def test_validation_run_is_reported(truth: ValveModel, commands: np.ndarray) -> 
     assert "[held out]" in text and "effective τ + T" in text
 
 
+@pytest.mark.slow
 def test_progress_callback_and_silent_ipopt(truth: ValveModel, commands: np.ndarray,
                                             capfd: pytest.CaptureFixture[str]) -> None:
     run = simulate_model_run(truth, commands, DT, p0=(CFG.p_ambient, CFG.p_ambient), noise_Pa=200.0)
@@ -252,6 +255,7 @@ def test_a_valve_that_is_never_driven_is_named(truth: ValveModel, commands: np.n
         fit_valve([run])
 
 
+@pytest.mark.slow
 def test_a_valve_seen_at_one_level_only_is_named(truth: ValveModel, commands: np.ndarray) -> None:
     u = commands.copy()
     u[:, 0] = np.where(u[:, 0] > 0, 6.0, 0.0)  # u1_in only ever at 6 V

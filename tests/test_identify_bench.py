@@ -110,6 +110,7 @@ def test_cracking_and_saturation_voltages_and_quality(bench_fit) -> None:  # noq
     assert not bench_fit.warnings
 
 
+@pytest.mark.slow
 def test_cli_fit_valve_writes_report_model_and_plots(tmp_path: Path) -> None:
     out = tmp_path / "valve.json"
     plots = tmp_path / "plots"

@@ -289,6 +289,7 @@ def _check_fragile_fails(d: dict, table: pd.DataFrame) -> None:
     assert table.loc["fragile", "worst_by_gain_margin"] == fragile["worst"]["by_gain_margin"]["label"]
 
 
+@pytest.mark.slow
 def test_robustness_study_quick(tuned_presets: dict, tmp_path: Path) -> None:
     # The study reads case 3 from the table studies' folder when it is there: give it the session's.
     tuned_presets["case3"].save(tmp_path / "paper" / "controller_case3.toml")

@@ -119,7 +119,15 @@ def _descendants(pid: int) -> set[int]:
 def _start(tmp: Path, launcher: str, args: list[str], jobs: int) -> subprocess.Popen[str]:
     env = dict(os.environ, PYTHONPATH=str(ROOT), PNEUID_JOBS=str(jobs))
     return subprocess.Popen([sys.executable, "-c", launcher, *args], cwd=tmp, env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=_default_signals)
+
+
+def _default_signals() -> None:
+    """The command starts with the default actions, as from a terminal: a test run under ``nohup``
+    (SIGHUP ignored, which the command keeps ignoring on purpose) would not test the SIGHUP path."""
+    for sig in (signal.SIGHUP, signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, signal.SIG_DFL)
 
 
 def _wait_for_workers(proc: subprocess.Popen[str], n: int, timeout: float = 90.0) -> set[int]:
