@@ -629,7 +629,6 @@ def saturation_findings(run: Any) -> list[Finding]:
     A flat top within sensor noise of p_supply_Pa (a flat bottom near p_ambient_Pa) is what a noise-free
     log of a full (vented) chamber shows and is not flagged.
     """
-    import numpy as np
 
     d, meta = run.data, run.meta
     ps, pa = float(meta.p_supply_Pa), float(meta.p_ambient_Pa)

@@ -16,7 +16,6 @@ identification command the run serves (docs/design.md §3.1):
 
 from __future__ import annotations
 
-import json
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
